@@ -1,0 +1,19 @@
+//! # skein — safe formation flight of UAV swarms
+//!
+//! A library implementation of Wei, Zhang, Song & Guo, *Formation Control for UAVs Considering
+//! Safety Constraints Based on Control Barrier Functions with Switched Trajectories and
+//! Switching Communication Topologies* (Sensors 2026), as written out in the project's SPEC:
+//!
+//! - [`graph`]: directed topologies, Laplacians, spanning trees (SPEC §2, Lemma 1);
+//! - [`protocol`]: the formation protocol, paper eq. 3 (SPEC §4);
+//! - [`qp`]: the safety filter's QPs and solvers behind the [`qp::QpSolver`] trait (SPEC §6).
+//!
+//! The crate does no I/O: scenario types are serde data, and progress is reported through
+//! callbacks handed in by the caller.
+
+pub mod graph;
+pub mod protocol;
+pub mod qp;
+
+/// A 3-D vector (m, m/s or m/s² depending on context).
+pub type Vec3 = nalgebra::Vector3<f64>;
