@@ -1,1 +1,127 @@
-fn main() {}
+//! `skein`: run, compare and report UAV formation scenarios.
+//!
+//! Exit status: 0 success; 1 a failure while running (I/O, a run that cannot complete);
+//! 2 a bad scenario or command line.
+
+mod load;
+mod plots;
+mod record;
+mod report;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use load::BadScenario;
+use skein::scenario::Scenario;
+use skein::sim::RunSummary;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "skein",
+    version,
+    about = "Safe formation flight of UAV swarms: switched formations, switching topologies, CBF-QP safety filter"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scenario (a TOML file or a built-in name such as `paper`) and write its outputs.
+    Run {
+        /// Scenario file or built-in name.
+        scenario: String,
+        /// Output folder (default: out/<scenario name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Run without the safety filter.
+        #[arg(long)]
+        no_cbf: bool,
+        /// Override the duration (s).
+        #[arg(long, allow_negative_numbers = true)]
+        duration: Option<f64>,
+        /// Print only errors.
+        #[arg(long)]
+        quiet: bool,
+        /// Do not write trajectory.csv (large swarms).
+        #[arg(long)]
+        no_trajectory: bool,
+    },
+    /// Run with and without the safety filter and print both summaries side by side.
+    Compare {
+        /// Scenario file or built-in name.
+        scenario: String,
+        /// Output folder (default: out/<scenario name>-compare); holds cbf/ and no-cbf/.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Override the duration (s).
+        #[arg(long, allow_negative_numbers = true)]
+        duration: Option<f64>,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match dispatch(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            if e.downcast_ref::<BadScenario>().is_some() {
+                eprintln!("error: {e}");
+                ExitCode::from(2)
+            } else {
+                eprintln!("error: {e:#}");
+                ExitCode::from(1)
+            }
+        }
+    }
+}
+
+fn dispatch(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory } => {
+            let (name, sc) = load_with(&scenario, duration)?;
+            let dir = out.unwrap_or_else(|| Path::new("out").join(&name));
+            let summary = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), !no_trajectory)?;
+            if !quiet {
+                print!("{}", report::summary_text(&summary, &sc, Some(&dir)));
+            }
+            Ok(())
+        }
+        Command::Compare { scenario, out, duration } => {
+            let (name, sc) = load_with(&scenario, duration)?;
+            let dir = out.unwrap_or_else(|| Path::new("out").join(format!("{name}-compare")));
+            let with = run_to(&sc, &dir.join("cbf"), true, false, true)?;
+            let without = run_to(&sc, &dir.join("no-cbf"), false, false, true)?;
+            print!("{}", report::compare_text(&with, &without, &dir));
+            Ok(())
+        }
+    }
+}
+
+/// Loads a scenario and applies a duration override.
+fn load_with(spec: &str, duration: Option<f64>) -> Result<(String, Scenario)> {
+    let (name, mut sc) = load::load(spec)?;
+    if let Some(d) = duration {
+        sc.simulation.duration_s = d;
+    }
+    Ok((name, sc))
+}
+
+/// Builds, runs and writes every output of one run into `dir`.
+pub fn run_to(sc: &Scenario, dir: &Path, cbf: bool, progress: bool, trajectory: bool) -> Result<RunSummary> {
+    let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
+    let csv = trajectory.then(|| dir.join("trajectory.csv"));
+    let mut rec = record::Recorder::new(system.agents(), system.steps(), csv.as_deref(), progress)?;
+    let summary = system.run(cbf, &mut rec);
+    let plot = rec.finish()?;
+    let json = serde_json::to_string_pretty(&summary)?;
+    std::fs::write(dir.join("summary.json"), json + "\n")
+        .with_context(|| format!("cannot write {}/summary.json", dir.display()))?;
+    let names: Vec<String> = system.topologies().iter().map(|t| t.name().to_string()).collect();
+    plots::draw_all(dir, &plot, &names, system.safety().safety_distance_m)?;
+    Ok(summary)
+}

@@ -6,14 +6,26 @@
 //!
 //! - [`graph`]: directed topologies, Laplacians, spanning trees (SPEC §2, Lemma 1);
 //! - [`protocol`]: the formation protocol, paper eq. 3 (SPEC §4);
-//! - [`qp`]: the safety filter's QPs and solvers behind the [`qp::QpSolver`] trait (SPEC §6).
+//! - [`switching`]: switching signals σ(t) and their schedules (SPEC §2);
+//! - [`reference`]: switched references, shapes and smooth phase changes (SPEC §3);
+//! - [`dynamics`]: the exact sample-and-hold double integrator (SPEC §1);
+//! - [`safety`]: barrier kinds, the CBF-QP filter and deadlock resolution (SPEC §6);
+//! - [`qp`]: the safety filter's QPs and solvers behind the [`qp::QpSolver`] trait (SPEC §6);
+//! - [`sim`]: the fixed-step simulator and its run summary;
+//! - [`scenario`]: serde scenario descriptions that build a [`sim::System`].
 //!
 //! The crate does no I/O: scenario types are serde data, and progress is reported through
 //! callbacks handed in by the caller.
 
+pub mod dynamics;
 pub mod graph;
 pub mod protocol;
 pub mod qp;
+pub mod reference;
+pub mod safety;
+pub mod scenario;
+pub mod sim;
+pub mod switching;
 
 /// A 3-D vector (m, m/s or m/s² depending on context).
 pub type Vec3 = nalgebra::Vector3<f64>;

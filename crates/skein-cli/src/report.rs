@@ -1,0 +1,87 @@
+//! Human-readable summaries for the terminal.
+
+use skein::scenario::Scenario;
+use skein::sim::RunSummary;
+use std::fmt::Write;
+use std::path::Path;
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or("no samples".into(), |e| format!("{e:.4} m"))
+}
+
+/// The short summary printed after `skein run`.
+pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>) -> String {
+    let mut o = String::new();
+    let safety = &sc.safety;
+    let filter = if s.cbf {
+        format!("CBF on ({}, γ = {}, D_s = {} m)", cbf_name(safety.cbf), safety.gamma, s.safety_distance_m)
+    } else {
+        format!("CBF off (D_s = {} m measured only)", s.safety_distance_m)
+    };
+    let _ = writeln!(
+        o,
+        "skein run {} — {} agents, {} s at dt = {} s, {}",
+        s.scenario, s.agents, s.duration_s, s.dt_s, filter
+    );
+    let verdict = if s.min_distance_m >= s.safety_distance_m - 1e-6 { "≥ D_s" } else { "BELOW D_s" };
+    let _ = writeln!(
+        o,
+        "  min distance    {:.4} m between UAVs {} and {} at t = {:.2} s ({verdict})",
+        s.min_distance_m, s.min_distance_pair[0], s.min_distance_pair[1], s.min_distance_time_s
+    );
+    let _ = writeln!(o, "  violations      {} samples closer than D_s", s.violations);
+    for w in &s.tracking_windows {
+        let _ = writeln!(o, "  tracking error  [{}, {}) s: max {}", w.start_s, w.end_s, opt(w.max_error_m));
+    }
+    let _ = writeln!(o, "  final error     {:.4} m", s.final_tracking_error_m);
+    if s.cbf {
+        let q = &s.qp;
+        let _ = writeln!(
+            o,
+            "  QP ({})   {} solves, {} active steps, {} infeasible, {} failed; mean {:.1} µs, max {:.1} µs",
+            q.solver, q.solves, q.active_steps, q.infeasible_steps, q.failed_steps, q.mean_solve_us, q.max_solve_us
+        );
+        let _ = writeln!(o, "  deadlocks       {} resolved stall events", s.deadlock_events);
+    }
+    let _ = writeln!(o, "  switches        {} topology, {} formation", s.topology_switches, s.formation_switches);
+    let _ = writeln!(o, "  wall time       {:.3} s", s.wall_time_s);
+    if let Some(d) = dir {
+        let _ = writeln!(o, "  outputs         {}/", d.display());
+    }
+    o
+}
+
+/// Two summaries side by side (paper Fig. 3a vs 3b).
+pub fn compare_text(with: &RunSummary, without: &RunSummary, dir: &Path) -> String {
+    let mut o = String::new();
+    let _ = writeln!(o, "skein compare {} — {} agents, D_s = {} m", with.scenario, with.agents, with.safety_distance_m);
+    let _ = writeln!(o, "  {:<26} {:>18} {:>18}", "", "with CBF", "without CBF");
+    let row = |o: &mut String, k: &str, a: String, b: String| {
+        let _ = writeln!(o, "  {k:<26} {a:>18} {b:>18}");
+    };
+    row(&mut o, "min distance (m)", format!("{:.4}", with.min_distance_m), format!("{:.4}", without.min_distance_m));
+    let pair = |s: &RunSummary| {
+        format!("{}–{} at {:.2} s", s.min_distance_pair[0], s.min_distance_pair[1], s.min_distance_time_s)
+    };
+    row(&mut o, "closest pair", pair(with), pair(without));
+    row(&mut o, "violations (samples)", with.violations.to_string(), without.violations.to_string());
+    for (a, b) in with.tracking_windows.iter().zip(&without.tracking_windows) {
+        row(&mut o, &format!("tracking [{}, {}) s", a.start_s, a.end_s), opt(a.max_error_m), opt(b.max_error_m));
+    }
+    row(
+        &mut o,
+        "final error (m)",
+        format!("{:.4}", with.final_tracking_error_m),
+        format!("{:.4}", without.final_tracking_error_m),
+    );
+    row(&mut o, "infeasible QP steps", with.qp.infeasible_steps.to_string(), "-".into());
+    let _ = writeln!(o, "  outputs: {}/cbf/ and {}/no-cbf/", dir.display(), dir.display());
+    o
+}
+
+fn cbf_name(k: skein::safety::CbfKind) -> &'static str {
+    match k {
+        skein::safety::CbfKind::SecondOrder => "second-order",
+        skein::safety::CbfKind::Braking => "braking-distance",
+    }
+}

@@ -1,0 +1,159 @@
+//! End-to-end tests of the `skein` binary, each in its own temporary folder.
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn skein(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_skein")).args(args).current_dir(dir).output().expect("skein runs")
+}
+
+fn summary(dir: &Path) -> Value {
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json written");
+    serde_json::from_str(&text).expect("summary.json is JSON")
+}
+
+fn f(v: &Value, key: &str) -> f64 {
+    v[key].as_f64().unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+fn scenarios_dir() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios")
+}
+
+/// Must show (issue 2): the paper's run keeps D_s, never relaxes a QP, tracks within 0.15 m.
+#[test]
+fn paper_run_is_safe_and_tracks() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = skein(tmp.path(), &["run", "paper", "--out", "o"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("min distance"), "{stdout}");
+    let s = summary(&tmp.path().join("o"));
+    assert_eq!(s["scenario"], "paper");
+    assert_eq!(s["agents"], 5);
+    assert_eq!(s["cbf"], true);
+    assert!(f(&s, "min_distance_m") >= 2.0 - 1e-3, "{s}");
+    assert_eq!(s["violations"], 0);
+    assert_eq!(s["qp"]["infeasible_steps"], 0);
+    assert_eq!(s["qp"]["failed_steps"], 0);
+    let windows = s["tracking_windows"].as_array().unwrap();
+    assert_eq!(windows.len(), 2);
+    for w in windows {
+        assert!(f(w, "max_error_m") <= 0.15, "{w}");
+    }
+    assert_eq!(s["topology_switches"], 16);
+    assert_eq!(s["formation_switches"], 1);
+    let pair = s["min_distance_pair"].as_array().unwrap();
+    assert!(pair.iter().all(|i| (1..=5).contains(&i.as_u64().unwrap())));
+    for key in ["dt_s", "duration_s", "safety_distance_m", "min_distance_time_s", "final_tracking_error_m", "wall_time_s"] {
+        f(&s, key);
+    }
+    for key in ["solves", "active_steps", "mean_solve_us", "max_solve_us"] {
+        assert!(s["qp"][key].is_number(), "qp.{key}");
+    }
+    // Outputs: the trajectory with one row per step plus the header, and the five figures.
+    let csv = std::fs::read_to_string(tmp.path().join("o/trajectory.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header.len(), 2 + 5 * 15);
+    assert_eq!(header[2], "p1_x");
+    assert_eq!(lines.count(), 5001);
+    for fig in ["fig2_topology", "fig3_distances", "fig4_trajectories", "fig5_tracking_error", "fig6_actual_vs_reference"] {
+        let svg = std::fs::read_to_string(tmp.path().join(format!("o/{fig}.svg"))).unwrap();
+        assert!(svg.starts_with("<svg") && svg.contains("polyline"), "{fig}");
+    }
+}
+
+/// Must show (issue 2): without the filter the formation switch brings UAVs into conflict.
+#[test]
+fn paper_without_filter_collides() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = skein(tmp.path(), &["run", "paper", "--no-cbf", "--out", "o", "--quiet"]);
+    assert!(out.status.success());
+    assert!(out.stdout.is_empty(), "--quiet prints nothing");
+    let s = summary(&tmp.path().join("o"));
+    assert_eq!(s["cbf"], false);
+    assert!(f(&s, "min_distance_m") < 2.0);
+    assert!(s["violations"].as_u64().unwrap() > 0);
+}
+
+/// Must show (issue 2): the symmetric head-on swap ends with everyone at its goal, safely.
+#[test]
+fn head_on_swap_resolves_deadlock() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = skein(tmp.path(), &["run", "head-on", "--out", "o", "--quiet"]);
+    assert!(out.status.success());
+    let s = summary(&tmp.path().join("o"));
+    assert_eq!(s["violations"], 0);
+    assert!(f(&s, "min_distance_m") >= 2.0 - 1e-6);
+    assert!(f(&s, "final_tracking_error_m") < 0.05, "{s}");
+    assert!(s["deadlock_events"].as_u64().unwrap() > 0, "the swap does stall and get resolved");
+}
+
+/// Regression guard for the rule itself: with deadlock handling off the same swap stalls.
+#[test]
+fn head_on_without_deadlock_rule_stalls() {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(scenarios_dir().join("head-on.toml")).unwrap();
+    let text = text.replace("[safety]\n", "[safety]\ndeadlock = { enabled = false }\n");
+    std::fs::write(tmp.path().join("h.toml"), text).unwrap();
+    let out = skein(tmp.path(), &["run", "h.toml", "--out", "o", "--quiet"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = summary(&tmp.path().join("o"));
+    assert_eq!(s["violations"], 0);
+    assert!(f(&s, "final_tracking_error_m") > 1.0, "{s}");
+}
+
+#[test]
+fn compare_prints_both_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = skein(tmp.path(), &["compare", "paper", "--out", "c", "--duration", "30"]);
+    assert!(out.status.success());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("with CBF") && stdout.contains("without CBF"), "{stdout}");
+    let with = summary(&tmp.path().join("c/cbf"));
+    let without = summary(&tmp.path().join("c/no-cbf"));
+    assert!(f(&with, "min_distance_m") >= 2.0 - 1e-3);
+    assert!(f(&without, "min_distance_m") < 2.0);
+    assert_eq!(f(&with, "duration_s"), 30.0);
+}
+
+/// The shipped file and the built-in are the same scenario.
+#[test]
+fn shipped_paper_file_equals_builtin() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = scenarios_dir().join("paper.toml");
+    let a = skein(tmp.path(), &["run", file.to_str().unwrap(), "--out", "a", "--quiet", "--duration", "25"]);
+    let b = skein(tmp.path(), &["run", "paper", "--out", "b", "--quiet", "--duration", "25"]);
+    assert!(a.status.success() && b.status.success());
+    let (mut sa, mut sb) = (summary(&tmp.path().join("a")), summary(&tmp.path().join("b")));
+    for s in [&mut sa, &mut sb] {
+        s["wall_time_s"] = Value::Null;
+        s["qp"]["mean_solve_us"] = Value::Null;
+        s["qp"]["max_solve_us"] = Value::Null;
+    }
+    assert_eq!(sa, sb);
+}
+
+#[test]
+fn bad_input_exits_2_with_a_message() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = skein(tmp.path(), &["run", "no-such-scenario"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no-such-scenario") && err.contains("built-in"), "{err}");
+
+    std::fs::write(tmp.path().join("bad.toml"), "name = 3\n").unwrap();
+    let out = skein(tmp.path(), &["run", "bad.toml"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.toml") && err.contains("line 1"), "{err}");
+
+    let out = skein(tmp.path(), &["run", "paper", "--duration", "-1"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("duration"));
+
+    let out = skein(tmp.path(), &["frobnicate"]);
+    assert_eq!(out.status.code(), Some(2));
+}

@@ -1,0 +1,246 @@
+//! Control barrier functions for a pair of double integrators (SPEC §6, paper §4.2, eq. 39–40).
+//!
+//! A barrier sees the relative state Δp = p_i − p_j, Δv = v_i − v_j of agent i with respect to j
+//! (or to a fixed obstacle, for which v_j = u_j = 0) and produces linear rows on the relative
+//! input Δa = u_i − u_j of the form `coeffᵀ Δa ≤ bound`.
+//!
+//! ## Sample-and-hold robustness
+//! The paper's conditions hold in continuous time; skein applies u at sample instants and holds
+//! it for dt. Each kind therefore strengthens its condition so that the *sampled* trajectory
+//! never goes below D_s:
+//! - [`SecondOrderCbf`] enforces ψ₂ = ḧ + 2γḣ + γ²h ≥ 0 at *both ends* of the hold interval.
+//!   Under a held Δa, ψ₂(τ) is a polynomial in τ whose ‖Δa‖² terms all have non-negative
+//!   coefficients (3τ², 2γτ³, γ²τ⁴/4); dropping them leaves a lower bound ℓ(τ) that is linear in
+//!   Δa, so `ℓ(0) ≥ 0` (the paper's row exactly) and `ℓ(dt) ≥ 0` are two linear rows. ψ₂ then
+//!   stays ≥ 0 across the step up to the O(dt²) curvature of ℓ, hence ψ₁ = ḣ + γh and h stay ≥ 0.
+//! - [`BrakingCbf`] is evaluated with the distance inflated by the most the pair can close in one
+//!   step, ‖Δv‖·dt + ½·a·dt² (a = a_i + a_j the braking authority), so h ≥ 0 at a sample implies
+//!   d ≥ D_s throughout the next hold interval.
+
+use crate::Vec3;
+
+/// Relative state of agent i with respect to j: Δp = p_i − p_j (m), Δv = v_i − v_j (m/s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Relative {
+    /// Δp (m).
+    pub dp: Vec3,
+    /// Δv (m/s).
+    pub dv: Vec3,
+}
+
+/// One linear row `coeffᵀ (u_i − u_j) ≤ bound` (coeff dimensionless·m, bound m²/s² scale).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CbfRow {
+    /// Coefficient on Δa = u_i − u_j.
+    pub coeff: Vec3,
+    /// Right-hand side.
+    pub bound: f64,
+}
+
+/// A barrier kind: its value h and the rows enforced at one sample.
+pub trait Barrier: Send + Sync {
+    /// Short name for reports.
+    fn name(&self) -> &'static str;
+    /// h(Δp, Δv) for keep-out distance `dist` (m) and braking authority `accel` (m/s²).
+    fn h(&self, rel: &Relative, dist: f64, accel: f64) -> f64;
+    /// Appends the rows to enforce at this sample for a hold of `dt` (s).
+    fn rows(&self, rel: &Relative, dist: f64, accel: f64, dt: f64, out: &mut Vec<CbfRow>);
+}
+
+/// Second-order (exponential) CBF: h = ‖Δp‖² − D², enforce (d/dt + γ)² h ≥ 0 (SPEC §6):
+/// −2Δpᵀ(u_i − u_j) ≤ 2‖Δv‖² + 4γΔpᵀΔv + γ²h at the sample, plus the end-of-hold row
+/// described in the module docs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SecondOrderCbf {
+    /// Decay rate γ (1/s), > 0.
+    pub gamma: f64,
+}
+
+impl SecondOrderCbf {
+    /// ℓ(τ) ≥ 0 as a row: −c(τ)ᵀΔa ≤ k(τ), where ψ₂(τ) ≥ ℓ(τ) = k(τ) + c(τ)ᵀΔa.
+    pub fn row_at(&self, rel: &Relative, dist: f64, tau: f64) -> CbfRow {
+        let g = self.gamma;
+        let (dp, dv) = (rel.dp, rel.dv);
+        let (pv, vv) = (dp.dot(&dv), dv.norm_squared());
+        let h = dp.norm_squared() - dist * dist;
+        let k = 2.0 * vv + 4.0 * g * pv + g * g * h + tau * (4.0 * g * vv + 2.0 * g * g * pv) + tau * tau * g * g * vv;
+        let c = dp * 2.0
+            + (dv * 6.0 + dp * (4.0 * g)) * tau
+            + (dv * (6.0 * g) + dp * (g * g)) * (tau * tau)
+            + dv * (g * g * tau * tau * tau);
+        CbfRow { coeff: -c, bound: k }
+    }
+}
+
+impl Barrier for SecondOrderCbf {
+    fn name(&self) -> &'static str {
+        "second-order"
+    }
+
+    fn h(&self, rel: &Relative, dist: f64, _accel: f64) -> f64 {
+        rel.dp.norm_squared() - dist * dist
+    }
+
+    fn rows(&self, rel: &Relative, dist: f64, _accel: f64, dt: f64, out: &mut Vec<CbfRow>) {
+        out.push(self.row_at(rel, dist, 0.0));
+        if dt > 0.0 {
+            out.push(self.row_at(rel, dist, dt));
+        }
+    }
+}
+
+/// Braking-distance CBF (Wang, Ames & Egerstedt 2017; SPEC §6): with a = a_i + a_j, d = ‖Δp‖,
+/// h = √(2a(d − D)) + ΔpᵀΔv/d, enforce ḣ ≥ −γh³:
+/// −Δpᵀ(u_i − u_j) ≤ γh³d + ‖Δv‖² − (ΔpᵀΔv)²/d² + a·ΔpᵀΔv/√(2a(d − D)).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BrakingCbf {
+    /// Decay gain γ (units making γh³ an acceleration/velocity rate), > 0.
+    pub gamma: f64,
+}
+
+impl BrakingCbf {
+    fn inflated(rel: &Relative, dist: f64, accel: f64, dt: f64) -> f64 {
+        dist + rel.dv.norm() * dt + 0.5 * accel * dt * dt
+    }
+}
+
+impl Barrier for BrakingCbf {
+    fn name(&self) -> &'static str {
+        "braking"
+    }
+
+    fn h(&self, rel: &Relative, dist: f64, accel: f64) -> f64 {
+        let d = rel.dp.norm();
+        (2.0 * accel * (d - dist)).max(0.0).sqrt() * (d - dist).signum() + rel.dp.dot(&rel.dv) / d
+    }
+
+    fn rows(&self, rel: &Relative, dist: f64, accel: f64, dt: f64, out: &mut Vec<CbfRow>) {
+        let d = rel.dp.norm();
+        let dist = Self::inflated(rel, dist, accel, dt);
+        let pv = rel.dp.dot(&rel.dv);
+        let gap = d - dist;
+        if gap <= 1e-12 {
+            // Inside the inflated distance the root term has no derivative: demand full braking
+            // apart, which is infeasible under the box unless already separating (and is counted).
+            out.push(CbfRow { coeff: -rel.dp, bound: -accel * d });
+            return;
+        }
+        let root = (2.0 * accel * gap).sqrt();
+        let h = root + pv / d;
+        let bound = self.gamma * h * h * h * d + rel.dv.norm_squared() - pv * pv / (d * d) + accel * pv / root;
+        out.push(CbfRow { coeff: -rel.dp, bound });
+    }
+}
+
+/// Rows of a half-space constraint nᵀp ≥ c (a floor or ceiling; SPEC §6) with the second-order
+/// form on the linear barrier h = nᵀp − c. Under a held input,
+/// ψ₂(τ) = nᵀu·(1 + 2γτ + ½γ²τ²) + 2γnᵀv + γ²(nᵀ(p + vτ) − c) is exactly linear in u, and the
+/// rows enforce it at τ = 0 and τ = dt.
+pub fn halfspace_rows(gamma: f64, n: Vec3, c: f64, p: Vec3, v: Vec3, dt: f64, out: &mut Vec<CbfRow>) {
+    for tau in [0.0, dt] {
+        let coeff_u = 1.0 + 2.0 * gamma * tau + 0.5 * gamma * gamma * tau * tau;
+        let rest = 2.0 * gamma * n.dot(&v) + gamma * gamma * (n.dot(&(p + v * tau)) - c);
+        // ψ₂ ≥ 0  ⇔  −coeff·nᵀu ≤ rest.
+        out.push(CbfRow { coeff: -n * coeff_u, bound: rest });
+        if dt == 0.0 {
+            break;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rel(dp: [f64; 3], dv: [f64; 3]) -> Relative {
+        Relative { dp: Vec3::from(dp), dv: Vec3::from(dv) }
+    }
+
+    /// h along the held-input trajectory Δp(τ) = Δp + Δvτ + ½Δaτ².
+    fn h_at(r: &Relative, da: Vec3, tau: f64, dist: f64) -> f64 {
+        (r.dp + r.dv * tau + da * (0.5 * tau * tau)).norm_squared() - dist * dist
+    }
+
+    /// The τ = 0 row is the paper's condition ḧ + 2γḣ + γ²h ≥ 0, with ḣ, ḧ from finite
+    /// differences of h along a held input.
+    #[test]
+    fn second_order_row_matches_finite_differences_of_h() {
+        let cbf = SecondOrderCbf { gamma: 2.0 };
+        let cases = [
+            rel([3.0, 0.5, -0.2], [-1.0, 0.3, 0.0]),
+            rel([-2.1, 0.1, 0.4], [0.5, -0.7, 0.2]),
+            rel([0.0, 2.5, 0.0], [0.0, -2.0, 0.1]),
+        ];
+        let das = [Vec3::new(0.3, -1.2, 0.5), Vec3::new(-2.0, 0.0, 1.0), Vec3::zeros()];
+        for r in &cases {
+            for &da in &das {
+                let e = 1e-4;
+                let h0 = h_at(r, da, 0.0, 2.0);
+                let (hp, hm) = (h_at(r, da, e, 2.0), h_at(r, da, -e, 2.0));
+                let hd = (hp - hm) / (2.0 * e);
+                let hdd = (hp - 2.0 * h0 + hm) / (e * e);
+                let psi2 = hdd + 4.0 * hd + 4.0 * h0;
+                let row = cbf.row_at(r, 2.0, 0.0);
+                // ψ₂ = bound − coeffᵀΔa.
+                assert!((row.bound - row.coeff.dot(&da) - psi2).abs() < 1e-5, "{psi2}");
+            }
+        }
+    }
+
+    /// ℓ(τ) is a lower bound of the true ψ₂(τ) under a held input, tight when Δa = 0.
+    #[test]
+    fn end_of_hold_row_lower_bounds_psi2() {
+        let cbf = SecondOrderCbf { gamma: 1.5 };
+        let r = rel([2.5, -0.4, 0.3], [-1.2, 0.6, 0.0]);
+        let dt = 0.05;
+        for da in [Vec3::new(1.0, 2.0, -3.0), Vec3::new(-4.0, 0.5, 0.0), Vec3::zeros()] {
+            let e = 1e-4;
+            let h = |t: f64| h_at(&r, da, t, 2.0);
+            let (hp, h0, hm) = (h(dt + e), h(dt), h(dt - e));
+            let psi2 = (hp - 2.0 * h0 + hm) / (e * e) + 3.0 * (hp - hm) / (2.0 * e) + 2.25 * h0;
+            let row = cbf.row_at(&r, 2.0, dt);
+            let ell = row.bound - row.coeff.dot(&da);
+            assert!(ell <= psi2 + 1e-5, "ℓ={ell} ψ₂={psi2}");
+            if da == Vec3::zeros() {
+                assert!((ell - psi2).abs() < 1e-5);
+            }
+        }
+    }
+
+    /// The braking row equals d·(ḣ + γh³) ≥ 0 with ḣ by finite differences (dt = 0, no inflation).
+    #[test]
+    fn braking_row_matches_finite_differences_of_h() {
+        let cbf = BrakingCbf { gamma: 0.7 };
+        let (dist, accel) = (2.0, 3.0);
+        let r = rel([3.5, 1.0, 0.0], [-1.0, 0.2, 0.3]);
+        let mut rows = Vec::new();
+        cbf.rows(&r, dist, accel, 0.0, &mut rows);
+        let da = Vec3::new(0.4, -0.8, 0.1);
+        let e = 1e-6;
+        let hh = |t: f64| {
+            let rr = Relative { dp: r.dp + r.dv * t + da * (0.5 * t * t), dv: r.dv + da * t };
+            cbf.h(&rr, dist, accel)
+        };
+        let hdot = (hh(e) - hh(-e)) / (2.0 * e);
+        let h0 = hh(0.0);
+        let d = r.dp.norm();
+        let lhs = rows[0].bound - rows[0].coeff.dot(&da);
+        assert!((lhs - d * (hdot + 0.7 * h0 * h0 * h0)).abs() < 1e-6, "{lhs}");
+    }
+
+    #[test]
+    fn halfspace_rows_match_finite_differences() {
+        let n = Vec3::new(0.0, 0.0, 1.0);
+        let (p, v, u) = (Vec3::new(0.0, 0.0, 1.3), Vec3::new(0.0, 0.0, -0.8), Vec3::new(0.1, 0.0, 0.4));
+        let mut rows = Vec::new();
+        halfspace_rows(2.0, n, 0.5, p, v, 0.1, &mut rows);
+        for (row, tau) in rows.iter().zip([0.0, 0.1]) {
+            let z = |t: f64| (p + v * t + u * (0.5 * t * t)).z - 0.5;
+            let e = 1e-4;
+            let psi2 = (z(tau + e) - 2.0 * z(tau) + z(tau - e)) / (e * e)
+                + 4.0 * (z(tau + e) - z(tau - e)) / (2.0 * e)
+                + 4.0 * z(tau);
+            assert!((row.bound - row.coeff.dot(&u) - psi2).abs() < 1e-5);
+        }
+    }
+}
