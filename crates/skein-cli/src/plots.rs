@@ -26,9 +26,27 @@ fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// Tableau-10 colours: distinct on white, in print and for most colour-blind readers.
+const TABLEAU: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
 fn colour(i: usize) -> RGBColor {
-    let c = Palette99::pick(i).to_rgba();
-    RGBColor(c.0, c.1, c.2)
+    if i < TABLEAU.len() {
+        TABLEAU[i]
+    } else {
+        let c = Palette99::pick(i).to_rgba();
+        RGBColor(c.0, c.1, c.2)
+    }
 }
 
 /// Draws every figure into `dir`; returns the files written.
@@ -143,10 +161,10 @@ fn distances(path: &Path, data: &PlotData, ds: f64) -> Result<()> {
     }
     let t = t_range(data);
     chart
-        .draw_series(DashedLineSeries::new(vec![(t.start, ds), (t.end, ds)], 8, 5, RED.stroke_width(2)))
+        .draw_series(DashedLineSeries::new(vec![(t.start, ds), (t.end, ds)], 8, 5, BLACK.stroke_width(2)))
         .map_err(err)?
         .label(format!("D_s = {ds} m"))
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], RED));
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK.stroke_width(2)));
     chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
     root.present().map_err(err)?;
     Ok(())

@@ -17,6 +17,7 @@
 //! The crate does no I/O: scenario types are serde data, and progress is reported through
 //! callbacks handed in by the caller.
 
+pub mod analysis;
 pub mod dynamics;
 pub mod graph;
 pub mod protocol;
