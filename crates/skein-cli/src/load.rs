@@ -1,14 +1,28 @@
-//! Finding and parsing scenarios: a built-in name or a TOML file.
+//! Finding, parsing and validating scenarios: a built-in name or a TOML file.
+//!
+//! Every command that takes a scenario goes through [`check_source`]: read (bounded), parse,
+//! apply command-line overrides, validate ([`Scenario::check`]), and place every diagnostic in
+//! the file (`FILE:LINE:COL: key.path: …`). Nothing is run, and nothing large is allocated,
+//! before a scenario has passed.
 
-use anyhow::{Context, Result};
-use skein::scenario::Scenario;
+use crate::diagnostics::{Located, SourceMap};
+use skein::scenario::{Diagnostic, KeyPath, Scenario, Severity};
+use std::io::Read;
 use std::path::Path;
 
 /// Built-in scenarios: (name, TOML text). The files under scenarios/ are these very texts.
 pub const BUILTINS: &[(&str, &str)] = &[
     ("paper", include_str!("../../../scenarios/paper.toml")),
     ("head-on", include_str!("../../../scenarios/head-on.toml")),
+    ("sphere-swap-20", include_str!("../../../scenarios/sphere-swap-20.toml")),
+    ("hard-switch", include_str!("../../../scenarios/hard-switch.toml")),
+    ("broken-tree", include_str!("../../../scenarios/broken-tree.toml")),
+    ("obstacles", include_str!("../../../scenarios/obstacles.toml")),
+    ("survey", include_str!("../../../scenarios/survey.toml")),
 ];
+
+/// Largest scenario file read (bytes).
+pub const MAX_FILE_BYTES: u64 = 16 * 1024 * 1024;
 
 /// A scenario that failed to load: the message is complete and names the file.
 #[derive(Debug)]
@@ -21,36 +35,206 @@ impl std::fmt::Display for BadScenario {
 }
 impl std::error::Error for BadScenario {}
 
-/// Parses TOML text into a scenario; `origin` names the file in messages.
-pub fn parse(origin: &str, text: &str) -> Result<Scenario, BadScenario> {
-    toml::from_str::<Scenario>(text).map_err(|e| BadScenario(format!("{origin}: {e}")))
+/// Settings given on the command line that replace the file's.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Overrides {
+    /// `--duration` (s).
+    pub duration_s: Option<f64>,
 }
 
-/// Loads `spec`: a built-in scenario name, or a path to a TOML file.
-pub fn load(spec: &str) -> Result<(String, Scenario)> {
+/// A scenario that passed validation.
+#[derive(Debug)]
+pub struct Checked {
+    /// Where it came from (file path or `<built-in NAME>`).
+    pub origin: String,
+    /// The scenario, overrides applied.
+    pub scenario: Scenario,
+    /// Warnings, placed in the file.
+    pub warnings: Vec<Located>,
+    /// Steps of the run.
+    pub steps: u64,
+    /// Dwell time τ_d of the realised switching signal (s), if it switches.
+    pub dwell_s: Option<f64>,
+}
+
+/// A scenario that did not: every diagnostic (errors and warnings), placed in the file.
+#[derive(Debug)]
+pub struct Rejected {
+    /// Where it came from.
+    pub origin: String,
+    /// Errors and warnings, errors first.
+    pub diagnostics: Vec<Located>,
+}
+
+impl Rejected {
+    fn one(origin: &str, detail: impl Into<String>) -> Self {
+        Self {
+            origin: origin.to_string(),
+            diagnostics: vec![Located {
+                severity: Severity::Error,
+                origin: origin.to_string(),
+                line_col: None,
+                path: String::new(),
+                detail: detail.into(),
+                snippet: None,
+            }],
+        }
+    }
+
+    /// The errors.
+    pub fn errors(&self) -> impl Iterator<Item = &Located> {
+        self.diagnostics.iter().filter(|d| d.severity == Severity::Error)
+    }
+
+    /// The whole report as one message: the first error, then each further one on its own
+    /// `error:` line (the caller prints the first `error: `).
+    pub fn message(&self) -> String {
+        let mut out = String::new();
+        let errors: Vec<&Located> = self.errors().collect();
+        for (k, d) in errors.iter().enumerate() {
+            if k > 0 {
+                out.push_str("\nerror: ");
+            }
+            out.push_str(&d.to_string());
+        }
+        if errors.len() > 1 {
+            out.push_str(&format!("\n{}: {} errors", self.origin, errors.len()));
+        }
+        out
+    }
+}
+
+impl From<Rejected> for BadScenario {
+    fn from(r: Rejected) -> Self {
+        BadScenario(r.message())
+    }
+}
+
+/// Reads `spec`: a built-in scenario name, or a path to a TOML file (at most
+/// [`MAX_FILE_BYTES`], UTF-8). Returns (origin, text).
+pub fn read_source(spec: &str) -> Result<(String, String), Rejected> {
     if let Some((name, text)) = BUILTINS.iter().find(|(n, _)| *n == spec) {
-        let sc = parse(&format!("<built-in {name}>"), text)?;
-        return Ok((sc.name.clone(), sc));
+        return Ok((format!("<built-in {name}>"), text.to_string()));
     }
     let path = Path::new(spec);
     if !path.exists() {
         let names: Vec<&str> = BUILTINS.iter().map(|(n, _)| *n).collect();
-        return Err(BadScenario(format!(
-            "{spec}: no such file, and not a built-in scenario (built-ins: {})",
-            names.join(", ")
-        ))
-        .into());
+        let mut msg = format!("no such file, and not a built-in scenario (built-ins: {})", names.join(", "));
+        if let Some(s) = skein::scenario::did_you_mean(spec, names.iter().copied()) {
+            msg += &format!("; did you mean `{s}`?");
+        }
+        return Err(Rejected::one(spec, msg));
     }
-    let meta = std::fs::metadata(path).with_context(|| format!("{spec}: cannot read"))?;
-    if meta.len() > 16 * 1024 * 1024 {
-        return Err(BadScenario(format!(
-            "{spec}: {} bytes is too large for a scenario file (limit 16 MiB)",
-            meta.len()
-        ))
-        .into());
+    if path.is_dir() {
+        return Err(Rejected::one(spec, "is a folder, not a scenario file"));
     }
-    let bytes = std::fs::read(path).with_context(|| format!("{spec}: cannot read"))?;
-    let text = String::from_utf8(bytes).map_err(|e| BadScenario(format!("{spec}: not UTF-8 text ({e})")))?;
-    let sc = parse(spec, &text)?;
-    Ok((sc.name.clone(), sc))
+    let file = std::fs::File::open(path).map_err(|e| Rejected::one(spec, format!("cannot read: {e}")))?;
+    // Bounded read: special files (pipes, /dev/zero) have no meaningful length.
+    let mut bytes = Vec::new();
+    file.take(MAX_FILE_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| Rejected::one(spec, format!("cannot read: {e}")))?;
+    if bytes.len() as u64 > MAX_FILE_BYTES {
+        return Err(Rejected::one(
+            spec,
+            format!("too large for a scenario file: expected at most {} MiB, found more", MAX_FILE_BYTES >> 20),
+        ));
+    }
+    let text = text_of(spec, bytes)?;
+    Ok((spec.to_string(), text))
+}
+
+/// UTF-8 text of `bytes`, or a message naming where it stops being text.
+pub fn text_of(origin: &str, bytes: Vec<u8>) -> Result<String, Rejected> {
+    String::from_utf8(bytes).map_err(|e| {
+        let good = &e.as_bytes()[..e.utf8_error().valid_up_to()];
+        let text = String::from_utf8_lossy(good);
+        let line = text.matches('\n').count() + 1;
+        let col = text.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+        let mut r = Rejected::one(origin, "not UTF-8 text: a scenario file must be UTF-8 encoded TOML");
+        r.diagnostics[0].line_col = Some((line, col));
+        r
+    })
+}
+
+/// Parses, applies `overrides` and validates `text`; `origin` names it in messages.
+pub fn check_source(origin: &str, text: &str, overrides: Overrides) -> Result<Checked, Rejected> {
+    let mut sc = match toml::from_str::<Scenario>(text) {
+        Ok(sc) => sc,
+        Err(e) => {
+            let map = SourceMap::new(text);
+            return Err(Rejected { origin: origin.to_string(), diagnostics: vec![map.from_toml_error(origin, &e)] });
+        }
+    };
+    let mut overridden: Vec<(KeyPath, &str)> = Vec::new();
+    if let Some(d) = overrides.duration_s {
+        sc.simulation.duration_s = d;
+        overridden.push((KeyPath::parse("simulation.duration_s"), "--duration"));
+    }
+    let map = SourceMap::new(text);
+    let place = |d: &Diagnostic| match overridden.iter().find(|(p, _)| *p == d.path) {
+        Some((_, flag)) => Located {
+            severity: d.severity,
+            origin: flag.to_string(),
+            line_col: None,
+            path: d.path.to_string(),
+            detail: d.detail(),
+            snippet: None,
+        },
+        None => map.place(origin, d),
+    };
+    match sc.check() {
+        Ok((system, v)) => {
+            let warnings = v.warnings().map(place).collect();
+            Ok(Checked {
+                origin: origin.to_string(),
+                steps: system.steps(),
+                dwell_s: system.schedule().dwell_time(),
+                scenario: sc,
+                warnings,
+            })
+        }
+        Err(e) => {
+            let mut diagnostics: Vec<Located> = e.0.errors().map(place).collect();
+            diagnostics.extend(e.0.warnings().map(place));
+            Err(Rejected { origin: origin.to_string(), diagnostics })
+        }
+    }
+}
+
+/// [`check_source`] on raw bytes (checks UTF-8 first).
+pub fn check_bytes(origin: &str, bytes: &[u8], overrides: Overrides) -> Result<Checked, Rejected> {
+    let text = text_of(origin, bytes.to_vec())?;
+    check_source(origin, &text, overrides)
+}
+
+/// Reads and checks `spec` with `overrides`.
+pub fn check(spec: &str, overrides: Overrides) -> Result<Checked, Rejected> {
+    let (origin, text) = read_source(spec)?;
+    check_source(&origin, &text, overrides)
+}
+
+/// Parses TOML text into a scenario without semantic validation; `origin` names the file.
+pub fn parse(origin: &str, text: &str) -> Result<Scenario, BadScenario> {
+    toml::from_str::<Scenario>(text)
+        .map_err(|e| BadScenario(SourceMap::new(text).from_toml_error(origin, &e).to_string()))
+}
+
+/// Prints warnings to stderr, one `warning:` block each.
+pub fn print_warnings(warnings: &[Located]) {
+    for w in warnings {
+        eprintln!("warning: {w}");
+    }
+}
+
+/// Loads and validates `spec` (a built-in name or a file), printing any warnings to stderr.
+pub fn load_with(spec: &str, overrides: Overrides) -> Result<(String, Scenario), BadScenario> {
+    let checked = check(spec, overrides)?;
+    print_warnings(&checked.warnings);
+    Ok((checked.scenario.name.clone(), checked.scenario))
+}
+
+/// Loads and validates `spec` (a built-in name or a file), printing any warnings to stderr.
+pub fn load(spec: &str) -> anyhow::Result<(String, Scenario)> {
+    Ok(load_with(spec, Overrides::default())?)
 }

@@ -3,7 +3,6 @@
 //! Exit status: 0 success; 1 a failure while running (I/O, a run that cannot complete);
 //! 2 a bad scenario or command line.
 
-mod load;
 mod plots;
 mod record;
 mod report;
@@ -13,6 +12,7 @@ use clap::{Parser, Subcommand};
 use load::BadScenario;
 use skein::scenario::Scenario;
 use skein::sim::RunSummary;
+use skein_cli::load;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -49,6 +49,33 @@ enum Command {
         /// Do not write trajectory.csv (large swarms).
         #[arg(long)]
         no_trajectory: bool,
+    },
+    /// Check scenario files without running them: every problem with FILE:LINE:COL, key path,
+    /// expected and found. Exit status 2 when any is invalid.
+    Validate {
+        /// Scenario files or built-in names.
+        #[arg(required = true)]
+        scenarios: Vec<String>,
+        /// Treat warnings as errors.
+        #[arg(long)]
+        strict: bool,
+        /// Print only problems.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Write a commented starter scenario (default: ./scenario.toml; `-` for stdout).
+    Init {
+        /// Where to write it.
+        path: Option<PathBuf>,
+        /// Template: see --list (default: basic).
+        #[arg(long, default_value = "basic")]
+        template: String,
+        /// Overwrite an existing file.
+        #[arg(long)]
+        force: bool,
+        /// List the templates and exit.
+        #[arg(long)]
+        list: bool,
     },
     /// Run with and without the safety filter and print both summaries side by side.
     Compare {
@@ -90,6 +117,10 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Command::Validate { scenarios, strict, quiet } => {
+            Ok(skein_cli::validate::run(&scenarios, &skein_cli::validate::ValidateOptions { strict, quiet })?)
+        }
+        Command::Init { path, template, force, list } => skein_cli::init::run(path.as_deref(), &template, force, list),
         Command::Compare { scenario, out, duration } => {
             let (name, sc) = load_with(&scenario, duration)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(format!("{name}-compare")));
@@ -101,13 +132,10 @@ fn dispatch(cli: Cli) -> Result<()> {
     }
 }
 
-/// Loads a scenario and applies a duration override.
+/// Loads a scenario, applies a duration override and validates the result (warnings go to
+/// stderr; any error is a [`BadScenario`], exit status 2).
 fn load_with(spec: &str, duration: Option<f64>) -> Result<(String, Scenario)> {
-    let (name, mut sc) = load::load(spec)?;
-    if let Some(d) = duration {
-        sc.simulation.duration_s = d;
-    }
-    Ok((name, sc))
+    Ok(load::load_with(spec, load::Overrides { duration_s: duration })?)
 }
 
 /// Builds, runs and writes every output of one run into `dir`.

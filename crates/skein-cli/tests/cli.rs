@@ -148,7 +148,7 @@ fn bad_input_exits_2_with_a_message() {
     let out = skein(tmp.path(), &["run", "bad.toml"]);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("bad.toml") && err.contains("line 1"), "{err}");
+    assert!(err.contains("bad.toml:1:8: name:"), "{err}");
 
     let out = skein(tmp.path(), &["run", "paper", "--duration", "-1"]);
     assert_eq!(out.status.code(), Some(2));

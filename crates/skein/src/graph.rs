@@ -159,44 +159,206 @@ impl Topology {
     }
 
     /// Roots of directed spanning trees: agents from which every agent is reachable
-    /// along edge directions (j → i). Empty when the graph has no spanning tree.
+    /// along edge directions (j → i), ascending. Empty when the graph has no spanning tree.
+    ///
+    /// O(N + E): a depth-first pass finds a node of a source strongly connected component
+    /// (the last one to finish); the graph has a spanning tree iff that node reaches everyone,
+    /// and then the roots are exactly the nodes that reach it back.
     pub fn spanning_tree_roots(&self) -> Vec<usize> {
-        // Out-neighbour lists, then a BFS from each candidate: O(N·(N+E)), fine for the
-        // sizes a stability analysis handles.
+        let n = self.n;
+        let mut out: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for (i, list) in self.in_neighbours.iter().enumerate() {
+            for &(j, _) in list {
+                out[j].push(i);
+            }
+        }
+        // Iterative DFS over all nodes; the last node to finish lies in a source component.
+        let mut visited = vec![false; n];
+        let mut last_finished = 0;
+        let mut stack: Vec<(usize, usize)> = Vec::new();
+        for s in 0..n {
+            if visited[s] {
+                continue;
+            }
+            visited[s] = true;
+            stack.push((s, 0));
+            while let Some(top) = stack.last_mut() {
+                let (k, next) = *top;
+                if let Some(&m) = out[k].get(next) {
+                    top.1 += 1;
+                    if !visited[m] {
+                        visited[m] = true;
+                        stack.push((m, 0));
+                    }
+                } else {
+                    stack.pop();
+                    last_finished = k;
+                }
+            }
+        }
+        let reach = |adj: &dyn Fn(usize) -> Vec<usize>, from: usize| {
+            let mut seen = vec![false; n];
+            let mut queue = vec![from];
+            seen[from] = true;
+            while let Some(k) = queue.pop() {
+                for m in adj(k) {
+                    if !seen[m] {
+                        seen[m] = true;
+                        queue.push(m);
+                    }
+                }
+            }
+            seen
+        };
+        let forward = reach(&|k| out[k].clone(), last_finished);
+        if !forward.iter().all(|&s| s) {
+            return Vec::new();
+        }
+        let backward = reach(&|k| self.in_neighbours[k].iter().map(|&(j, _)| j).collect(), last_finished);
+        (0..n).filter(|&k| backward[k]).collect()
+    }
+
+    /// Whether G has a directed spanning tree (Lemma 1: then 0 is a simple eigenvalue of L).
+    pub fn has_spanning_tree(&self) -> bool {
+        !self.spanning_tree_roots().is_empty()
+    }
+
+    /// Agents that some spanning-tree root cannot reach, for messages: when the graph has no
+    /// spanning tree, the agents that agent `from` (0-based) does not reach.
+    pub fn unreached_from(&self, from: usize) -> Vec<usize> {
         let mut out: Vec<Vec<usize>> = vec![Vec::new(); self.n];
         for (i, list) in self.in_neighbours.iter().enumerate() {
             for &(j, _) in list {
                 out[j].push(i);
             }
         }
-        let mut roots = Vec::new();
         let mut seen = vec![false; self.n];
-        let mut queue = Vec::with_capacity(self.n);
-        for r in 0..self.n {
-            seen.iter_mut().for_each(|s| *s = false);
-            queue.clear();
-            queue.push(r);
-            seen[r] = true;
-            let mut count = 1;
-            while let Some(k) = queue.pop() {
-                for &m in &out[k] {
-                    if !seen[m] {
-                        seen[m] = true;
-                        count += 1;
-                        queue.push(m);
-                    }
+        let mut queue = vec![from];
+        seen[from] = true;
+        while let Some(k) = queue.pop() {
+            for &m in &out[k] {
+                if !seen[m] {
+                    seen[m] = true;
+                    queue.push(m);
                 }
             }
-            if count == self.n {
-                roots.push(r);
-            }
         }
-        roots
+        (0..self.n).filter(|&k| !seen[k]).collect()
     }
 
-    /// Whether G has a directed spanning tree (Lemma 1: then 0 is a simple eigenvalue of L).
-    pub fn has_spanning_tree(&self) -> bool {
-        !self.spanning_tree_roots().is_empty()
+    /// Number of edges (after merging parallel ones).
+    pub fn edge_count(&self) -> usize {
+        self.in_neighbours.iter().map(|l| l.len()).sum()
+    }
+}
+
+/// Generators of topologies from positions or a seed.
+impl Topology {
+    /// Every agent receives from its `k` nearest other agents at `positions` (ties broken by
+    /// the lower index), weight `weight`. With `mutual`, each such edge is added both ways.
+    /// O(N² log N): meant for the initial positions of a scenario.
+    pub fn k_nearest(
+        name: impl Into<String>,
+        positions: &[crate::Vec3],
+        k: usize,
+        weight: f64,
+        mutual: bool,
+    ) -> Result<Self, GraphError> {
+        let n = positions.len();
+        if n == 0 {
+            return Err(GraphError::Empty);
+        }
+        let mut edges = Vec::with_capacity(n * k * if mutual { 2 } else { 1 });
+        let mut others: Vec<(f64, usize)> = Vec::with_capacity(n);
+        for i in 0..n {
+            others.clear();
+            others.extend((0..n).filter(|&j| j != i).map(|j| ((positions[i] - positions[j]).norm_squared(), j)));
+            let take = k.min(others.len());
+            if take == 0 {
+                continue;
+            }
+            others.select_nth_unstable_by(take - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            for &(_, j) in &others[..take] {
+                edges.push(Edge { from: j, to: i, weight });
+                if mutual {
+                    edges.push(Edge { from: i, to: j, weight });
+                }
+            }
+        }
+        // `mutual` may add an edge twice; keep one copy so the weight stays `weight`.
+        edges.sort_by_key(|e| (e.to, e.from));
+        edges.dedup_by_key(|e| (e.to, e.from));
+        Self::from_edges(name, n, &edges)
+    }
+
+    /// A seeded random digraph that always has a spanning tree rooted at `root`: a uniformly
+    /// shuffled order of the agents starting at `root`, each later agent receiving from a random
+    /// earlier one (the tree), plus every other ordered pair with probability `extra` (0..=1).
+    /// Weights are uniform in [`weight_min`, `weight_max`]. Runs in O(N + E) time.
+    #[allow(clippy::too_many_arguments)]
+    pub fn random_spanning(
+        name: impl Into<String>,
+        n: usize,
+        root: usize,
+        extra: f64,
+        weight_min: f64,
+        weight_max: f64,
+        seed: u64,
+    ) -> Result<Self, GraphError> {
+        use rand::{Rng, SeedableRng};
+        if n == 0 {
+            return Err(GraphError::Empty);
+        }
+        if root >= n {
+            return Err(GraphError::AgentOutOfRange { from: root, to: root, n });
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let weight = |rng: &mut rand_chacha::ChaCha8Rng| {
+            if weight_max > weight_min {
+                rng.random_range(weight_min..=weight_max)
+            } else {
+                weight_min
+            }
+        };
+        let mut order: Vec<usize> = (0..n).filter(|&i| i != root).collect();
+        for k in (1..order.len()).rev() {
+            order.swap(k, rng.random_range(0..=k));
+        }
+        order.insert(0, root);
+        let mut edges = Vec::new();
+        for k in 1..n {
+            let parent = order[rng.random_range(0..k)];
+            edges.push(Edge { from: parent, to: order[k], weight: weight(&mut rng) });
+        }
+        let extra = if extra.is_finite() { extra.clamp(0.0, 1.0) } else { 0.0 };
+        if extra > 0.0 && n > 1 {
+            // Walk the N(N−1) ordered pairs with geometric skips: O(number of extra edges).
+            let pairs = (n as u64) * (n as u64 - 1);
+            let mut idx: u64 = 0;
+            loop {
+                if extra < 1.0 {
+                    let u: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
+                    let skip = (u.ln() / (1.0 - extra).ln()).floor();
+                    if !skip.is_finite() || skip >= pairs as f64 {
+                        break;
+                    }
+                    idx += skip as u64;
+                }
+                if idx >= pairs {
+                    break;
+                }
+                let (to, mut from) = ((idx / (n as u64 - 1)) as usize, (idx % (n as u64 - 1)) as usize);
+                if from >= to {
+                    from += 1;
+                }
+                edges.push(Edge { from, to, weight: weight(&mut rng) });
+                idx += 1;
+            }
+        }
+        // A tree edge drawn again as an extra edge would be summed: keep the first.
+        let mut seen = std::collections::HashSet::with_capacity(edges.len());
+        edges.retain(|e| seen.insert((e.from, e.to)));
+        Self::from_edges(name, n, &edges)
     }
 }
 
@@ -279,5 +441,59 @@ mod tests {
             Err(GraphError::BadWeight { .. })
         ));
         assert_eq!(Topology::from_edges("x", 0, &[]), Err(GraphError::Empty));
+    }
+
+    /// The linear-time spanning-tree search agrees with brute force (BFS from every node) on
+    /// seeded random sparse digraphs.
+    #[test]
+    fn spanning_tree_roots_match_brute_force() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for _ in 0..300 {
+            let n = rng.random_range(1..9);
+            let m = rng.random_range(0..2 * n);
+            let edges: Vec<Edge> = (0..m)
+                .map(|_| (rng.random_range(0..n), rng.random_range(0..n)))
+                .filter(|(a, b)| a != b)
+                .map(|(a, b)| e(a, b))
+                .collect();
+            let g = Topology::from_edges("r", n, &edges).unwrap();
+            let brute: Vec<usize> = (0..n).filter(|&r| g.unreached_from(r).is_empty()).collect();
+            assert_eq!(g.spanning_tree_roots(), brute, "{edges:?}");
+        }
+    }
+
+    #[test]
+    fn k_nearest_links_closest_agents() {
+        use crate::Vec3;
+        let p: Vec<Vec3> = [0.0, 1.0, 3.0, 7.0].iter().map(|&x| Vec3::new(x, 0.0, 0.0)).collect();
+        let g = Topology::k_nearest("k", &p, 1, 2.0, false).unwrap();
+        assert_eq!(g.in_neighbours(0), &[(1, 2.0)]);
+        assert_eq!(g.in_neighbours(1), &[(0, 2.0)]);
+        assert_eq!(g.in_neighbours(2), &[(1, 2.0)]);
+        assert_eq!(g.in_neighbours(3), &[(2, 2.0)]);
+        assert!(g.has_spanning_tree());
+        let m = Topology::k_nearest("m", &p, 1, 1.0, true).unwrap();
+        assert_eq!(m.in_neighbours(2), &[(1, 1.0), (3, 1.0)]);
+        // Two far-apart clusters: no spanning tree with k = 1.
+        let far: Vec<Vec3> = [0.0, 1.0, 100.0, 101.0].iter().map(|&x| Vec3::new(x, 0.0, 0.0)).collect();
+        assert!(!Topology::k_nearest("f", &far, 1, 1.0, false).unwrap().has_spanning_tree());
+    }
+
+    #[test]
+    fn random_spanning_is_seeded_and_rooted() {
+        for seed in 0..50 {
+            let g = Topology::random_spanning("r", 12, 3, 0.1, 0.5, 2.0, seed).unwrap();
+            assert!(g.spanning_tree_roots().contains(&3), "seed {seed}");
+            assert!(g.edges().iter().all(|e| (0.5..=2.0).contains(&e.weight)));
+            assert_eq!(g, Topology::random_spanning("r", 12, 3, 0.1, 0.5, 2.0, seed).unwrap());
+        }
+        let tree = Topology::random_spanning("t", 30, 0, 0.0, 1.0, 1.0, 4).unwrap();
+        assert_eq!(tree.edge_count(), 29);
+        let full = Topology::random_spanning("c", 6, 0, 1.0, 1.0, 1.0, 4).unwrap();
+        assert_eq!(full.edge_count(), 30);
+        // Large and sparse stays fast (O(N + E)).
+        let big = Topology::random_spanning("b", 100_000, 0, 1e-5, 1.0, 1.0, 1).unwrap();
+        assert!(big.has_spanning_tree() && big.edge_count() < 300_000);
     }
 }

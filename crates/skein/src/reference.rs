@@ -32,6 +32,9 @@ pub enum ReferenceError {
     /// A non-finite number in a trajectory.
     #[error("non-finite value in {0}")]
     NonFinite(&'static str),
+    /// Waypoints that do not define a path.
+    #[error("waypoints: {0}")]
+    Waypoints(String),
 }
 
 /// The state of one reference at one time: position r_p (m), velocity r_v (m/s),
@@ -101,21 +104,176 @@ impl AxisSignal {
     }
 }
 
-/// A centre trajectory c(t + shift): one [`AxisSignal`] per axis.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// How a waypoint path starts and ends (see [`WaypointPath`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WaypointEnds {
+    /// Zero velocity at the first and last waypoint (clamped spline); the centre rests at the
+    /// end points outside the waypoint times (default).
+    #[default]
+    Rest,
+    /// Zero acceleration at the end points (natural spline); outside the waypoint times the
+    /// centre moves on with the end velocity, so the path is C² everywhere.
+    Natural,
+}
+
+/// A C² piecewise-cubic polynomial through waypoints (t_k, p_k), k = 0..m, per axis: the
+/// cubic spline with the end conditions of [`WaypointEnds`]. Before t_0 and after t_m the centre
+/// moves in a straight line with the end velocity (at rest for [`WaypointEnds::Rest`]).
+/// Position, velocity and acceleration are all computed analytically from the spline.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WaypointPath {
+    times: Vec<f64>,
+    points: Vec<[f64; 3]>,
+    /// Second derivatives M_k at the knots, per axis.
+    second: Vec<[f64; 3]>,
+    ends: WaypointEnds,
+}
+
+impl WaypointPath {
+    /// The spline through `points[k]` at `times_s[k]` (strictly increasing, at least two).
+    pub fn new(times_s: Vec<f64>, points: Vec<[f64; 3]>, ends: WaypointEnds) -> Result<Self, ReferenceError> {
+        if times_s.len() != points.len() {
+            return Err(ReferenceError::Waypoints(format!("{} times for {} points", times_s.len(), points.len())));
+        }
+        if times_s.len() < 2 {
+            return Err(ReferenceError::Waypoints("a path needs at least two waypoints".into()));
+        }
+        if !times_s.iter().all(|t| t.is_finite()) || !points.iter().flatten().all(|c| c.is_finite()) {
+            return Err(ReferenceError::NonFinite("waypoints"));
+        }
+        if let Some(k) = (1..times_s.len()).find(|&k| times_s[k] <= times_s[k - 1]) {
+            return Err(ReferenceError::Waypoints(format!(
+                "waypoint time {} s is not after the previous one ({} s)",
+                times_s[k],
+                times_s[k - 1]
+            )));
+        }
+        let m = times_s.len() - 1;
+        let h: Vec<f64> = (0..m).map(|k| times_s[k + 1] - times_s[k]).collect();
+        let mut second = vec![[0.0; 3]; m + 1];
+        for ax in 0..3 {
+            let y: Vec<f64> = points.iter().map(|p| p[ax]).collect();
+            let slope: Vec<f64> = (0..m).map(|k| (y[k + 1] - y[k]) / h[k]).collect();
+            // Tridiagonal system in M_0..M_m: sub a, diagonal b, super c, right-hand side d.
+            let (mut a, mut b, mut c, mut d) = (vec![0.0; m + 1], vec![0.0; m + 1], vec![0.0; m + 1], vec![0.0; m + 1]);
+            for k in 1..m {
+                a[k] = h[k - 1];
+                b[k] = 2.0 * (h[k - 1] + h[k]);
+                c[k] = h[k];
+                d[k] = 6.0 * (slope[k] - slope[k - 1]);
+            }
+            match ends {
+                WaypointEnds::Rest => {
+                    b[0] = 2.0 * h[0];
+                    c[0] = h[0];
+                    d[0] = 6.0 * slope[0];
+                    a[m] = h[m - 1];
+                    b[m] = 2.0 * h[m - 1];
+                    d[m] = -6.0 * slope[m - 1];
+                }
+                WaypointEnds::Natural => {
+                    b[0] = 1.0;
+                    b[m] = 1.0;
+                }
+            }
+            // Thomas algorithm (the matrix is strictly diagonally dominant).
+            for k in 1..=m {
+                let w = a[k] / b[k - 1];
+                b[k] -= w * c[k - 1];
+                d[k] -= w * d[k - 1];
+            }
+            let mut x = vec![0.0; m + 1];
+            x[m] = d[m] / b[m];
+            for k in (0..m).rev() {
+                x[k] = (d[k] - c[k] * x[k + 1]) / b[k];
+            }
+            for k in 0..=m {
+                second[k][ax] = x[k];
+            }
+        }
+        if !second.iter().flatten().all(|c| c.is_finite()) {
+            return Err(ReferenceError::NonFinite("waypoint spline"));
+        }
+        Ok(Self { times: times_s, points, second, ends })
+    }
+
+    /// The waypoint times (s).
+    pub fn times(&self) -> &[f64] {
+        &self.times
+    }
+
+    /// The waypoints (m).
+    pub fn points(&self) -> &[[f64; 3]] {
+        &self.points
+    }
+
+    /// The end conditions.
+    pub fn ends(&self) -> WaypointEnds {
+        self.ends
+    }
+
+    /// Position, velocity and acceleration of segment `k` at `t`, per axis.
+    #[allow(clippy::needless_range_loop)]
+    fn segment(&self, k: usize, t: f64) -> [[f64; 3]; 3] {
+        let (t0, t1) = (self.times[k], self.times[k + 1]);
+        let h = t1 - t0;
+        let (l, r) = (t1 - t, t - t0);
+        let mut out = [[0.0; 3]; 3];
+        for ax in 0..3 {
+            let (m0, m1) = (self.second[k][ax], self.second[k + 1][ax]);
+            let (y0, y1) = (self.points[k][ax], self.points[k + 1][ax]);
+            let (c0, c1) = (y0 / h - m0 * h / 6.0, y1 / h - m1 * h / 6.0);
+            out[0][ax] = m0 * l * l * l / (6.0 * h) + m1 * r * r * r / (6.0 * h) + c0 * l + c1 * r;
+            out[1][ax] = -m0 * l * l / (2.0 * h) + m1 * r * r / (2.0 * h) - c0 + c1;
+            out[2][ax] = m0 * l / h + m1 * r / h;
+        }
+        out
+    }
+
+    /// [position, velocity, acceleration] at `t` (s), per axis.
+    pub fn eval(&self, t: f64) -> [[f64; 3]; 3] {
+        let m = self.times.len() - 1;
+        let (first, last) = (self.times[0], self.times[m]);
+        // Outside the waypoint times: a straight line from the end waypoint (exactly) with the
+        // spline's end velocity (zero for `Rest`).
+        let extrapolate = |k: usize, knot: usize| {
+            let at = self.times[knot];
+            let v = match self.ends {
+                WaypointEnds::Rest => [0.0; 3],
+                WaypointEnds::Natural => self.segment(k, at)[1],
+            };
+            let mut out = [[0.0; 3]; 3];
+            for ax in 0..3 {
+                out[1][ax] = v[ax];
+                out[0][ax] = self.points[knot][ax] + v[ax] * (t - at);
+            }
+            out
+        };
+        if t <= first {
+            extrapolate(0, 0)
+        } else if t >= last {
+            extrapolate(m - 1, m)
+        } else {
+            let k = self.times.partition_point(|&x| x <= t).saturating_sub(1).min(m - 1);
+            self.segment(k, t)
+        }
+    }
+}
+
+/// A centre trajectory c(t + shift): per axis a polynomial plus sinusoids, plus an optional
+/// waypoint path (the terms add up).
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Centre {
     /// x(t) (m).
-    #[serde(default)]
     pub x: AxisSignal,
     /// y(t) (m).
-    #[serde(default)]
     pub y: AxisSignal,
     /// z(t) (m).
-    #[serde(default)]
     pub z: AxisSignal,
+    /// A C² path through waypoints, added to the axis signals (default: none).
+    pub path: Option<WaypointPath>,
     /// Time shift: the centre is evaluated at t + shift (s) (default: 0).
-    #[serde(default)]
     pub time_shift_s: f64,
 }
 
@@ -126,14 +284,20 @@ impl Centre {
             x: AxisSignal::constant(p.x),
             y: AxisSignal::constant(p.y),
             z: AxisSignal::constant(p.z),
-            time_shift_s: 0.0,
+            ..Self::default()
         }
     }
 
     /// Straight line p0 + v·t.
     pub fn line(p0: Vec3, v: Vec3) -> Self {
         let ax = |a: f64, b: f64| AxisSignal { poly: vec![a, b], sines: Vec::new() };
-        Self { x: ax(p0.x, v.x), y: ax(p0.y, v.y), z: ax(p0.z, v.z), time_shift_s: 0.0 }
+        Self { x: ax(p0.x, v.x), y: ax(p0.y, v.y), z: ax(p0.z, v.z), ..Self::default() }
+    }
+
+    /// Horizontal circle of radius `r` (m) about `c` at angular rate `omega` (rad/s), at angle
+    /// `phase` (rad, from +x) at t = 0.
+    pub fn circle(c: Vec3, r: f64, omega: f64, phase: f64) -> Self {
+        Self::helix(c, r, omega, phase, 0.0)
     }
 
     /// Horizontal circle of radius `r` (m) about `c` at angular rate `omega` (rad/s), starting at
@@ -143,15 +307,28 @@ impl Centre {
             x: AxisSignal { poly: vec![c.x], sines: vec![Sine { amplitude: r, omega, phase: phase + PI / 2.0 }] },
             y: AxisSignal { poly: vec![c.y], sines: vec![Sine { amplitude: r, omega, phase }] },
             z: AxisSignal { poly: vec![c.z, climb], sines: Vec::new() },
-            time_shift_s: 0.0,
+            ..Self::default()
         }
+    }
+
+    /// The C² path through `path`'s waypoints.
+    pub fn waypoints(path: WaypointPath) -> Self {
+        Self { path: Some(path), ..Self::default() }
     }
 
     /// The centre's position, velocity and acceleration at `t` (s).
     pub fn eval(&self, t: f64) -> RefState {
         let t = t + self.time_shift_s;
         let [x, y, z] = [self.x.eval(t), self.y.eval(t), self.z.eval(t)];
-        RefState { p: Vec3::new(x[0], y[0], z[0]), v: Vec3::new(x[1], y[1], z[1]), a: Vec3::new(x[2], y[2], z[2]) }
+        let mut r =
+            RefState { p: Vec3::new(x[0], y[0], z[0]), v: Vec3::new(x[1], y[1], z[1]), a: Vec3::new(x[2], y[2], z[2]) };
+        if let Some(path) = &self.path {
+            let [p, v, a] = path.eval(t);
+            r.p += Vec3::from(p);
+            r.v += Vec3::from(v);
+            r.a += Vec3::from(a);
+        }
+        r
     }
 
     fn is_finite(&self) -> bool {
@@ -484,7 +661,7 @@ mod tests {
             x: AxisSignal { poly: vec![0.0, 0.5], sines: vec![] },
             y: AxisSignal { poly: vec![], sines: vec![Sine { amplitude: 1.5, omega: 0.1, phase: 0.0 }] },
             z: AxisSignal { poly: vec![2.0, 0.05], sines: vec![] },
-            time_shift_s: 0.0,
+            ..Centre::default()
         };
         let c1 = Centre { time_shift_s: 5.0, ..c0.clone() };
         let p0 = Phase {
@@ -577,5 +754,48 @@ mod tests {
         assert!(matches!(FormationPlan::new(3, phases), Err(ReferenceError::BadTransition { .. })));
         plan.phases[0].start_s = 1.0;
         assert!(FormationPlan::new(3, plan.phases).is_err());
+    }
+
+    /// The waypoint spline passes through its waypoints, its derivatives are exact, it is C²
+    /// across knots, and the ends behave as documented.
+    #[test]
+    fn waypoint_spline_interpolates_with_exact_derivatives() {
+        let times = vec![0.0, 4.0, 7.0, 12.0];
+        let points = vec![[0.0, 0.0, 2.0], [5.0, 1.0, 3.0], [6.0, 6.0, 3.0], [0.0, 8.0, 2.0]];
+        for ends in [WaypointEnds::Rest, WaypointEnds::Natural] {
+            let path = WaypointPath::new(times.clone(), points.clone(), ends).unwrap();
+            let c = Centre::waypoints(path);
+            for (t, p) in times.iter().zip(&points) {
+                assert!((c.eval(*t).p - Vec3::from(*p)).norm() < 1e-12, "{ends:?} at {t}");
+            }
+            let h = 1e-5;
+            for k in 0..160 {
+                let t = -2.0 + k as f64 * 0.1 + 0.0123;
+                let r = c.eval(t);
+                let (rp, rm) = (c.eval(t + h), c.eval(t - h));
+                assert!(((rp.p - rm.p) / (2.0 * h) - r.v).norm() < 1e-6, "{ends:?} v at {t}");
+                assert!(((rp.v - rm.v) / (2.0 * h) - r.a).norm() < 1e-5, "{ends:?} a at {t}");
+            }
+            // C² at the interior knots: both sides agree.
+            for t in [4.0, 7.0] {
+                let (l, r) = (c.eval(t - 1e-9), c.eval(t + 1e-9));
+                assert!((l.a - r.a).norm() < 1e-6 && (l.v - r.v).norm() < 1e-6);
+            }
+            match ends {
+                WaypointEnds::Rest => {
+                    assert!(c.eval(0.0).v.norm() < 1e-12 && c.eval(12.0).v.norm() < 1e-12);
+                    assert_eq!(c.eval(20.0).p, Vec3::new(0.0, 8.0, 2.0));
+                }
+                WaypointEnds::Natural => {
+                    assert!(c.eval(0.0).a.norm() < 1e-9 && c.eval(12.0).a.norm() < 1e-9);
+                    let v = c.eval(12.0).v;
+                    assert!((c.eval(14.0).p - (Vec3::new(0.0, 8.0, 2.0) + v * 2.0)).norm() < 1e-9);
+                }
+            }
+        }
+        assert!(WaypointPath::new(vec![0.0], vec![[0.0; 3]], WaypointEnds::Rest).is_err());
+        assert!(WaypointPath::new(vec![0.0, 0.0], vec![[0.0; 3]; 2], WaypointEnds::Rest).is_err());
+        assert!(WaypointPath::new(vec![0.0, 1.0], vec![[0.0; 3]], WaypointEnds::Rest).is_err());
+        assert!(WaypointPath::new(vec![0.0, 1.0], vec![[f64::NAN, 0.0, 0.0]; 2], WaypointEnds::Rest).is_err());
     }
 }

@@ -1,33 +1,47 @@
 //! Scenario descriptions: serde data that builds a [`System`] (the file format is documented in
 //! `docs/scenario.md`). Agents are numbered from 1 in scenarios, as in the paper; the library
 //! uses 0-based indices inside.
+//!
+//! A scenario is checked in two layers. Deserialization (any serde format; the CLI uses TOML)
+//! rejects missing keys, unknown keys and wrong types. [`Scenario::validate`] then checks the
+//! meaning — agent ids, weights, spanning trees, dwell times, phase order, initial separation,
+//! finiteness of every number, sizes — and returns every problem as a [`Diagnostic`] carrying a
+//! key path such as `topologies[2].edges[1]` (array indices 0-based, as in the file) with what
+//! was expected and what was found. [`Scenario::build`] validates and assembles the system.
 
-use crate::graph::{Edge, GraphError, Topology};
+mod validate;
+
+pub use validate::{
+    close_pairs, did_you_mean, Diagnostic, KeyPath, Limits, PathSeg, ResourceEstimate, Severity, Validation,
+};
+
+use crate::graph::{Edge, Topology};
 use crate::protocol::Gains;
-use crate::reference::{Centre, FormationPlan, Phase, ReferenceError, Shape, Transition};
+use crate::reference::{AxisSignal, Centre, FormationPlan, Phase, Shape, Transition, WaypointEnds, WaypointPath};
 use crate::safety::SafetySettings;
-use crate::sim::{SimError, SimSettings, System, SystemParts};
+use crate::sim::{SimSettings, System, SystemParts};
 use crate::switching::SwitchingSignal;
 use crate::Vec3;
 use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
 
 /// A whole scenario.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Scenario {
-    /// Name used in reports and the default output folder.
+    /// Name used in reports and the default output folder (letters, digits, `-`, `_`, `.`).
     pub name: String,
     /// Free text (default: empty).
     #[serde(default)]
     pub description: String,
-    /// Agents and their initial states, agent 1 first.
-    pub agents: Vec<AgentSpec>,
     /// Protocol gains k1..k4.
     pub gains: Gains,
+    /// Agents and their initial states, agent 1 first.
+    pub agents: Vec<AgentSpec>,
     /// The topology set.
     pub topologies: Vec<TopologySpec>,
     /// The switching signal over the topologies (default: the first topology for ever).
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub switching: Option<SwitchingSpec>,
     /// Formation phases in time order.
     pub phases: Vec<PhaseSpec>,
@@ -38,7 +52,7 @@ pub struct Scenario {
     pub simulation: SimSettings,
 }
 
-/// One agent's initial state.
+/// One agent's initial state and limits.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AgentSpec {
@@ -47,6 +61,27 @@ pub struct AgentSpec {
     /// Initial velocity (m/s) (default: at rest).
     #[serde(default)]
     pub v: [f64; 3],
+    /// This agent's per-axis acceleration bound (m/s²), enforced by the safety filter together
+    /// with `safety.accel_max` (the smaller wins) (default: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accel_max: Option<f64>,
+}
+
+impl AgentSpec {
+    /// An agent at rest at `p`.
+    pub fn at(p: [f64; 3]) -> Self {
+        Self { p, v: [0.0; 3], accel_max: None }
+    }
+}
+
+fn one() -> usize {
+    1
+}
+fn unit() -> f64 {
+    1.0
+}
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 /// A topology: explicit edges or a generator. Agents are 1-based here.
@@ -60,13 +95,19 @@ pub enum TopologySpec {
         /// Edges [from, to], 1-based.
         edges: Vec<[usize; 2]>,
         /// Weights, one per edge (default: all 1).
-        #[serde(default)]
+        #[serde(default, skip_serializing_if = "Option::is_none")]
         weights: Option<Vec<f64>>,
     },
-    /// Directed ring 1 → 2 → … → N → 1.
+    /// Directed ring 1 → 2 → … → N → 1 (both ways with `bidirectional`).
     Ring {
         /// Name.
         name: String,
+        /// Weight of every edge (default: 1).
+        #[serde(default = "unit")]
+        weight: f64,
+        /// Add every edge in both directions (default: false).
+        #[serde(default, skip_serializing_if = "is_false")]
+        bidirectional: bool,
     },
     /// Star: `centre` sends to everyone.
     Star {
@@ -75,21 +116,62 @@ pub enum TopologySpec {
         /// The centre agent, 1-based (default: 1).
         #[serde(default = "one")]
         centre: usize,
+        /// Weight of every edge (default: 1).
+        #[serde(default = "unit")]
+        weight: f64,
     },
     /// Every ordered pair.
     Complete {
         /// Name.
         name: String,
+        /// Weight of every edge (default: 1).
+        #[serde(default = "unit")]
+        weight: f64,
     },
-    /// Path 1 → 2 → … → N.
+    /// Path 1 → 2 → … → N (both ways with `bidirectional`).
     Line {
         /// Name.
         name: String,
+        /// Weight of every edge (default: 1).
+        #[serde(default = "unit")]
+        weight: f64,
+        /// Add every edge in both directions (default: false).
+        #[serde(default, skip_serializing_if = "is_false")]
+        bidirectional: bool,
     },
-}
-
-fn one() -> usize {
-    1
+    /// Every agent receives from its `k` nearest agents at their initial positions.
+    KNearest {
+        /// Name.
+        name: String,
+        /// Number of neighbours each agent receives from.
+        k: usize,
+        /// Weight of every edge (default: 1).
+        #[serde(default = "unit")]
+        weight: f64,
+        /// Also add each edge the other way (default: false).
+        #[serde(default, skip_serializing_if = "is_false")]
+        mutual: bool,
+    },
+    /// A seeded random digraph with a spanning tree rooted at `root`, plus extra edges.
+    Random {
+        /// Name.
+        name: String,
+        /// Seed (default: 0).
+        #[serde(default)]
+        seed: u64,
+        /// The spanning tree's root, 1-based (default: 1).
+        #[serde(default = "one")]
+        root: usize,
+        /// Probability of each further ordered pair being an edge (default: 0, a tree).
+        #[serde(default)]
+        probability: f64,
+        /// Edge weight, or the low end of the weight range (default: 1).
+        #[serde(default = "unit")]
+        weight: f64,
+        /// High end of a uniform weight range (default: `weight`).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        weight_max: Option<f64>,
+    },
 }
 
 impl TopologySpec {
@@ -97,59 +179,133 @@ impl TopologySpec {
     pub fn name(&self) -> &str {
         match self {
             TopologySpec::Edges { name, .. }
-            | TopologySpec::Ring { name }
+            | TopologySpec::Ring { name, .. }
             | TopologySpec::Star { name, .. }
-            | TopologySpec::Complete { name }
-            | TopologySpec::Line { name } => name,
+            | TopologySpec::Complete { name, .. }
+            | TopologySpec::Line { name, .. }
+            | TopologySpec::KNearest { name, .. }
+            | TopologySpec::Random { name, .. } => name,
         }
     }
 
-    /// Builds the topology for `n` agents.
-    pub fn build(&self, n: usize) -> Result<Topology, ScenarioError> {
-        let name = self.name().to_string();
-        let ctx = |e: GraphError| ScenarioError::Topology { name: name.clone(), source: e };
+    /// The kind as written in files.
+    pub fn kind(&self) -> &'static str {
         match self {
+            TopologySpec::Edges { .. } => "edges",
+            TopologySpec::Ring { .. } => "ring",
+            TopologySpec::Star { .. } => "star",
+            TopologySpec::Complete { .. } => "complete",
+            TopologySpec::Line { .. } => "line",
+            TopologySpec::KNearest { .. } => "k-nearest",
+            TopologySpec::Random { .. } => "random",
+        }
+    }
+
+    /// Upper bound on the number of edges this topology has for `n` agents (for size guards).
+    pub fn edge_bound(&self, n: usize) -> f64 {
+        let n = n as f64;
+        match self {
+            TopologySpec::Edges { edges, .. } => edges.len() as f64,
+            TopologySpec::Ring { bidirectional, .. } | TopologySpec::Line { bidirectional, .. } => {
+                n * if *bidirectional { 2.0 } else { 1.0 }
+            }
+            TopologySpec::Star { .. } => n,
+            TopologySpec::Complete { .. } => n * (n - 1.0).max(0.0),
+            TopologySpec::KNearest { k, mutual, .. } => {
+                n * (*k as f64).min((n - 1.0).max(0.0)) * if *mutual { 2.0 } else { 1.0 }
+            }
+            TopologySpec::Random { probability, .. } => {
+                let p = if probability.is_finite() { probability.clamp(0.0, 1.0) } else { 1.0 };
+                n + p * n * (n - 1.0).max(0.0)
+            }
+        }
+    }
+
+    /// Builds the topology for agents at `initial` positions (the number of agents is
+    /// `initial.len()`). Call [`Scenario::validate`] first for messages with key paths.
+    pub fn build(&self, initial: &[Vec3]) -> Result<Topology, String> {
+        let n = initial.len();
+        let name = self.name().to_string();
+        let in_range = |id: usize, what: &str| {
+            if id == 0 || id > n {
+                Err(format!("topology {name}: {what} {id} is outside 1..={n}"))
+            } else {
+                Ok(id - 1)
+            }
+        };
+        let both = |edges: Vec<Edge>, bidirectional: bool| {
+            if !bidirectional {
+                return edges;
+            }
+            let back: Vec<Edge> = edges.iter().map(|e| Edge { from: e.to, to: e.from, weight: e.weight }).collect();
+            let mut all = edges;
+            for b in back {
+                if !all.iter().any(|e| e.from == b.from && e.to == b.to) {
+                    all.push(b);
+                }
+            }
+            all
+        };
+        let r = match self {
             TopologySpec::Edges { edges, weights, .. } => {
                 if let Some(w) = weights {
                     if w.len() != edges.len() {
-                        return Err(ScenarioError::Invalid(format!(
-                            "topology {name}: {} weights for {} edges",
-                            w.len(),
-                            edges.len()
-                        )));
+                        return Err(format!("topology {name}: {} weights for {} edges", w.len(), edges.len()));
                     }
                 }
                 let mut list = Vec::with_capacity(edges.len());
                 for (k, e) in edges.iter().enumerate() {
-                    if e[0] == 0 || e[1] == 0 || e[0] > n || e[1] > n {
-                        return Err(ScenarioError::Invalid(format!(
-                            "topology {name}: edge [{}, {}] names an agent outside 1..{n}",
-                            e[0], e[1]
-                        )));
-                    }
                     let weight = weights.as_ref().map_or(1.0, |w| w[k]);
-                    list.push(Edge { from: e[0] - 1, to: e[1] - 1, weight });
+                    list.push(Edge { from: in_range(e[0], "agent")?, to: in_range(e[1], "agent")?, weight });
                 }
-                Topology::from_edges(name.clone(), n, &list).map_err(ctx)
+                Topology::from_edges(name.clone(), n, &list)
             }
-            TopologySpec::Ring { .. } => Topology::ring(name.clone(), n).map_err(ctx),
-            TopologySpec::Star { centre, .. } => {
-                if *centre == 0 || *centre > n {
-                    return Err(ScenarioError::Invalid(format!(
-                        "topology {name}: star centre {centre} is outside 1..{n}"
-                    )));
+            TopologySpec::Ring { weight, bidirectional, .. } => {
+                let edges: Vec<Edge> = if n < 2 {
+                    Vec::new()
+                } else {
+                    (0..n).map(|j| Edge { from: j, to: (j + 1) % n, weight: *weight }).collect()
+                };
+                Topology::from_edges(name.clone(), n, &both(edges, *bidirectional && n > 2))
+            }
+            TopologySpec::Star { centre, weight, .. } => {
+                let c = in_range(*centre, "star centre")?;
+                let edges: Vec<Edge> =
+                    (0..n).filter(|&i| i != c).map(|i| Edge { from: c, to: i, weight: *weight }).collect();
+                Topology::from_edges(name.clone(), n, &edges)
+            }
+            TopologySpec::Complete { weight, .. } => {
+                let mut edges = Vec::with_capacity(n * n.saturating_sub(1));
+                for i in 0..n {
+                    for j in (0..n).filter(|&j| j != i) {
+                        edges.push(Edge { from: j, to: i, weight: *weight });
+                    }
                 }
-                Topology::star(name.clone(), n, centre - 1).map_err(ctx)
+                Topology::from_edges(name.clone(), n, &edges)
             }
-            TopologySpec::Complete { .. } => Topology::complete(name.clone(), n).map_err(ctx),
-            TopologySpec::Line { .. } => Topology::line(name.clone(), n).map_err(ctx),
-        }
+            TopologySpec::Line { weight, bidirectional, .. } => {
+                let edges: Vec<Edge> = (1..n).map(|i| Edge { from: i - 1, to: i, weight: *weight }).collect();
+                Topology::from_edges(name.clone(), n, &both(edges, *bidirectional))
+            }
+            TopologySpec::KNearest { k, weight, mutual, .. } => {
+                Topology::k_nearest(name.clone(), initial, *k, *weight, *mutual)
+            }
+            TopologySpec::Random { seed, root, probability, weight, weight_max, .. } => {
+                let r = in_range(*root, "root")?;
+                let hi = weight_max.unwrap_or(*weight);
+                if !(hi.is_finite() && hi >= *weight) {
+                    return Err(format!("topology {name}: weight_max {hi} is below weight {weight}"));
+                }
+                Topology::random_spanning(name.clone(), n, r, *probability, *weight, hi, *seed)
+            }
+        };
+        r.map_err(|e| format!("topology {name}: {e}"))
     }
 }
 
 /// A single dwell or one per entry.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
+#[serde(untagged, expecting = "a dwell in seconds, or a list of dwells (one per cycle entry)")]
 pub enum Dwell {
     /// The same dwell for every entry (s).
     One(f64),
@@ -198,6 +354,200 @@ pub enum SwitchingSpec {
     },
 }
 
+/// Centre trajectory kinds (`kind` of a phase's `centre`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CentreKind {
+    /// Per-axis polynomial plus sums of sinusoids (`x`, `y`, `z`); the default when `kind` is
+    /// left out.
+    Axes,
+    /// A fixed `point`.
+    Constant,
+    /// `start + velocity·t`.
+    Line,
+    /// Horizontal circle about `origin`: `radius`, `omega`, `phase_deg`.
+    Circle,
+    /// A circle that climbs at `climb` m/s.
+    Helix,
+    /// A C² cubic spline through `points` at `times_s`.
+    Waypoints,
+}
+
+impl CentreKind {
+    /// Name as written in files.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            CentreKind::Axes => "axes",
+            CentreKind::Constant => "constant",
+            CentreKind::Line => "line",
+            CentreKind::Circle => "circle",
+            CentreKind::Helix => "helix",
+            CentreKind::Waypoints => "waypoints",
+        }
+    }
+
+    /// The keys this kind takes: (required, optional), besides `kind` and `time_shift_s`.
+    pub fn keys(self) -> (&'static [&'static str], &'static [&'static str]) {
+        match self {
+            CentreKind::Axes => (&[], &["x", "y", "z"]),
+            CentreKind::Constant => (&["point"], &[]),
+            CentreKind::Line => (&["start", "velocity"], &[]),
+            CentreKind::Circle => (&["origin", "radius", "omega"], &["phase_deg"]),
+            CentreKind::Helix => (&["origin", "radius", "omega", "climb"], &["phase_deg"]),
+            CentreKind::Waypoints => (&["times_s", "points"], &["ends"]),
+        }
+    }
+
+    /// Every kind.
+    pub const ALL: [CentreKind; 6] = [
+        CentreKind::Axes,
+        CentreKind::Constant,
+        CentreKind::Line,
+        CentreKind::Circle,
+        CentreKind::Helix,
+        CentreKind::Waypoints,
+    ];
+}
+
+/// A phase's centre trajectory c_k(t) as written in a file: `kind` plus that kind's keys
+/// (see [`CentreKind::keys`]); all evaluated at t + `time_shift_s`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CentreSpec {
+    /// The kind (default: `axes`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kind: Option<CentreKind>,
+    /// axes: x(t) (m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub x: Option<AxisSignal>,
+    /// axes: y(t) (m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub y: Option<AxisSignal>,
+    /// axes: z(t) (m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub z: Option<AxisSignal>,
+    /// constant: the point (m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub point: Option<[f64; 3]>,
+    /// line: position at t = 0 (m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start: Option<[f64; 3]>,
+    /// line: velocity (m/s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity: Option<[f64; 3]>,
+    /// circle, helix: the circle's centre (m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub origin: Option<[f64; 3]>,
+    /// circle, helix: radius (m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius: Option<f64>,
+    /// circle, helix: angular rate (rad/s; positive is counter-clockwise seen from above).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub omega: Option<f64>,
+    /// circle, helix: angle at t = 0 (deg from +x) (default: 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub phase_deg: Option<f64>,
+    /// helix: climb rate (m/s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub climb: Option<f64>,
+    /// waypoints: times (s), strictly increasing.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub times_s: Option<Vec<f64>>,
+    /// waypoints: points (m), one per time.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub points: Option<Vec<[f64; 3]>>,
+    /// waypoints: `rest` (zero velocity at the ends; default) or `natural`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ends: Option<WaypointEnds>,
+    /// Evaluate the centre at t + shift (s) (default: 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_shift_s: Option<f64>,
+}
+
+impl CentreSpec {
+    /// The kind, `axes` when left out.
+    pub fn kind(&self) -> CentreKind {
+        self.kind.unwrap_or(CentreKind::Axes)
+    }
+
+    /// Keys that are set, besides `kind` and `time_shift_s`.
+    pub fn keys_set(&self) -> Vec<&'static str> {
+        let mut v = Vec::new();
+        let mut add = |set: bool, k: &'static str| {
+            if set {
+                v.push(k)
+            }
+        };
+        add(self.x.is_some(), "x");
+        add(self.y.is_some(), "y");
+        add(self.z.is_some(), "z");
+        add(self.point.is_some(), "point");
+        add(self.start.is_some(), "start");
+        add(self.velocity.is_some(), "velocity");
+        add(self.origin.is_some(), "origin");
+        add(self.radius.is_some(), "radius");
+        add(self.omega.is_some(), "omega");
+        add(self.phase_deg.is_some(), "phase_deg");
+        add(self.climb.is_some(), "climb");
+        add(self.times_s.is_some(), "times_s");
+        add(self.points.is_some(), "points");
+        add(self.ends.is_some(), "ends");
+        v
+    }
+
+    /// The evaluable centre. Call [`Scenario::validate`] first for messages with key paths.
+    pub fn build(&self) -> Result<Centre, String> {
+        let kind = self.kind();
+        let (required, optional) = kind.keys();
+        for k in self.keys_set() {
+            if !required.contains(&k) && !optional.contains(&k) {
+                return Err(format!("key `{k}` does not apply to a centre of kind `{}`", kind.as_str()));
+            }
+        }
+        let need3 = |v: Option<[f64; 3]>, k: &str| v.map(Vec3::from).ok_or(format!("missing required key `{k}`"));
+        let need = |v: Option<f64>, k: &str| v.ok_or(format!("missing required key `{k}`"));
+        let mut c = match kind {
+            CentreKind::Axes => Centre {
+                x: self.x.clone().unwrap_or_default(),
+                y: self.y.clone().unwrap_or_default(),
+                z: self.z.clone().unwrap_or_default(),
+                ..Centre::default()
+            },
+            CentreKind::Constant => Centre::constant(need3(self.point, "point")?),
+            CentreKind::Line => Centre::line(need3(self.start, "start")?, need3(self.velocity, "velocity")?),
+            CentreKind::Circle | CentreKind::Helix => {
+                let climb = if kind == CentreKind::Helix { need(self.climb, "climb")? } else { 0.0 };
+                Centre::helix(
+                    need3(self.origin, "origin")?,
+                    need(self.radius, "radius")?,
+                    need(self.omega, "omega")?,
+                    self.phase_deg.unwrap_or(0.0) * PI / 180.0,
+                    climb,
+                )
+            }
+            CentreKind::Waypoints => {
+                let times = self.times_s.clone().ok_or("missing required key `times_s`")?;
+                let points = self.points.clone().ok_or("missing required key `points`")?;
+                Centre::waypoints(
+                    WaypointPath::new(times, points, self.ends.unwrap_or_default()).map_err(|e| e.to_string())?,
+                )
+            }
+        };
+        c.time_shift_s = self.time_shift_s.unwrap_or(0.0);
+        Ok(c)
+    }
+
+    /// A fixed point.
+    pub fn constant(p: [f64; 3]) -> Self {
+        Self { kind: Some(CentreKind::Constant), point: Some(p), ..Self::default() }
+    }
+
+    /// Per-axis signals.
+    pub fn axes(x: AxisSignal, y: AxisSignal, z: AxisSignal) -> Self {
+        Self { kind: None, x: Some(x), y: Some(y), z: Some(z), ..Self::default() }
+    }
+}
+
 /// One formation phase.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -205,7 +555,7 @@ pub struct PhaseSpec {
     /// Start time t_k (s); the first phase starts at 0.
     pub start_s: f64,
     /// Centre trajectory c_k(t).
-    pub centre: Centre,
+    pub centre: CentreSpec,
     /// Formation shape (offsets from the centre).
     pub shape: Shape,
     /// How this phase begins (default: hard).
@@ -213,22 +563,10 @@ pub struct PhaseSpec {
     pub transition: Transition,
 }
 
-/// Errors in a scenario (caller mistakes), each naming what is wrong.
+/// A scenario that does not validate or assemble: every problem found, with key paths.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum ScenarioError {
-    /// A semantic error described in words.
-    #[error("{0}")]
-    Invalid(String),
-    /// A topology could not be built.
-    #[error("topology {name}: {source}")]
-    Topology { name: String, source: GraphError },
-    /// A phase or shape is invalid.
-    #[error("phases: {0}")]
-    Reference(#[from] ReferenceError),
-    /// The assembled system is invalid.
-    #[error("{0}")]
-    System(#[from] SimError),
-}
+#[error("{0}")]
+pub struct ScenarioError(pub Validation);
 
 impl Scenario {
     /// Number of agents.
@@ -236,18 +574,20 @@ impl Scenario {
         self.agents.len()
     }
 
-    fn mode_index(&self, name: &str) -> Result<usize, ScenarioError> {
-        self.topologies.iter().position(|t| t.name() == name).ok_or_else(|| {
-            let known: Vec<&str> = self.topologies.iter().map(|t| t.name()).collect();
-            ScenarioError::Invalid(format!(
-                "switching names topology `{name}`, which is not defined (defined: {})",
-                known.join(", ")
-            ))
-        })
+    /// Initial positions (m).
+    pub fn initial_positions(&self) -> Vec<Vec3> {
+        self.agents.iter().map(|a| Vec3::from(a.p)).collect()
+    }
+
+    fn mode_index(&self, name: &str) -> Result<usize, String> {
+        self.topologies
+            .iter()
+            .position(|t| t.name() == name)
+            .ok_or_else(|| format!("switching names topology `{name}`, which is not defined"))
     }
 
     /// The switching signal with topology names resolved to indices.
-    pub fn switching_signal(&self) -> Result<SwitchingSignal, ScenarioError> {
+    pub fn switching_signal(&self) -> Result<SwitchingSignal, String> {
         Ok(match &self.switching {
             None => SwitchingSignal::Table { entries: vec![(0.0, 0)] },
             Some(SwitchingSpec::Periodic { cycle, dwell_s }) => SwitchingSignal::Periodic {
@@ -256,11 +596,7 @@ impl Scenario {
                     Dwell::One(d) => vec![*d],
                     Dwell::Each(v) => {
                         if v.len() != cycle.len() {
-                            return Err(ScenarioError::Invalid(format!(
-                                "switching: {} dwells for a cycle of {}",
-                                v.len(),
-                                cycle.len()
-                            )));
+                            return Err(format!("switching: {} dwells for a cycle of {}", v.len(), cycle.len()));
                         }
                         v.clone()
                     }
@@ -270,7 +606,7 @@ impl Scenario {
                 entries: entries
                     .iter()
                     .map(|e| Ok((e.time_s, self.mode_index(&e.topology)?)))
-                    .collect::<Result<_, ScenarioError>>()?,
+                    .collect::<Result<_, String>>()?,
             },
             Some(SwitchingSpec::Random { topologies, min_dwell_s, max_dwell_s, seed }) => SwitchingSignal::Random {
                 modes: if topologies.is_empty() {
@@ -286,53 +622,114 @@ impl Scenario {
     }
 
     /// The topology set.
-    pub fn build_topologies(&self) -> Result<Vec<Topology>, ScenarioError> {
-        let n = self.agent_count();
-        let mut seen = std::collections::HashSet::new();
-        for t in &self.topologies {
-            if !seen.insert(t.name()) {
-                return Err(ScenarioError::Invalid(format!("topology name `{}` is used twice", t.name())));
-            }
-        }
-        self.topologies.iter().map(|t| t.build(n)).collect()
+    pub fn build_topologies(&self) -> Result<Vec<Topology>, String> {
+        let initial = self.initial_positions();
+        self.topologies.iter().map(|t| t.build(&initial)).collect()
     }
 
     /// The formation plan.
-    pub fn build_plan(&self) -> Result<FormationPlan, ScenarioError> {
+    pub fn build_plan(&self) -> Result<FormationPlan, String> {
         let n = self.agent_count();
         let phases = self
             .phases
             .iter()
-            .map(|ph| {
+            .enumerate()
+            .map(|(k, ph)| {
                 Ok(Phase {
                     start_s: ph.start_s,
-                    centre: ph.centre.clone(),
-                    offsets: ph.shape.offsets(n)?,
+                    centre: ph.centre.build().map_err(|e| format!("phases[{k}].centre: {e}"))?,
+                    offsets: ph.shape.offsets(n).map_err(|e| format!("phases[{k}].shape: {e}"))?,
                     transition: ph.transition,
                 })
             })
-            .collect::<Result<Vec<_>, ReferenceError>>()?;
-        Ok(FormationPlan::new(n, phases)?)
+            .collect::<Result<Vec<_>, String>>()?;
+        FormationPlan::new(n, phases).map_err(|e| format!("phases: {e}"))
     }
 
-    /// Validates everything and assembles the system.
-    pub fn build(&self) -> Result<System, ScenarioError> {
-        for (k, a) in self.agents.iter().enumerate() {
-            if !a.p.iter().chain(&a.v).all(|c| c.is_finite()) {
-                return Err(ScenarioError::Invalid(format!("agents[{}]: initial state must be finite", k + 1)));
+    /// The safety settings with the agents' own acceleration bounds filled in.
+    pub fn safety_settings(&self) -> SafetySettings {
+        let mut s = self.safety.clone();
+        s.agent_accel_max = if self.agents.iter().any(|a| a.accel_max.is_some()) {
+            self.agents.iter().map(|a| a.accel_max).collect()
+        } else {
+            Vec::new()
+        };
+        s
+    }
+
+    /// Checks everything without building, with the default [`Limits`].
+    pub fn validate(&self) -> Validation {
+        self.validate_with(&Limits::default())
+    }
+
+    /// Checks everything without building: every problem, with key paths.
+    pub fn validate_with(&self, limits: &Limits) -> Validation {
+        validate::validate(self, limits)
+    }
+
+    /// What a run of this scenario needs (memory, work, output size); see [`Limits`].
+    pub fn resources(&self) -> ResourceEstimate {
+        validate::estimate(self)
+    }
+
+    /// Validates (default [`Limits`]) and assembles the system, returning the warnings too.
+    pub fn check(&self) -> Result<(System, Validation), ScenarioError> {
+        self.check_with(&Limits::default())
+    }
+
+    /// Validates and assembles the system, returning the warnings too. Anything the assembly
+    /// still rejects is reported as a diagnostic at the closest key path.
+    pub fn check_with(&self, limits: &Limits) -> Result<(System, Validation), ScenarioError> {
+        let mut v = self.validate_with(limits);
+        if v.has_errors() {
+            return Err(ScenarioError(v));
+        }
+        match self.assemble() {
+            Ok(system) => Ok((system, v)),
+            Err(d) => {
+                v.diagnostics.push(*d);
+                Err(ScenarioError(v))
             }
         }
+    }
+
+    /// Validates and assembles the system.
+    pub fn build(&self) -> Result<System, ScenarioError> {
+        self.check().map(|(s, _)| s)
+    }
+
+    fn assemble(&self) -> Result<System, Box<Diagnostic>> {
+        let at = |path: &str, e: String| Box::new(Diagnostic::error(KeyPath::parse(path), e));
         let parts = SystemParts {
             name: self.name.clone(),
-            initial_p: self.agents.iter().map(|a| Vec3::from(a.p)).collect(),
+            initial_p: self.initial_positions(),
             initial_v: self.agents.iter().map(|a| Vec3::from(a.v)).collect(),
-            topologies: self.build_topologies()?,
-            switching: self.switching_signal()?,
-            plan: self.build_plan()?,
+            topologies: self.build_topologies().map_err(|e| at("topologies", e))?,
+            switching: self.switching_signal().map_err(|e| at("switching", e))?,
+            plan: self.build_plan().map_err(|e| at("phases", e))?,
             gains: self.gains,
-            safety: self.safety.clone(),
+            safety: self.safety_settings(),
             sim: self.simulation.clone(),
         };
-        Ok(System::new(parts)?)
+        System::new(parts).map_err(|e| {
+            use crate::sim::SimError;
+            let path = match &e {
+                SimError::Bad { name, .. } if name.starts_with("phases") => "phases".to_string(),
+                SimError::Bad { name, .. } => format!("simulation.{name}"),
+                SimError::Switching(_) => "switching".into(),
+                SimError::Safety(se) => match se {
+                    #[allow(unreachable_patterns)]
+                    crate::safety::SafetyError::Bad { name, .. } => format!("safety.{name}"),
+                    #[allow(unreachable_patterns)]
+                    _ => "safety".into(),
+                },
+                #[allow(unreachable_patterns)]
+                _ => String::new(),
+            };
+            at(&path, e.to_string())
+        })
     }
 }
+
+#[cfg(test)]
+mod tests;

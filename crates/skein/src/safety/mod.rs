@@ -99,6 +99,12 @@ pub struct SafetySettings {
     pub altitude_max_m: Option<f64>,
     /// Deadlock detection and resolution.
     pub deadlock: DeadlockSettings,
+    /// Per-agent per-axis acceleration bounds (m/s²); agent i's box is the smaller of its entry
+    /// and `accel_max` (see [`SafetySettings::accel_bound`]). Empty for none. Filled from the
+    /// scenario's `[[agents]]`, never read from the `[safety]` table. The braking-distance
+    /// barrier assumes `accel_max` for every agent, so scenarios reject smaller entries with it.
+    #[serde(skip)]
+    pub agent_accel_max: Vec<Option<f64>>,
 }
 
 impl Default for SafetySettings {
@@ -118,6 +124,7 @@ impl Default for SafetySettings {
             altitude_min_m: None,
             altitude_max_m: None,
             deadlock: DeadlockSettings::default(),
+            agent_accel_max: Vec::new(),
         }
     }
 }
@@ -149,6 +156,9 @@ impl SafetySettings {
         if let Some(a) = self.accel_max {
             pos("accel_max", a)?;
         }
+        for a in self.agent_accel_max.iter().flatten() {
+            pos("agent_accel_max", *a)?;
+        }
         if !(self.share.is_finite() && self.share > 0.0 && self.share < 1.0) {
             return Err(SafetyError::Bad { name: "share", value: self.share, why: "must be in (0, 1)" });
         }
@@ -178,6 +188,13 @@ impl SafetySettings {
             }
         }
         self.deadlock.validate()
+    }
+
+    /// Agent `i`'s per-axis acceleration bound (m/s²): the smaller of `accel_max` and its own
+    /// entry in `agent_accel_max`; +∞ when neither is set.
+    pub fn accel_bound(&self, i: usize) -> f64 {
+        let own = self.agent_accel_max.get(i).copied().flatten().unwrap_or(f64::INFINITY);
+        own.min(self.accel_max.unwrap_or(f64::INFINITY))
     }
 
     /// The barrier this configuration enforces.
@@ -396,7 +413,7 @@ impl SafetyFilter {
         let qp = &mut st.qp;
         qp.target.clear();
         qp.target.extend(u_hat.iter().flat_map(|u| [u.x, u.y, u.z]));
-        reset_vars(qp, 3 * n, s.accel_max);
+        reset_vars(qp, 3 * n, |k| s.accel_bound(k / 3));
         qp.rows.clear();
         qp.rhs.clear();
         for (k, row) in st.rows.iter().enumerate() {
@@ -477,7 +494,7 @@ impl SafetyFilter {
             let qp = &mut a.qp;
             qp.target.clear();
             qp.target.extend([u_hat[i].x, u_hat[i].y, u_hat[i].z]);
-            reset_vars(qp, 3, s.accel_max);
+            reset_vars(qp, 3, |_| s.accel_bound(i));
             qp.rows.clear();
             qp.rhs.clear();
             for row in &a.rows {
@@ -513,16 +530,15 @@ impl SafetyFilter {
     }
 }
 
-/// Resets a QP's variables to `n` unit-weight inputs with the optional box.
-fn reset_vars(qp: &mut FilterQp, n: usize, accel_max: Option<f64>) {
+/// Resets a QP's variables to `n` unit-weight inputs with the box |x_k| ≤ `bound(k)`.
+fn reset_vars(qp: &mut FilterQp, n: usize, bound: impl Fn(usize) -> f64) {
     qp.target.truncate(n);
     qp.weights.clear();
     qp.weights.resize(n, 1.0);
-    let a = accel_max.unwrap_or(f64::INFINITY);
     qp.lower.clear();
-    qp.lower.resize(n, -a);
+    qp.lower.extend((0..n).map(|k| -bound(k)));
     qp.upper.clear();
-    qp.upper.resize(n, a);
+    qp.upper.extend((0..n).map(&bound));
 }
 
 /// Solves `qp`; on infeasibility re-solves with one slack s ≥ 0 on every row (cost ½·w·s²),
