@@ -3,6 +3,7 @@
 //! Exit status: 0 success; 1 a failure while running (I/O, a run that cannot complete);
 //! 2 a bad scenario or command line.
 
+mod analyze;
 mod plots;
 mod record;
 mod report;
@@ -77,6 +78,39 @@ enum Command {
         #[arg(long)]
         list: bool,
     },
+    /// Stability analysis (SPEC §5): Theorem 1 per topology, the references, Theorem 3's
+    /// Lyapunov certificate and dwell time.
+    Analyze {
+        /// Scenario file or built-in name.
+        scenario: String,
+        /// Print the full report as JSON instead of tables.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Propose gains k1..k4 satisfying Theorem 1 on every topology with the best certified
+    /// rate α (or the smallest dwell time τ*), within bounds.
+    Design {
+        /// Scenario file or built-in name (its topologies are used).
+        scenario: String,
+        /// k1 bounds LO,HI (1/s²) (default: 0.1,4).
+        #[arg(long, default_value = "0.1,4", value_parser = analyze::parse_range)]
+        k1: (f64, f64),
+        /// k2 bounds LO,HI (1/s) (default: 0.1,6).
+        #[arg(long, default_value = "0.1,6", value_parser = analyze::parse_range)]
+        k2: (f64, f64),
+        /// k3 bounds LO,HI (1/s²) (default: 0,2).
+        #[arg(long, default_value = "0,2", value_parser = analyze::parse_range)]
+        k3: (f64, f64),
+        /// k4 bounds LO,HI (1/s) (default: 0,3).
+        #[arg(long, default_value = "0,3", value_parser = analyze::parse_range)]
+        k4: (f64, f64),
+        /// What to optimise.
+        #[arg(long, value_enum, default_value = "max-alpha")]
+        objective: Objective,
+        /// Print the full report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Run with and without the safety filter and print both summaries side by side.
     Compare {
         /// Scenario file or built-in name.
@@ -88,6 +122,15 @@ enum Command {
         #[arg(long, allow_negative_numbers = true)]
         duration: Option<f64>,
     },
+}
+
+/// Gain-design objective.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Objective {
+    /// Largest certified rate α.
+    MaxAlpha,
+    /// Smallest certified dwell time τ*.
+    MinDwell,
 }
 
 fn main() -> ExitCode {
@@ -121,6 +164,33 @@ fn dispatch(cli: Cli) -> Result<()> {
             Ok(skein_cli::validate::run(&scenarios, &skein_cli::validate::ValidateOptions { strict, quiet })?)
         }
         Command::Init { path, template, force, list } => skein_cli::init::run(path.as_deref(), &template, force, list),
+        Command::Analyze { scenario, json } => {
+            let (_, sc) = load_with(&scenario, None)?;
+            let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
+            let report = skein::analysis::analyze(&system, &skein::stability::LmiSettings::default());
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{}", analyze::analysis_text(&report));
+            }
+            Ok(())
+        }
+        Command::Design { scenario, k1, k2, k3, k4, objective, json } => {
+            let (_, sc) = load_with(&scenario, None)?;
+            let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
+            let bounds = skein::stability::GainBounds { k1, k2, k3, k4 };
+            let objective = match objective {
+                Objective::MaxAlpha => skein::stability::DesignObjective::MaxAlpha,
+                Objective::MinDwell => skein::stability::DesignObjective::MinDwell,
+            };
+            let d = skein::stability::design_gains(system.topologies(), bounds, objective, &Default::default());
+            if json {
+                println!("{}", serde_json::to_string_pretty(&d)?);
+            } else {
+                print!("{}", analyze::design_text(&sc.name, &d));
+            }
+            Ok(())
+        }
         Command::Compare { scenario, out, duration } => {
             let (name, sc) = load_with(&scenario, duration)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(format!("{name}-compare")));

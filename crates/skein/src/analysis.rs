@@ -149,3 +149,114 @@ mod tests {
         assert!(smooth[0].continuous, "{smooth:?}");
     }
 }
+
+/// Theorem 3 as `skein analyze` reports it: the certificate plus the schedule's own dwell.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LyapunovSummary {
+    /// A common quadratic Lyapunov function exists (any switching is stable).
+    pub common_exists: bool,
+    /// Its best certified rate α (1/s).
+    pub common_alpha: Option<f64>,
+    /// A verified certificate is reported.
+    pub certified: bool,
+    /// The certificate's α (1/s).
+    pub alpha: f64,
+    /// The certificate's μ (1 with a common P).
+    pub mu: f64,
+    /// Smallest certified dwell time τ* = ln μ/α (s); 0 with a common P.
+    pub min_dwell_s: Option<f64>,
+    /// The switching signal's dwell τ_d (s); `None` when it never switches.
+    pub schedule_dwell_s: Option<f64>,
+    /// τ_d > τ* (or no switching at all, or a common P).
+    pub dwell_ok: bool,
+    /// Guaranteed decay rate of V, α − ln μ/τ_d (1/s), when `dwell_ok`.
+    pub guaranteed_rate: Option<f64>,
+    /// −max Re eig(F_h) per topology (1/s).
+    pub decay_rates: Vec<f64>,
+    /// Error coordinates of the matrices (full ε, or the disagreement η when k1 = k2 = 0).
+    pub coordinates: Option<crate::stability::Coordinates>,
+    /// Topologies the switching signal uses, in the order of `P` (Theorem 3 is about these).
+    pub modes: Vec<String>,
+    /// The P_h (2N×2N per axis, rows), certifying `alpha` and `mu`.
+    #[serde(rename = "P")]
+    pub p: Vec<Vec<Vec<f64>>>,
+    /// The certificate re-checked with plain eigenvalues.
+    pub check: crate::stability::CertificateCheck,
+}
+
+/// Everything `skein analyze` reports (SPEC §5).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AnalysisReport {
+    /// Scenario name.
+    pub scenario: String,
+    /// Gains analysed.
+    pub gains: crate::protocol::Gains,
+    /// Theorem 1(b) per topology.
+    pub topologies: Vec<crate::stability::TopologyReport>,
+    /// Theorem 1(a) on the references.
+    pub feasibility: Feasibility,
+    /// Jumps at phase changes.
+    pub continuity: Vec<Continuity>,
+    /// Theorem 3.
+    pub lyapunov: LyapunovSummary,
+}
+
+impl AnalysisReport {
+    /// Theorem 1 holds on every topology.
+    pub fn theorem1_holds(&self) -> bool {
+        self.topologies.iter().all(|t| t.theorem1.holds)
+    }
+
+    /// Every reference change is continuous.
+    pub fn continuous(&self) -> bool {
+        self.continuity.iter().all(|c| c.continuous)
+    }
+}
+
+/// Analyses a whole system: Theorem 1 per topology, the references, and Theorem 3 on the
+/// topology set with the realised switching signal's dwell.
+pub fn analyze(system: &crate::sim::System, settings: &crate::stability::LmiSettings) -> AnalysisReport {
+    use crate::stability::{analyse_topologies, check_topology, error_system, verify_certificate};
+    let gains = *system.gains();
+    let topologies: Vec<_> = system.topologies().iter().map(|t| check_topology(t, &gains)).collect();
+    let horizon = system.steps() as f64 * system.sim().dt_s;
+    // Only the modes the signal actually uses matter for Theorem 3.
+    let mut used: Vec<usize> = system.schedule().pieces().map(|(_, m)| m).collect();
+    used.sort_unstable();
+    used.dedup();
+    let set: Vec<_> = used.iter().map(|&m| system.topologies()[m].clone()).collect();
+    let report = analyse_topologies(&set, &gains, settings);
+    let check = verify_certificate(&error_system(&set, &gains).matrices, &report);
+    let schedule_dwell_s = system.schedule().dwell_time();
+    let dwell_ok = report.certified && (report.common_exists || schedule_dwell_s.is_none_or(|d| report.dwell_ok(d)));
+    let guaranteed_rate = if !dwell_ok {
+        None
+    } else if report.common_exists || schedule_dwell_s.is_none() {
+        Some(report.alpha)
+    } else {
+        schedule_dwell_s.and_then(|d| report.guaranteed_rate(d))
+    };
+    AnalysisReport {
+        scenario: system.name.clone(),
+        gains,
+        topologies,
+        feasibility: feasibility(system.plan(), horizon, 2000),
+        continuity: continuity(system.plan()),
+        lyapunov: LyapunovSummary {
+            common_exists: report.common_exists,
+            common_alpha: report.common_alpha,
+            certified: report.certified,
+            alpha: report.alpha,
+            mu: report.mu,
+            min_dwell_s: report.min_dwell_s,
+            schedule_dwell_s,
+            dwell_ok,
+            guaranteed_rate,
+            decay_rates: report.decay_rates.clone(),
+            coordinates: report.coordinates,
+            modes: set.iter().map(|t| t.name().to_string()).collect(),
+            p: report.p.clone(),
+            check,
+        },
+    }
+}

@@ -26,6 +26,7 @@ pub mod reference;
 pub mod safety;
 pub mod scenario;
 pub mod sim;
+pub mod stability;
 pub mod switching;
 
 /// A 3-D vector (m, m/s or m/s² depending on context).

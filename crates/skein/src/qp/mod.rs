@@ -12,8 +12,10 @@
 //! A solver only sees this data, so the filter never depends on which one runs.
 
 mod clarabel_backend;
+mod dual_active_set;
 
 pub use clarabel_backend::ClarabelSolver;
+pub use dual_active_set::DualActiveSetSolver;
 
 /// Sparse rows of G in compressed-row form.
 #[derive(Debug, Clone, Default, PartialEq)]
