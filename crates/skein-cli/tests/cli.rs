@@ -46,7 +46,9 @@ fn paper_run_is_safe_and_tracks() {
     assert_eq!(s["formation_switches"], 1);
     let pair = s["min_distance_pair"].as_array().unwrap();
     assert!(pair.iter().all(|i| (1..=5).contains(&i.as_u64().unwrap())));
-    for key in ["dt_s", "duration_s", "safety_distance_m", "min_distance_time_s", "final_tracking_error_m", "wall_time_s"] {
+    for key in
+        ["dt_s", "duration_s", "safety_distance_m", "min_distance_time_s", "final_tracking_error_m", "wall_time_s"]
+    {
         f(&s, key);
     }
     for key in ["solves", "active_steps", "mean_solve_us", "max_solve_us"] {
@@ -59,7 +61,9 @@ fn paper_run_is_safe_and_tracks() {
     assert_eq!(header.len(), 2 + 5 * 15);
     assert_eq!(header[2], "p1_x");
     assert_eq!(lines.count(), 5001);
-    for fig in ["fig2_topology", "fig3_distances", "fig4_trajectories", "fig5_tracking_error", "fig6_actual_vs_reference"] {
+    for fig in
+        ["fig2_topology", "fig3_distances", "fig4_trajectories", "fig5_tracking_error", "fig6_actual_vs_reference"]
+    {
         let svg = std::fs::read_to_string(tmp.path().join(format!("o/{fig}.svg"))).unwrap();
         assert!(svg.starts_with("<svg") && svg.contains("polyline"), "{fig}");
     }
@@ -156,4 +160,25 @@ fn bad_input_exits_2_with_a_message() {
 
     let out = skein(tmp.path(), &["frobnicate"]);
     assert_eq!(out.status.code(), Some(2));
+}
+
+/// The dedicated solver is selectable per scenario and flies the paper run like the oracle.
+#[test]
+fn dual_active_set_solver_matches_clarabel_on_the_paper_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(scenarios_dir().join("paper.toml")).unwrap();
+    let text = text.replace("[safety]\n", "[safety]\nsolver = \"dual-active-set\"\n");
+    std::fs::write(tmp.path().join("p.toml"), text).unwrap();
+    let a = skein(tmp.path(), &["run", "p.toml", "--out", "das", "--quiet", "--no-trajectory"]);
+    let b = skein(tmp.path(), &["run", "paper", "--out", "cl", "--quiet", "--no-trajectory"]);
+    assert!(a.status.success() && b.status.success(), "{}", String::from_utf8_lossy(&a.stderr));
+    let (sa, sb) = (summary(&tmp.path().join("das")), summary(&tmp.path().join("cl")));
+    assert_eq!(sa["qp"]["solver"], "dual-active-set");
+    assert_eq!(sb["qp"]["solver"], "clarabel");
+    assert_eq!(sa["violations"], 0);
+    assert_eq!(sa["qp"]["infeasible_steps"], 0);
+    assert!((f(&sa, "min_distance_m") - f(&sb, "min_distance_m")).abs() < 1e-4, "{sa} vs {sb}");
+    for (wa, wb) in sa["tracking_windows"].as_array().unwrap().iter().zip(sb["tracking_windows"].as_array().unwrap()) {
+        assert!(f(wa, "max_error_m") <= 0.15 && f(wb, "max_error_m") <= 0.15);
+    }
 }

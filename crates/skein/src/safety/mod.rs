@@ -46,6 +46,8 @@ pub enum SolverChoice {
     /// Clarabel interior point (default; the oracle).
     #[default]
     Clarabel,
+    /// The dedicated Goldfarb–Idnani dual active-set solver, warm-started from the last step.
+    DualActiveSet,
 }
 
 impl SolverChoice {
@@ -53,6 +55,7 @@ impl SolverChoice {
     pub fn make(self) -> Box<dyn QpSolver> {
         match self {
             SolverChoice::Clarabel => Box::new(ClarabelSolver::default()),
+            SolverChoice::DualActiveSet => Box::new(crate::qp::DualActiveSetSolver::default()),
         }
     }
 }
