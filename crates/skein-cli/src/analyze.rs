@@ -7,7 +7,11 @@ use std::fmt::Write;
 
 fn num(v: f64) -> String {
     if v.is_infinite() {
-        if v > 0.0 { "∞".into() } else { "−∞".into() }
+        if v > 0.0 {
+            "∞".into()
+        } else {
+            "−∞".into()
+        }
     } else if v != 0.0 && (v.abs() < 1e-3 || v.abs() >= 1e5) {
         format!("{v:.3e}")
     } else {
@@ -30,7 +34,11 @@ pub fn analysis_text(r: &AnalysisReport) -> String {
     let mut o = String::new();
     let g = &r.gains;
     let n = r.topologies.first().map_or(0, |t| t.agents);
-    let _ = writeln!(o, "skein analyze {} — {n} agents, gains k1 = {}, k2 = {}, k3 = {}, k4 = {}", r.scenario, g.k1, g.k2, g.k3, g.k4);
+    let _ = writeln!(
+        o,
+        "skein analyze {} — {n} agents, gains k1 = {}, k2 = {}, k3 = {}, k4 = {}",
+        r.scenario, g.k1, g.k2, g.k3, g.k4
+    );
     for t in &r.topologies {
         let _ = writeln!(o);
         let roots: Vec<String> = t.roots.iter().map(|x| x.to_string()).collect();
@@ -86,7 +94,11 @@ pub fn analysis_text(r: &AnalysisReport) -> String {
     let _ = writeln!(o);
     let dwell = l.schedule_dwell_s.map_or("no switching".to_string(), |d| format!("{} s", num(d)));
     if !l.certified {
-        let _ = writeln!(o, "Theorem 3 on {}: no certificate (a mode is not Hurwitz or the LMIs are infeasible)", l.modes.join(", "));
+        let _ = writeln!(
+            o,
+            "Theorem 3 on {}: no certificate (a mode is not Hurwitz or the LMIs are infeasible)",
+            l.modes.join(", ")
+        );
     } else if l.common_exists {
         let _ = writeln!(
             o,
@@ -105,7 +117,8 @@ pub fn analysis_text(r: &AnalysisReport) -> String {
             if l.dwell_ok { "τ_d > τ*, certified" } else { "NOT certified" }
         );
     }
-    let _ = writeln!(o, "  certificate re-checked with plain eigenvalues: {}", if l.check.ok { "ok" } else { "FAILED" });
+    let _ =
+        writeln!(o, "  certificate re-checked with plain eigenvalues: {}", if l.check.ok { "ok" } else { "FAILED" });
     let _ = writeln!(o);
     let _ = writeln!(o, "Verdict: {}", verdict(r));
     o
@@ -122,12 +135,18 @@ fn verdict(r: &AnalysisReport) -> String {
     }
     if !l.dwell_ok {
         return match l.min_dwell_s {
-            Some(t) => format!("not certified — the schedule switches faster than the certified dwell time τ* = {} s.", num(t)),
+            Some(t) => {
+                format!("not certified — the schedule switches faster than the certified dwell time τ* = {} s.", num(t))
+            }
             None => "not certified — no Lyapunov certificate was found for the topology set.".into(),
         };
     }
     let rate = l.guaranteed_rate.map_or(String::new(), |a| format!(" at rate {} 1/s", num(a)));
-    let caveat = if r.continuous() { "" } else { " (but a hard phase change makes the reference jump, which Theorems 2–3 exclude)" };
+    let caveat = if r.continuous() {
+        ""
+    } else {
+        " (but a hard phase change makes the reference jump, which Theorems 2–3 exclude)"
+    };
     if l.common_exists {
         format!("exponentially stable under any switching{rate}: Theorem 1 holds on every topology and a common Lyapunov function exists{caveat}.")
     } else {
@@ -144,7 +163,11 @@ pub fn design_text(scenario: &str, d: &DesignReport) -> String {
         DesignObjective::MinDwell => "minimise the certified dwell time τ*",
     };
     let _ = writeln!(o, "skein design {scenario} — {obj} on {}", d.topologies.join(", "));
-    let _ = writeln!(o, "  bounds: k1 ∈ [{}, {}], k2 ∈ [{}, {}], k3 ∈ [{}, {}], k4 ∈ [{}, {}]", b.k1.0, b.k1.1, b.k2.0, b.k2.1, b.k3.0, b.k3.1, b.k4.0, b.k4.1);
+    let _ = writeln!(
+        o,
+        "  bounds: k1 ∈ [{}, {}], k2 ∈ [{}, {}], k3 ∈ [{}, {}], k4 ∈ [{}, {}]",
+        b.k1.0, b.k1.1, b.k2.0, b.k2.1, b.k3.0, b.k3.1, b.k4.0, b.k4.1
+    );
     let _ = writeln!(
         o,
         "  searched: {} grid points ({} satisfy Theorem 1 everywhere), {} LMI evaluations",
@@ -157,16 +180,31 @@ pub fn design_text(scenario: &str, d: &DesignReport) -> String {
     let g = &d.gains;
     let _ = writeln!(o, "  proposed: k1 = {}, k2 = {}, k3 = {}, k4 = {}", num(g.k1), num(g.k2), num(g.k3), num(g.k4));
     for (name, t) in d.topologies.iter().zip(&d.theorem1) {
-        let _ = writeln!(o, "    {name}: Theorem 1 {}, decay rate {} 1/s", if t.holds { "holds" } else { "FAILS" }, num(t.decay_rate));
+        let _ = writeln!(
+            o,
+            "    {name}: Theorem 1 {}, decay rate {} 1/s",
+            if t.holds { "holds" } else { "FAILS" },
+            num(t.decay_rate)
+        );
     }
     if let Some(l) = &d.lyapunov {
         if l.common_exists {
             let _ = writeln!(o, "  common Lyapunov function: α = {} 1/s (any switching)", num(l.alpha));
         } else {
-            let _ = writeln!(o, "  α = {} 1/s, μ = {}, τ* = {} s", num(l.alpha), num(l.mu), l.min_dwell_s.map_or("–".into(), num));
+            let _ = writeln!(
+                o,
+                "  α = {} 1/s, μ = {}, τ* = {} s",
+                num(l.alpha),
+                num(l.mu),
+                l.min_dwell_s.map_or("–".into(), num)
+            );
         }
     }
-    let _ = writeln!(o, "  paste into the scenario:\n    [gains]\n    k1 = {}\n    k2 = {}\n    k3 = {}\n    k4 = {}", g.k1, g.k2, g.k3, g.k4);
+    let _ = writeln!(
+        o,
+        "  paste into the scenario:\n    [gains]\n    k1 = {}\n    k2 = {}\n    k3 = {}\n    k4 = {}",
+        g.k1, g.k2, g.k3, g.k4
+    );
     o
 }
 

@@ -59,7 +59,14 @@ fn paper_analysis_text_has_tables_and_a_verdict() {
     let out = skein(tmp.path(), &["analyze", "paper"]);
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
-    for needle in ["Topology G1", "Topology G2", "Topology G3", "Theorem 1(b): holds", "common Lyapunov function exists", "Verdict: exponentially stable"] {
+    for needle in [
+        "Topology G1",
+        "Topology G2",
+        "Topology G3",
+        "Theorem 1(b): holds",
+        "common Lyapunov function exists",
+        "Verdict: exponentially stable",
+    ] {
         assert!(text.contains(needle), "missing `{needle}` in\n{text}");
     }
 }
@@ -127,7 +134,10 @@ duration_s = 20.0
 #[test]
 fn design_proposes_gains_that_pass_the_analysis() {
     let tmp = tempfile::tempdir().unwrap();
-    let d = json(&skein(tmp.path(), &["design", "paper", "--json", "--k1", "0.5,2", "--k2", "0.5,3", "--k3", "0,1", "--k4", "0,1.5"]));
+    let d = json(&skein(
+        tmp.path(),
+        &["design", "paper", "--json", "--k1", "0.5,2", "--k2", "0.5,3", "--k3", "0,1", "--k4", "0,1.5"],
+    ));
     assert_eq!(d["found"], true);
     let g = &d["gains"];
     for (k, (lo, hi)) in [("k1", (0.5, 2.0)), ("k2", (0.5, 3.0)), ("k3", (0.0, 1.0)), ("k4", (0.0, 1.5))] {
