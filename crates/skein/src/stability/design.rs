@@ -12,7 +12,9 @@
 //!    gain, move to the first improvement, halve the step when none improves, until the step
 //!    falls below `min_step` or `max_lmi_evaluations` is spent. Polls that fail Theorem 1 are
 //!    rejected without an LMI; with [`DesignObjective::MaxAlpha`] a poll whose Theorem-1 bound
-//!    2·min decay cannot beat the incumbent's α is also skipped (α ≤ 2·decay always).
+//!    2·min decay cannot beat the incumbent's α is also skipped (α ≤ 2·decay always), and once
+//!    the incumbent has a common P no dwell-time search is run for candidates without one
+//!    (they cannot win).
 //!
 //! # Scores (compared lexicographically, tier first)
 //! - [`DesignObjective::MaxAlpha`]: tier 3 = a common Lyapunov function exists, value its best
@@ -95,7 +97,14 @@ pub struct DesignSettings {
 
 impl Default for DesignSettings {
     fn default() -> Self {
-        let search_lmi = LmiSettings { alpha_rel_tol: 1e-3, alpha_grid: 6, refine_iters: 6, ..LmiSettings::default() };
+        let search_lmi = LmiSettings {
+            alpha_rel_tol: 1e-3,
+            mu_rel_tol: 2e-3,
+            mu_rel_tol_coarse: 1e-2,
+            alpha_grid: 4,
+            refine_iters: 4,
+            ..LmiSettings::default()
+        };
         Self {
             grid_per_axis: 5,
             top_candidates: 3,
@@ -231,6 +240,8 @@ impl Evaluator<'_> {
             c.tier = 3;
             c.value = c.common_alpha.unwrap_or(c.min_decay_rate);
             c.min_dwell_s = Some(0.0);
+        } else if incumbent.is_some_and(|inc| inc.tier == 3) {
+            // Cannot beat an incumbent with a common P: skip the (costly) dwell-time search.
         } else if let (Some(d), _) = min_dwell(&f, lmi) {
             c.tier = 2;
             c.value = -d.tau;
@@ -301,7 +312,7 @@ pub fn design_gains(
     let mut best: Option<([f64; 4], Candidate)> = None;
     for (u, cand) in feasible.iter().take(settings.top_candidates.max(1)) {
         let s = ev.score(cand.gains, best.as_ref().map(|b| &b.1));
-        if best.as_ref().map_or(true, |b| s.better_than(&b.1)) {
+        if best.as_ref().is_none_or(|b| s.better_than(&b.1)) {
             best = Some((*u, s));
         }
     }
@@ -349,11 +360,8 @@ pub fn design_gains(
     report.history = ev.history;
     if let Some((_, cand)) = best {
         report.gains = cand.gains;
-        report.theorem1 = ev
-            .spectra
-            .iter()
-            .map(|(eig, tree)| theorem1_from_eigenvalues(eig, *tree, &cand.gains).1)
-            .collect();
+        report.theorem1 =
+            ev.spectra.iter().map(|(eig, tree)| theorem1_from_eigenvalues(eig, *tree, &cand.gains).1).collect();
         if cand.theorem1_holds {
             let ly = analyse_topologies(topologies, &cand.gains, &settings.final_lmi);
             report.found = ly.certified;

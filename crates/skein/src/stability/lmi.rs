@@ -781,7 +781,8 @@ mod tests {
 
     fn random_stable(rng: &mut ChaCha8Rng, n: usize) -> DMatrix<f64> {
         let a = DMatrix::from_fn(n, n, |_, _| rng.random_range(-1.0..1.0));
-        let shift = crate::stability::theorem1::matrix_eigenvalues(&a).iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max);
+        let shift =
+            crate::stability::theorem1::matrix_eigenvalues(&a).iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max);
         a - DMatrix::identity(n, n) * (shift + rng.random_range(0.1..1.0))
     }
 

@@ -26,23 +26,39 @@
 //! - *infeasible*: from the barrier's dual point Z_j ⪰ 0 (normalised to Σ tr Z_j = 1) the
 //!   Lagrangian gives, for every feasible point with t ≥ 0, t ≤ Σ_h ⟨S_h, P_h⟩ ≤ max_h λ_max(S_h)
 //!   where S_h collects 𝒢*(Z) on P_h; if that eigenvalue bound is < 0 no such point exists.
-//! - otherwise (|t*| below `margin_tol`) the instance is *undecided* and treated as infeasible
-//!   by the searches, which is conservative: a reported certificate is always verified.
+//! - otherwise (|t*| below `margin_tol`, or t* < `robust_margin` when deciding) the instance is
+//!   *undecided* and treated as infeasible by the searches, which is conservative: a reported
+//!   certificate is always verified.
+//!
+//! The protocol's error systems are structured: the consensus subspace {1 ⊗ w} is invariant
+//! under every F_h, so a certificate of the quotient (disagreement) system, extended by zero,
+//! satisfies all inequalities non-strictly. Whenever that quotient problem is feasible and the
+//! full one is not, t* = 0 exactly and no dual certificate can prove infeasibility; such
+//! instances end up undecided, which is why the searches treat "undecided" as "infeasible".
 //!
 //! # Searches
-//! - Best common α: bisection on α ∈ (0, 2·min_h decay_h) (the upper end is the single-mode
-//!   bound: V̇ ≤ −αV forces α ≤ 2·decay of every mode). After a feasible solve the bracket's
-//!   lower end jumps to the certified rate of the returned P (a generalised eigenvalue),
-//!   which is usually well above the trial α.
-//! - μ*(α): bisection on ln μ, with the upper end started from the individual Lyapunov
-//!   solutions (F_h + α/2)ᵀP_h + P_h(F_h + α/2) = −I (always feasible) and tightened after each
-//!   feasible solve to the returned set's actual μ (a generalised eigenvalue).
-//! - τ* = min_α ln μ*(α)/α: a grid of `alpha_grid` points over (0, 2·min decay), then
-//!   golden-section refinement around the best grid point. Each evaluation is a certified
-//!   (α(P), μ(P)) pair, so τ* is the best certified value found (an upper bound on the true
-//!   minimum, up to the search's resolution).
+//! - Best common α on (0, cap), cap = 2·min_h decay_h (V̇ ≤ −αV forces α ≤ 2·decay of every
+//!   mode). First an optimistic probe at cap·(1 − `alpha_rel_tol`) — for the protocol the
+//!   own-tracking mode z² + k2z + k1 often sets the cap, and then one solve settles it. Else
+//!   existence at α = 0, then bisection. After a feasible solve the lower end jumps to the
+//!   certified rate of the returned P (a generalised eigenvalue, usually well above the trial
+//!   α); after a proven-infeasible one the upper end moves down as far as the same dual point
+//!   still proves infeasibility (cheap eigenvalue checks).
+//! - μ*(α): bisection on ln μ. The upper end starts from the individual Lyapunov solutions
+//!   (F_h + α/2)ᵀP_h + P_h(F_h + α/2) = −I (always feasible) and drops after each feasible
+//!   solve to the returned set's actual μ (a generalised eigenvalue); after a proven-infeasible
+//!   solve the lower end rises while the dual bound stays negative (it increases with μ).
+//!   Brackets are shared across α through [`DwellKnowledge`]: a certificate is feasible at
+//!   every smaller α, an infeasible (α, μ) stays infeasible at larger α and smaller μ.
+//! - τ* = min_α ln μ*(α)/α: a grid of `alpha_grid` points over (0, cap) walked downwards,
+//!   then golden-section refinement around the best grid point, then a polish of the best
+//!   certificate's α at `mu_rel_tol`. Every evaluation yields a certified (α(P), μ(P)), and τ*
+//!   is the best certified ln μ(P)/α(P) found — an upper bound on the true minimum, up to the
+//!   search's resolution.
 
-use super::lmi::{max_eig, min_eig, lyapunov_solve, Barrier, Centering, LmiBlock, Sdp, SdpSettings, SymCoeff, SymLayout};
+use super::lmi::{
+    lyapunov_solve, max_eig, min_eig, Barrier, Centering, LmiBlock, Sdp, SdpSettings, SymCoeff, SymLayout,
+};
 use super::theorem1::matrix_eigenvalues;
 use super::{error_system, Coordinates};
 use crate::graph::Topology;
@@ -608,7 +624,6 @@ pub fn min_mu(
         let s = solve_margin(&build_margin(f, alpha, Some(mid.exp())), f.len(), SolveMode::Decide, settings);
         work.add(&s);
         let proven = matches!(s.outcome, LmiOutcome::Infeasible { .. });
-        if std::env::var("DBGM").is_ok() { eprintln!("DBG a={alpha:.4} lo={lo:.5} hi={hi:.5} mid={mid:.5} steps={} out={}", s.newton_steps, match &s.outcome { LmiOutcome::Feasible{..} => "F".to_string(), LmiOutcome::Infeasible{..} => "I".into(), LmiOutcome::Failed{reason,lower,upper} => format!("{reason} t={lower:e} U={upper:e}") }); }
         let cert = match s.outcome {
             LmiOutcome::Feasible { p, .. } => certificate_of(f, p),
             _ => None,
@@ -944,6 +959,25 @@ mod tests {
         eprintln!("paper set: common alpha {a:.6} (bound {:.6}), {:?}", r.alpha_upper_bound, r.work);
     }
 
+    /// Reports are plain serde data with the documented field names.
+    #[test]
+    fn reports_serialise() {
+        let topo = paper_topologies();
+        let r = analyse_topologies(&topo, &Gains::PAPER, &LmiSettings::default());
+        let v: serde_json::Value = serde_json::to_value(&r).unwrap();
+        for key in ["common_exists", "common_alpha", "alpha", "mu", "min_dwell_s", "p", "decay_rates", "certified"] {
+            assert!(v.get(key).is_some(), "missing {key}");
+        }
+        assert_eq!(v["coordinates"], "full");
+        assert_eq!(v["p"].as_array().unwrap().len(), 3);
+        let t = serde_json::to_value(super::super::check_topology(&topo[0], &Gains::PAPER)).unwrap();
+        assert_eq!(t["roots"], serde_json::json!([1]));
+        assert!(t["theorem1"]["holds"].as_bool().unwrap());
+        assert!(t["eigenvalues"][0].get("re").is_some());
+        let c = serde_json::to_value(verify_certificate(&error_system(&topo, &Gains::PAPER).matrices, &r)).unwrap();
+        assert_eq!(c["ok"], true);
+    }
+
     /// Normal modes (orthogonally similar to rotation-scalings) share P = I, and then the best
     /// common α is exactly 2·min decay — the upper bound is attained.
     #[test]
@@ -1060,7 +1094,10 @@ mod tests {
             let modes: Vec<DMatrix<f64>> = (0..m)
                 .map(|_| {
                     let a = DMatrix::from_fn(n, n, |_, _| rng.random_range(-2.0..2.0));
-                    let shift = crate::stability::theorem1::matrix_eigenvalues(&a).iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max);
+                    let shift = crate::stability::theorem1::matrix_eigenvalues(&a)
+                        .iter()
+                        .map(|z| z.re)
+                        .fold(f64::NEG_INFINITY, f64::max);
                     a - DMatrix::identity(n, n) * (shift + rng.random_range(0.05..0.5))
                 })
                 .collect();
@@ -1108,47 +1145,7 @@ mod tests {
         let f = error_system(&topo, &gains).matrices;
         assert!(verify_certificate(&f, &r).ok);
         // On the full 2N system no certificate exists (double integrator on the consensus).
-        let full: Vec<DMatrix<f64>> =
-            topo.iter().map(|t| super::super::error_matrix(&t.laplacian(), &gains)).collect();
+        let full: Vec<DMatrix<f64>> = topo.iter().map(|t| super::super::error_matrix(&t.laplacian(), &gains)).collect();
         assert!(!analyse_switching(&full, &LmiSettings::default()).certified);
-    }
-}
-
-#[cfg(test)]
-mod scratch {
-    use super::*;
-    use crate::graph::Edge;
-    #[test]
-    fn scratch_big_dwell() {
-        let e = |f: usize, t: usize| Edge { from: f - 1, to: t - 1, weight: 1.0 };
-        let topo = vec![
-            Topology::from_edges("G1", 5, &[e(1, 2), e(1, 3), e(2, 4), e(3, 5)]).unwrap(),
-            Topology::from_edges("G2", 5, &[e(1, 2), e(2, 3), e(3, 4), e(4, 5), e(5, 1)]).unwrap(),
-            Topology::from_edges("G3", 5, &[e(2, 1), e(3, 2), e(4, 3), e(5, 4), e(1, 5)]).unwrap(),
-        ];
-        let _ = topo;
-        use rand::{Rng, SeedableRng};
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let mut found = 0;
-        for _ in 0..400 {
-            let n = 5;
-            let topo: Vec<Topology> = (0..3).map(|h| {
-                let mut edges = Vec::new();
-                // random spanning: a random tree plus extras
-                for i in 1..n { let j = rng.random_range(0..i); edges.push(Edge { from: j, to: i, weight: rng.random_range(0.5..2.0) }); }
-                for _ in 0..2 { let (a, b) = (rng.random_range(0..n), rng.random_range(0..n)); if a != b { edges.push(Edge { from: a, to: b, weight: 1.0 }); } }
-                Topology::from_edges(format!("R{h}"), n, &edges).unwrap()
-            }).collect();
-            let g = Gains { k1: rng.random_range(0.05..1.0), k2: rng.random_range(0.1..1.0), k3: rng.random_range(0.2..3.0), k4: rng.random_range(0.0..0.5) };
-            let f = error_system(&topo, &g).matrices;
-            let st = LmiSettings::default();
-            if alpha_cap(&f, &st) <= 0.0 { continue; }
-            if common_exists(&f, &st).0.is_some() { continue; }
-            let t0 = std::time::Instant::now();
-            let r = analyse_switching(&f, &st);
-            eprintln!("{g:?}: common {} alpha {} mu {} tau {:?} cap {} work {:?} {:?}", r.common_exists, r.alpha, r.mu, r.min_dwell_s, r.alpha_upper_bound, r.work, t0.elapsed());
-            found += 1;
-            if found >= 1 { break; }
-        }
     }
 }

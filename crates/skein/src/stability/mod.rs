@@ -22,12 +22,19 @@
 //! Lyapunov inequality can hold on the full system. The analysis then uses the *disagreement*
 //! system: with Q an N×(N−1) orthonormal basis of 1^⊥ ([`disagreement_basis`], Helmert
 //! columns), η = (Qᵀ ⊗ I₂)ε obeys exactly η̇ = F̃_h η with
-//! F̃_h = (Qᵀ ⊗ I₂) F_h (Q ⊗ I₂) = I ⊗ [[0,1],[0,0]] − (QᵀL_hQ) ⊗ [[0,0],[k3,k4]]
+//!
+//! ```text
+//!   F̃_h = (Qᵀ ⊗ I₂) F_h (Q ⊗ I₂) = I ⊗ [[0, 1], [0, 0]] − (QᵀL_hQ) ⊗ [[0, 0], [k3, k4]]
+//! ```
+//!
 //! ([`reduced_error_matrix`]), because F_h maps the consensus subspace into itself and
 //! Qᵀ1 = 0. η is the error modulo a common offset, so η → 0 means the agents agree on their
 //! errors (the shape is kept). The eigenvalues of QᵀL_hQ are those of L_h without one zero, and
 //! Q is the same for all modes, so Theorem 3 applies to F̃_h under any switching. In the mixed
 //! cases (only one of k1, k2 zero) λ = 0 stays in and Theorem 1 fails, as it should.
+
+// `!(x > 0.0)` is used on purpose throughout: it is true for NaN as well.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod design;
 pub mod lemma2;

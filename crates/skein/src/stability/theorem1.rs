@@ -228,8 +228,9 @@ mod tests {
     fn directed_ring_spectrum_is_one_minus_roots_of_unity() {
         for n in 2..=9 {
             let g = Topology::ring("ring", n).unwrap();
-            let want: Vec<Complex<f64>> =
-                (0..n).map(|k| Complex::new(1.0, 0.0) - Complex::from_polar(1.0, 2.0 * PI * k as f64 / n as f64)).collect();
+            let want: Vec<Complex<f64>> = (0..n)
+                .map(|k| Complex::new(1.0, 0.0) - Complex::from_polar(1.0, 2.0 * PI * k as f64 / n as f64))
+                .collect();
             assert_same_multiset(&laplacian_eigenvalues(&g), &want, 1e-9);
         }
     }
@@ -268,7 +269,13 @@ mod tests {
             // The decay rate equals −max Re eig(F_h) of the full 2N×2N error matrix.
             let f = error_matrix(&g.laplacian(), &Gains::PAPER);
             let max_re = matrix_eigenvalues(&f).iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max);
-            assert!((r.theorem1.decay_rate + max_re).abs() < 1e-6, "{}: {} vs {}", r.name, r.theorem1.decay_rate, -max_re);
+            assert!(
+                (r.theorem1.decay_rate + max_re).abs() < 1e-6,
+                "{}: {} vs {}",
+                r.name,
+                r.theorem1.decay_rate,
+                -max_re
+            );
         }
         let r = check_topology(&paper_topologies()[0], &Gains::PAPER);
         assert_eq!(r.roots, vec![1]);
@@ -300,6 +307,22 @@ mod tests {
         assert_same_multiset(&sorted(roots), &matrix_eigenvalues(&f), 1e-6);
     }
 
+    /// nalgebra's uncapped `complex_eigenvalues` never returns on this error matrix (the QR
+    /// iteration does not converge on the exact ring structure); the capped route with its
+    /// similarity-transform fallback must give the Theorem-1 roots.
+    #[test]
+    fn eigenvalues_of_a_matrix_where_plain_schur_stalls() {
+        let gains = Gains { k1: 2.0, k2: 3.0, k3: 0.1, k4: 0.1 };
+        let g2 = &paper_topologies()[1];
+        let f = error_matrix(&g2.laplacian(), &gains);
+        let eig = matrix_eigenvalues(&f);
+        assert!(eig.iter().all(|z| z.re.is_finite() && z.im.is_finite()));
+        let r = check_topology(g2, &gains);
+        let roots: Vec<Complex<f64>> =
+            r.checks.iter().flat_map(|c| c.roots.iter().map(|&z| Complex::<f64>::from(z))).collect();
+        assert_same_multiset(&sorted(roots), &eig, 1e-6);
+    }
+
     #[test]
     fn consensus_case_excludes_one_zero_and_needs_a_spanning_tree() {
         let gains = Gains { k1: 0.0, k2: 0.0, k3: 1.0, k4: 1.5 };
@@ -310,8 +333,12 @@ mod tests {
         assert!(excluded.lambda.re.abs() < 1e-9 && excluded.lambda.im.abs() < 1e-9);
         assert!(ring.theorem1.holds);
         // No spanning tree: two zero eigenvalues, one of them still included -> fails.
-        let split = Topology::from_edges("split", 4, &[Edge { from: 0, to: 1, weight: 1.0 }, Edge { from: 2, to: 3, weight: 1.0 }])
-            .unwrap();
+        let split = Topology::from_edges(
+            "split",
+            4,
+            &[Edge { from: 0, to: 1, weight: 1.0 }, Edge { from: 2, to: 3, weight: 1.0 }],
+        )
+        .unwrap();
         let r = check_topology(&split, &gains);
         assert!(!r.spanning_tree && !r.theorem1.holds);
         // k1 = 0 alone keeps λ = 0, whose quadratic z² + k2 z has a root at 0: fails.
