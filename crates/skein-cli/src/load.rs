@@ -21,6 +21,13 @@ pub const BUILTINS: &[(&str, &str)] = &[
     ("survey", include_str!("../../../scenarios/survey.toml")),
 ];
 
+/// A scenario generator: the scenario for a number of agents.
+pub type Generator = fn(usize) -> Scenario;
+
+/// Built-in scenarios generated in code for a chosen number of agents (`run --agents N`):
+/// (name, generator, default agent count). They are validated like files.
+pub const GENERATED: &[(&str, Generator, usize)] = &[("sphere-swap", skein::builtin::sphere_swap, 1000)];
+
 /// Largest scenario file read (bytes).
 pub const MAX_FILE_BYTES: u64 = 16 * 1024 * 1024;
 
@@ -118,7 +125,7 @@ pub fn read_source(spec: &str) -> Result<(String, String), Rejected> {
     }
     let path = Path::new(spec);
     if !path.exists() {
-        let names: Vec<&str> = BUILTINS.iter().map(|(n, _)| *n).collect();
+        let names: Vec<&str> = BUILTINS.iter().map(|(n, _)| *n).chain(GENERATED.iter().map(|g| g.0)).collect();
         let mut msg = format!("no such file, and not a built-in scenario (built-ins: {})", names.join(", "));
         if let Some(s) = skein::scenario::did_you_mean(spec, names.iter().copied()) {
             msg += &format!("; did you mean `{s}`?");
@@ -210,8 +217,53 @@ pub fn check_bytes(origin: &str, bytes: &[u8], overrides: Overrides) -> Result<C
 
 /// Reads and checks `spec` with `overrides`.
 pub fn check(spec: &str, overrides: Overrides) -> Result<Checked, Rejected> {
-    let (origin, text) = read_source(spec)?;
-    check_source(&origin, &text, overrides)
+    check_sized(spec, None, overrides)
+}
+
+/// [`check`], with `agents` sizing a generated built-in ([`GENERATED`]); refused for any other
+/// scenario. A generated scenario has no text, so its diagnostics name key paths only.
+pub fn check_sized(spec: &str, agents: Option<usize>, overrides: Overrides) -> Result<Checked, Rejected> {
+    let Some((name, make, default)) = GENERATED.iter().find(|g| g.0 == spec) else {
+        if agents.is_some() {
+            let names: Vec<&str> = GENERATED.iter().map(|g| g.0).collect();
+            return Err(Rejected::one(spec, format!("--agents applies only to {}", names.join(", "))));
+        }
+        let (origin, text) = read_source(spec)?;
+        return check_source(&origin, &text, overrides);
+    };
+    let origin = format!("<built-in {name}>");
+    let n = agents.unwrap_or(*default);
+    if n == 0 {
+        return Err(Rejected::one(&origin, "--agents must be at least 1"));
+    }
+    let mut sc = make(n);
+    let mut flagged = Vec::new();
+    if let Some(d) = overrides.duration_s {
+        sc.simulation.duration_s = d;
+        flagged.push(KeyPath::parse("simulation.duration_s"));
+    }
+    let place = |d: &Diagnostic| Located {
+        severity: d.severity,
+        origin: if flagged.contains(&d.path) { "--duration".to_string() } else { origin.clone() },
+        line_col: None,
+        path: d.path.to_string(),
+        detail: d.detail(),
+        snippet: None,
+    };
+    match sc.check() {
+        Ok((system, v)) => Ok(Checked {
+            origin: origin.clone(),
+            steps: system.steps(),
+            dwell_s: system.schedule().dwell_time(),
+            warnings: v.warnings().map(place).collect(),
+            scenario: sc,
+        }),
+        Err(e) => {
+            let mut diagnostics: Vec<Located> = e.0.errors().map(place).collect();
+            diagnostics.extend(e.0.warnings().map(place));
+            Err(Rejected { origin, diagnostics })
+        }
+    }
 }
 
 /// Parses TOML text into a scenario without semantic validation; `origin` names the file.
@@ -229,7 +281,12 @@ pub fn print_warnings(warnings: &[Located]) {
 
 /// Loads and validates `spec` (a built-in name or a file), printing any warnings to stderr.
 pub fn load_with(spec: &str, overrides: Overrides) -> Result<(String, Scenario), BadScenario> {
-    let checked = check(spec, overrides)?;
+    load_sized(spec, None, overrides)
+}
+
+/// [`load_with`], with `agents` sizing a generated built-in (`run --agents`).
+pub fn load_sized(spec: &str, agents: Option<usize>, overrides: Overrides) -> Result<(String, Scenario), BadScenario> {
+    let checked = check_sized(spec, agents, overrides)?;
     print_warnings(&checked.warnings);
     Ok((checked.scenario.name.clone(), checked.scenario))
 }

@@ -4,6 +4,7 @@
 //! 2 a bad scenario or command line.
 
 mod analyze;
+mod bench;
 mod plots;
 mod record;
 mod report;
@@ -50,6 +51,9 @@ enum Command {
         /// Do not write trajectory.csv (large swarms).
         #[arg(long)]
         no_trajectory: bool,
+        /// Number of agents of a generated built-in (sphere-swap; default 1000).
+        #[arg(long)]
+        agents: Option<usize>,
     },
     /// Check scenario files without running them: every problem with FILE:LINE:COL, key path,
     /// expected and found. Exit status 2 when any is invalid.
@@ -111,6 +115,23 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Measure speed: per-QP time on the paper's QPs for each solver, per-step time of the
+    /// decentralized filter, sphere-swap real-time factors, the whole `skein run paper`.
+    Bench {
+        /// Print a JSON list of cases (name, median_s, details) instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Also time the Python reference of bench/peers/ (needs python3 with numpy and cvxopt).
+        #[arg(long)]
+        peers: bool,
+        /// Fewer repetitions and 5 s sphere-swap runs (a smoke test, not a measurement).
+        #[arg(long)]
+        quick: bool,
+        /// Run only these cases: names or name prefixes, comma-separated (e.g.
+        /// `qp,filter-step/1000`).
+        #[arg(long, value_delimiter = ',')]
+        cases: Vec<String>,
+    },
     /// Run with and without the safety filter and print both summaries side by side.
     Compare {
         /// Scenario file or built-in name.
@@ -151,8 +172,8 @@ fn main() -> ExitCode {
 
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory } => {
-            let (name, sc) = load_with(&scenario, duration)?;
+        Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory, agents } => {
+            let (name, sc) = load::load_sized(&scenario, agents, load::Overrides { duration_s: duration })?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(&name));
             let summary = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), !no_trajectory)?;
             if !quiet {
@@ -191,6 +212,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Command::Bench { json, peers, quick, cases } => bench::run(&bench::Options { json, peers, quick, cases }),
         Command::Compare { scenario, out, duration } => {
             let (name, sc) = load_with(&scenario, duration)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(format!("{name}-compare")));

@@ -12,12 +12,14 @@
 //! - [`safety`]: barrier kinds, the CBF-QP filter and deadlock resolution (SPEC §6);
 //! - [`qp`]: the safety filter's QPs and solvers behind the [`qp::QpSolver`] trait (SPEC §6);
 //! - [`sim`]: the fixed-step simulator and its run summary;
-//! - [`scenario`]: serde scenario descriptions that build a [`sim::System`].
+//! - [`scenario`]: serde scenario descriptions that build a [`sim::System`];
+//! - [`builtin`]: scenarios generated in code, such as the scalable `sphere-swap`.
 //!
 //! The crate does no I/O: scenario types are serde data, and progress is reported through
 //! callbacks handed in by the caller.
 
 pub mod analysis;
+pub mod builtin;
 pub mod dynamics;
 pub mod graph;
 pub mod protocol;

@@ -19,7 +19,7 @@ use crate::dynamics::{DoubleIntegrator, Dynamics};
 use crate::graph::Topology;
 use crate::protocol::{protocol_inputs, Gains, TrackingError};
 use crate::reference::{FormationPlan, RefState};
-use crate::safety::{DeadlockState, FilterState, SafetyError, SafetyFilter, SafetySettings};
+use crate::safety::{DeadlockState, FilterState, SafetyError, SafetyFilter, SafetySettings, SpatialGrid};
 use crate::switching::{Schedule, SwitchingError, SwitchingSignal};
 use crate::Vec3;
 use serde::{Deserialize, Serialize};
@@ -516,6 +516,7 @@ pub struct RunSummary {
 }
 
 /// Smallest pairwise distance (m) and the pair (0-based), or `None` for fewer than two agents.
+/// Scans every pair: O(N²). Ties go to the smallest (i, j).
 pub fn min_pair_distance(p: &[Vec3]) -> Option<(f64, usize, usize)> {
     let mut best: Option<(f64, usize, usize)> = None;
     let mut best_sq = f64::INFINITY;
@@ -531,7 +532,37 @@ pub fn min_pair_distance(p: &[Vec3]) -> Option<(f64, usize, usize)> {
     best.map(|(_, i, j)| (best_sq.sqrt(), i, j))
 }
 
+/// Largest swarm whose run metrics scan every pair; above it they use a [`SpatialGrid`].
+pub const EXACT_METRICS_MAX_AGENTS: usize = 64;
+
+/// The same answer as [`min_pair_distance`] — the exact minimum, the same pair on ties — in
+/// O(N) at bounded density, using `grid` as scratch. The grid is built with cells of side
+/// `start_cell` (m) (the run metrics start from 1.25× the previous sample's minimum, 2·D_s at
+/// the first sample): every pair closer than a cell side is found, so whenever some pair is
+/// that close the answer is exact at once. When no pair is, the cell side is doubled and the search repeated; a
+/// set of points no two of which are within half a cell of each other has at most a bounded
+/// number per cell, so each round stays O(N). Falls back to the O(N²) scan when positions are
+/// not finite.
+pub fn min_pair_distance_with_grid(p: &[Vec3], start_cell: f64, grid: &mut SpatialGrid) -> Option<(f64, usize, usize)> {
+    if p.len() < 2 {
+        return None;
+    }
+    let mut cell = start_cell;
+    for _ in 0..64 {
+        if !grid.build(p, cell) {
+            break;
+        }
+        if let Some(found) = grid.closest_pair_within_cell() {
+            return Some(found);
+        }
+        cell = grid.cell_size() * 2.0;
+    }
+    min_pair_distance(p)
+}
+
 struct Metrics {
+    grid: SpatialGrid,
+    last_min: f64,
     min_d: f64,
     min_pair: (usize, usize),
     min_t: f64,
@@ -543,6 +574,8 @@ struct Metrics {
 impl Metrics {
     fn new(windows: &[[f64; 2]]) -> Self {
         Self {
+            grid: SpatialGrid::new(),
+            last_min: f64::INFINITY,
             min_d: f64::INFINITY,
             min_pair: (0, 0),
             min_t: 0.0,
@@ -552,8 +585,19 @@ impl Metrics {
         }
     }
 
+    /// Records one sample. The minimum distance is exact at every size: a scan of every pair up
+    /// to [`EXACT_METRICS_MAX_AGENTS`] agents, [`min_pair_distance_with_grid`] above, starting
+    /// from cells 1.25× the last sample's minimum (distances change little in one step, so the
+    /// first round usually succeeds with few agents per cell).
     fn measure(&mut self, t: f64, p: &[Vec3], ep: &[Vec3], ds: f64) {
-        if let Some((d, i, j)) = min_pair_distance(p) {
+        let closest = if p.len() <= EXACT_METRICS_MAX_AGENTS {
+            min_pair_distance(p)
+        } else {
+            let start = if self.last_min.is_finite() { (1.25 * self.last_min).max(0.1 * ds) } else { 2.0 * ds };
+            min_pair_distance_with_grid(p, start, &mut self.grid)
+        };
+        self.last_min = closest.map_or(f64::INFINITY, |c| c.0);
+        if let Some((d, i, j)) = closest {
             if d < self.min_d {
                 self.min_d = d;
                 self.min_pair = (i, j);
@@ -570,5 +614,39 @@ impl Metrics {
                 w.max_error_m = Some(w.max_error_m.map_or(e, |m| m.max(e)));
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The grid path of the run metrics gives exactly the brute-force answer (distance, pair,
+    /// tie-break), from any starting cell, dense or sparse, with ties.
+    #[test]
+    fn grid_min_distance_equals_brute_force() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut grid = SpatialGrid::new();
+        for case in 0..40 {
+            let n = rng.random_range(2..600);
+            let side = [0.5, 5.0, 50.0, 5e4][case % 4];
+            let mut p: Vec<Vec3> = (0..n)
+                .map(|_| {
+                    Vec3::new(rng.random_range(-side..side), rng.random_range(-side..side), rng.random_range(0.0..side))
+                })
+                .collect();
+            if case % 5 == 0 {
+                // Exact ties: a copy of a pair shifted by a lattice vector.
+                let d = p[1] - p[0];
+                p.push(p[0] + Vec3::new(1000.0, 0.0, 0.0));
+                p.push(p[0] + Vec3::new(1000.0, 0.0, 0.0) + d);
+            }
+            let want = min_pair_distance(&p);
+            for start in [1e-3, 0.7, 2.0, 40.0] {
+                assert_eq!(min_pair_distance_with_grid(&p, start, &mut grid), want, "case {case} start {start}");
+            }
+        }
+        assert_eq!(min_pair_distance_with_grid(&[Vec3::zeros()], 1.0, &mut grid), None);
     }
 }

@@ -8,11 +8,14 @@
 
 pub mod cbf;
 pub mod deadlock;
+pub mod grid;
+pub mod project3;
 
-use crate::qp::{ClarabelSolver, FilterQp, QpSolution, QpSolver, QpStatus};
+use crate::qp::{ClarabelSolver, DualActiveSetSolver, FilterQp, QpSolution, QpSolver, QpStatus};
 use crate::Vec3;
 pub use cbf::{Barrier, BrakingCbf, CbfRow, Relative, SecondOrderCbf};
 pub use deadlock::{DeadlockSettings, DeadlockState};
+pub use grid::SpatialGrid;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -43,21 +46,61 @@ pub enum FilterMode {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SolverChoice {
-    /// Clarabel interior point (default; the oracle).
+    /// The dedicated dual active-set solver for the decentralized filter (many tiny QPs), Clarabel
+    /// for the centralized one (default).
     #[default]
+    Auto,
+    /// Clarabel interior point (the oracle).
     Clarabel,
-    /// The dedicated Goldfarb–Idnani dual active-set solver, warm-started from the last step.
+    /// The dedicated Goldfarb–Idnani dual active-set solver, warm-started ([`DualActiveSetSolver`]).
     DualActiveSet,
 }
 
 impl SolverChoice {
-    /// A fresh solver of this kind.
-    pub fn make(self) -> Box<dyn QpSolver> {
-        match self {
-            SolverChoice::Clarabel => Box::new(ClarabelSolver::default()),
-            SolverChoice::DualActiveSet => Box::new(crate::qp::DualActiveSetSolver::default()),
+    /// The concrete solver this choice means for a filter in `mode`.
+    pub fn resolve(self, mode: FilterMode) -> SolverChoice {
+        match (self, mode) {
+            (SolverChoice::Auto, FilterMode::Centralized) => SolverChoice::Clarabel,
+            (SolverChoice::Auto, FilterMode::Decentralized) => SolverChoice::DualActiveSet,
+            (c, _) => c,
         }
     }
+
+    /// A fresh solver of this kind for a filter in `mode`.
+    pub fn make_for(self, mode: FilterMode) -> Box<dyn QpSolver> {
+        match self.resolve(mode) {
+            SolverChoice::DualActiveSet => Box::new(DualActiveSetSolver::default()),
+            _ => Box::new(ClarabelSolver::default()),
+        }
+    }
+
+    /// A fresh solver of this kind (`Auto` means the centralized choice).
+    pub fn make(self) -> Box<dyn QpSolver> {
+        self.make_for(FilterMode::Centralized)
+    }
+}
+
+/// How a pair's bound is split between its two agents in decentralized mode (SPEC §6:
+/// ρ_ij + ρ_ji = 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ShareRule {
+    /// Every agent takes `share` of every pair (default; ½ splits each pair evenly).
+    #[default]
+    Fixed,
+    /// Split each pair's bound around a common braking fallback u_i^f = −2γ·v_i that both
+    /// agents can compute from sensed states: for a row gᵀ(u_i − u_j) ≤ k agent i keeps
+    /// gᵀu_i ≤ gᵀu_i^f + ½(k − gᵀ(u_i^f − u_j^f)), and j the mirror image, so the two bounds
+    /// add up to k exactly (ρ_ij + ρ_ji = 1 in the SPEC's sense, with state-dependent shares).
+    /// For the second-order CBF the fallback satisfies every pair's τ = 0 row whenever h ≥ 0
+    /// (under Δa = −2γΔv the row reads 0 ≤ 2‖Δv‖² + γ²h), so u_i^f is feasible for agent i's
+    /// own QP — no agent is ever counted on to move out of a neighbour's way when it cannot,
+    /// which is what makes fixed shares infeasible in dense crowds. The end-of-hold rows (every
+    /// row of a pair after its first; see [`cbf`]) are split the same way, but the fallback
+    /// meets them only up to terms of order γ²·dt; where it misses one by m, that row's pair
+    /// bound is relaxed by m (each agent's half is clipped at the fallback) so that u_i^f stays
+    /// feasible. The sample-instant rows — the paper's condition — are never relaxed.
+    Brake,
 }
 
 /// A static spherical obstacle: agents keep at least `radius` from `centre`.
@@ -88,10 +131,12 @@ pub struct SafetySettings {
     pub accel_max: Option<f64>,
     /// Centralized or decentralized (default: centralized).
     pub mode: FilterMode,
-    /// QP solver (default: clarabel).
+    /// QP solver (default: auto — dual-active-set when decentralized, clarabel when centralized).
     pub solver: SolverChoice,
     /// Agent i's share ρ_ij of each pair's bound in decentralized mode (default: 0.5).
     pub share: f64,
+    /// How decentralized shares are split (default: fixed, every agent takes `share`).
+    pub share_rule: ShareRule,
     /// Weight of the slack used when a QP is infeasible (default: 1e6).
     pub slack_weight: f64,
     /// Static spherical obstacles (default: none).
@@ -100,6 +145,11 @@ pub struct SafetySettings {
     pub altitude_min_m: Option<f64>,
     /// Ceiling: keep z ≤ this (m) (default: none).
     pub altitude_max_m: Option<f64>,
+    /// Speed limit ‖v_i‖ ≤ v_max (m/s), enforced as a first-order CBF on each agent's own input,
+    /// 2v_iᵀu_i ≤ γ(v_max² − ‖v_i‖²) (default: none). With a finite sensing range,
+    /// [`SafetySettings::sensing_speed_limit`] is the speed at which no pair can be first
+    /// sensed already too fast for its barrier.
+    pub speed_max_mps: Option<f64>,
     /// Deadlock detection and resolution.
     pub deadlock: DeadlockSettings,
     /// Per-agent per-axis acceleration bounds (m/s²); agent i's box is the smaller of its entry
@@ -120,12 +170,14 @@ impl Default for SafetySettings {
             sensing_range_m: None,
             accel_max: None,
             mode: FilterMode::Centralized,
-            solver: SolverChoice::Clarabel,
+            solver: SolverChoice::Auto,
             share: 0.5,
+            share_rule: ShareRule::Fixed,
             slack_weight: 1e6,
             obstacles: Vec::new(),
             altitude_min_m: None,
             altitude_max_m: None,
+            speed_max_mps: None,
             deadlock: DeadlockSettings::default(),
             agent_accel_max: Vec::new(),
         }
@@ -161,6 +213,9 @@ impl SafetySettings {
         }
         for a in self.agent_accel_max.iter().flatten() {
             pos("agent_accel_max", *a)?;
+        }
+        if let Some(vm) = self.speed_max_mps {
+            pos("speed_max_mps", vm)?;
         }
         if !(self.share.is_finite() && self.share > 0.0 && self.share < 1.0) {
             return Err(SafetyError::Bad { name: "share", value: self.share, why: "must be in (0, 1)" });
@@ -198,6 +253,16 @@ impl SafetySettings {
     pub fn accel_bound(&self, i: usize) -> f64 {
         let own = self.agent_accel_max.get(i).copied().flatten().unwrap_or(f64::INFINITY);
         own.min(self.accel_max.unwrap_or(f64::INFINITY))
+    }
+
+    /// The speed up to which a finite sensing range R is enough for the second-order barrier:
+    /// a pair first sensed at distance R closing at w keeps ψ₁ = ḣ + γh ≥ 0 — the condition
+    /// under which the CBF keeps h ≥ 0 — iff w ≤ γ(R² − D_s²)/(2R); two agents each no faster
+    /// than half of that close at most at that rate. `None` for an unlimited range (or R ≤ D_s).
+    pub fn sensing_speed_limit(&self) -> Option<f64> {
+        let r = self.sensing_range_m?;
+        let d = self.safety_distance_m;
+        (r > d).then(|| self.gamma * (r * r - d * d) / (4.0 * r))
     }
 
     /// The barrier this configuration enforces.
@@ -244,9 +309,35 @@ struct AgentQp {
     sol: QpSolution,
     owners: Vec<RowOwner>,
     rows: Vec<CbfRow>,
+    /// Sensed neighbours of this step, increasing index.
+    neighbours: Vec<usize>,
+    /// The neighbour behind each pair row.
+    row_j: Vec<u32>,
     report: FilterStep,
     blocker: Option<Vec3>,
+    /// Whether the far-field check failed and the agent was re-solved against every agent.
+    fell_back: bool,
+    /// QPs recorded while capture is on.
+    captured: Vec<FilterQp>,
+    /// The three-variable dual active-set kernel.
+    projector: project3::Projector,
 }
+
+/// How the decentralized filter finds the agents each agent senses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum NeighbourSearch {
+    /// Brute force up to [`BRUTE_FORCE_MAX_AGENTS`] agents, the spatial grid above (default).
+    #[default]
+    Auto,
+    /// Always the spatial grid ([`SpatialGrid`]).
+    Grid,
+    /// Always a scan over every other agent (O(N) per agent, O(N²) per step).
+    BruteForce,
+}
+
+/// Largest swarm for which [`NeighbourSearch::Auto`] scans every pair: below this the grid's
+/// bookkeeping costs more than it saves.
+pub const BRUTE_FORCE_MAX_AGENTS: usize = 32;
 
 /// The filter's mutable workspace: solvers (with warm starts), QP buffers, last blockers.
 pub struct FilterState {
@@ -256,8 +347,15 @@ pub struct FilterState {
     owners: Vec<RowOwner>,
     rows: Vec<CbfRow>,
     agents: Vec<AgentQp>,
+    grid: SpatialGrid,
+    capture: Option<Vec<FilterQp>>,
     /// Per agent: direction (unit) towards its most binding constraint in the last step.
     pub blockers: Vec<Option<Vec3>>,
+    /// How the decentralized filter finds neighbours (default: [`NeighbourSearch::Auto`]).
+    pub neighbour_search: NeighbourSearch,
+    /// Decentralized, unlimited sensing range: agent-steps at which the far-field check failed
+    /// and the agent's QP was re-solved with every other agent (see [`SafetyFilter::apply`]).
+    pub far_field_fallbacks: u64,
 }
 
 impl FilterState {
@@ -266,26 +364,35 @@ impl FilterState {
         let agents = if settings.mode == FilterMode::Decentralized {
             (0..n)
                 .map(|_| AgentQp {
-                    solver: settings.solver.make(),
+                    solver: settings.solver.make_for(settings.mode),
                     qp: FilterQp::new(vec![0.0; 3]),
                     sol: QpSolution::default(),
                     owners: Vec::new(),
                     rows: Vec::new(),
+                    neighbours: Vec::new(),
+                    row_j: Vec::new(),
                     report: FilterStep::default(),
                     blocker: None,
+                    fell_back: false,
+                    captured: Vec::new(),
+                    projector: project3::Projector::default(),
                 })
                 .collect()
         } else {
             Vec::new()
         };
         Self {
-            solver: settings.solver.make(),
+            solver: settings.solver.make_for(settings.mode),
             qp: FilterQp::new(vec![0.0; 3 * n]),
             sol: QpSolution::default(),
             owners: Vec::new(),
             rows: Vec::new(),
             agents,
+            grid: SpatialGrid::new(),
+            capture: None,
             blockers: vec![None; n],
+            neighbour_search: NeighbourSearch::Auto,
+            far_field_fallbacks: 0,
         }
     }
 
@@ -293,12 +400,30 @@ impl FilterState {
     pub fn solver_name(&self) -> &'static str {
         self.solver.name()
     }
+
+    /// Starts (or stops) recording every QP handed to the solver, as stated before any
+    /// relaxation — the instances benchmarks and solver tests replay. Decentralized QPs are kept
+    /// per agent and returned agent by agent.
+    pub fn set_capture(&mut self, on: bool) {
+        self.capture = if on { Some(self.capture.take().unwrap_or_default()) } else { None };
+    }
+
+    /// The QPs recorded since capture started (capture stays on).
+    pub fn take_captured(&mut self) -> Vec<FilterQp> {
+        let mut all = self.capture.as_mut().map(std::mem::take).unwrap_or_default();
+        for a in &mut self.agents {
+            all.append(&mut a.captured);
+        }
+        all
+    }
 }
 
 /// The safety filter: settings plus the barrier they select. Immutable during a run.
 pub struct SafetyFilter {
     settings: SafetySettings,
     barrier: Box<dyn Barrier>,
+    /// Decentralized agents use the three-variable kernel ([`project3`]) first.
+    kernel: bool,
 }
 
 impl SafetyFilter {
@@ -306,7 +431,8 @@ impl SafetyFilter {
     pub fn new(settings: SafetySettings) -> Result<Self, SafetyError> {
         settings.validate()?;
         let barrier = settings.barrier();
-        Ok(Self { settings, barrier })
+        let kernel = settings.solver.resolve(FilterMode::Decentralized) == SolverChoice::DualActiveSet;
+        Ok(Self { settings, barrier, kernel })
     }
 
     /// The settings.
@@ -356,6 +482,14 @@ impl SafetyFilter {
             let before = rows.len();
             cbf::halfspace_rows(s.gamma, -up, -zmax, p, v, dt, rows);
             owners.extend((before..rows.len()).map(|_| RowOwner { i, j: None, towards: up }));
+        }
+        if let Some(vm) = s.speed_max_mps {
+            // h = v_max² − ‖v‖², ḣ + γh ≥ 0 at the sample: −2vᵀu + γ(v_max² − ‖v‖²) ≥ 0. The
+            // brake-split fallback −2γv meets it (−4γ‖v‖² ≤ γ(v_max² − ‖v‖²)), so it never
+            // costs feasibility there.
+            rows.push(CbfRow { coeff: v * 2.0, bound: s.gamma * (vm * vm - v.norm_squared()) });
+            let towards = v.try_normalize(1e-12).unwrap_or(Vec3::x());
+            owners.push(RowOwner { i, j: None, towards });
         }
     }
 
@@ -439,6 +573,11 @@ impl SafetyFilter {
         }
 
         let mut report = FilterStep::default();
+        if let Some(c) = st.capture.as_mut() {
+            if qp.max_violation(&qp.target) > 0.0 {
+                c.push(qp.clone());
+            }
+        }
         solve_with_relaxation(st.solver.as_mut(), qp, &mut st.sol, s.slack_weight, &mut report);
         for (i, o) in out.iter_mut().enumerate() {
             *o = Vec3::new(st.sol.x[3 * i], st.sol.x[3 * i + 1], st.sol.x[3 * i + 2]);
@@ -463,6 +602,26 @@ impl SafetyFilter {
         report
     }
 
+    /// The decentralized filter (SPEC §6): agent i solves min ‖u_i − û_i‖² over its own input,
+    /// with share ρ of every sensed pair's bound, independently of the others.
+    ///
+    /// **Neighbours.** With a finite sensing range R the agents within R are found with a
+    /// [`SpatialGrid`] of cell R, built once per step — O(N) per step at bounded density — and
+    /// the neighbour list equals a brute-force scan's, in the same order, so both give
+    /// bit-identical inputs. With an *unlimited* range every pair is sensed; the grid then uses a
+    /// cut-off radius r below which rows are built, and skipping the pairs beyond r is exact
+    /// only when none of their rows could bind. That is checked, not assumed: for the barrier
+    /// in use a lower bound on each far row's slack at any u_i with ‖u_i‖ ≤ a, for pairs at
+    /// distance ≥ r closing at most at w = ‖v_i‖ + max_j ‖v_j‖, is positive (see
+    /// [`Self::far_field_clear`]); r is chosen a priori from max‖û‖ and the fastest agent, and
+    /// after the solve each agent checks the bound with a = ‖u*_i‖. If it holds, u*_i satisfies
+    /// every skipped row, so it is the optimum of the full QP; if not (counted in
+    /// [`FilterState::far_field_fallbacks`]) the agent is re-solved against every other agent.
+    /// Cost then depends on speeds and inputs: give large swarms a finite range.
+    ///
+    /// **Parallelism.** Agents are solved in parallel with rayon. Each agent's answer depends
+    /// only on the shared positions, velocities and inputs and on its own solver's warm start,
+    /// so results are bit-identical for any number of threads.
     fn apply_decentralized(
         &self,
         p: &[Vec3],
@@ -473,49 +632,48 @@ impl SafetyFilter {
         out: &mut [Vec3],
     ) -> FilterStep {
         let s = &self.settings;
+        let n = p.len();
+        let use_grid = match st.neighbour_search {
+            NeighbourSearch::Auto => n > BRUTE_FORCE_MAX_AGENTS,
+            NeighbourSearch::Grid => true,
+            NeighbourSearch::BruteForce => false,
+        };
+        // Search radius and whether skipped far pairs must be checked after the solve.
+        let vmax = v.iter().map(|x| x.norm()).fold(0.0, f64::max);
+        let (radius, check_far) = match s.sensing_range_m {
+            Some(r) => (r, false),
+            None if use_grid => {
+                // A guess (checked after the solve): twice the largest nominal input, or what
+                // the largest box allows.
+                let boxed = (0..n).map(|i| s.accel_bound(i)).fold(0.0, f64::max) * 3f64.sqrt();
+                let a0 = (2.0 * u_hat.iter().map(|u| u.norm()).fold(0.0, f64::max) + 1.0).min(boxed);
+                (self.far_field_radius(a0, 2.0 * vmax, dt), true)
+            }
+            None => (f64::INFINITY, false),
+        };
+        let grid = if use_grid && st.grid.build(p, radius) { Some(&st.grid) } else { None };
         let range = s.sensing_range_m.unwrap_or(f64::INFINITY);
+        let capture = st.capture.is_some();
         st.agents.par_iter_mut().zip(out.par_iter_mut()).enumerate().for_each(|(i, (a, o))| {
-            a.rows.clear();
-            a.owners.clear();
-            for j in 0..p.len() {
-                if j == i {
-                    continue;
-                }
-                let rel = Relative { dp: p[i] - p[j], dv: v[i] - v[j] };
-                if rel.dp.norm() > range {
-                    continue;
-                }
-                let before = a.rows.len();
-                self.barrier.rows(&rel, s.safety_distance_m, self.braking_accel(), dt, &mut a.rows);
-                let towards = (-rel.dp).try_normalize(1e-12).unwrap_or(Vec3::x());
-                for r in &mut a.rows[before..] {
-                    r.bound *= s.share;
-                }
-                a.owners.extend((before..a.rows.len()).map(|_| RowOwner { i, j: Some(j), towards }));
-            }
-            self.environment_rows(i, p[i], v[i], dt, &mut a.rows, &mut a.owners);
-            let qp = &mut a.qp;
-            qp.target.clear();
-            qp.target.extend([u_hat[i].x, u_hat[i].y, u_hat[i].z]);
-            reset_vars(qp, 3, |_| s.accel_bound(i));
-            qp.rows.clear();
-            qp.rhs.clear();
-            for row in &a.rows {
-                qp.rows.push_row([(0, row.coeff.x), (1, row.coeff.y), (2, row.coeff.z)]);
-                qp.rhs.push(row.bound);
-            }
             a.report = FilterStep::default();
-            solve_with_relaxation(a.solver.as_mut(), qp, &mut a.sol, s.slack_weight, &mut a.report);
-            *o = Vec3::new(a.sol.x[0], a.sol.x[1], a.sol.x[2]);
-            a.report.active = (*o - u_hat[i]).norm() > 1e-9;
-            a.blocker = None;
-            let mut best = 0.0;
-            for (k, owner) in a.owners.iter().enumerate() {
-                let m = a.sol.row_mult.get(k).copied().unwrap_or(0.0);
-                if m > best {
-                    best = m;
-                    a.blocker = Some(owner.towards);
+            a.fell_back = false;
+            match grid {
+                Some(g) => g.neighbours_within(p, i, radius, &mut a.neighbours),
+                None => {
+                    a.neighbours.clear();
+                    a.neighbours.extend((0..n).filter(|&j| j != i && (p[i] - p[j]).norm() <= range));
                 }
+            }
+            *o = self.solve_agent(i, p, v, u_hat, dt, a, capture);
+            if check_far && grid.is_some() && !self.far_field_clear(radius, o.norm(), v[i].norm() + vmax, dt) {
+                a.fell_back = true;
+                let first = a.report;
+                a.neighbours.clear();
+                a.neighbours.extend((0..n).filter(|&j| j != i));
+                *o = self.solve_agent(i, p, v, u_hat, dt, a, capture);
+                a.report.solves += first.solves;
+                a.report.solve_time_s += first.solve_time_s;
+                a.report.max_solve_s = a.report.max_solve_s.max(first.max_solve_s);
             }
         });
         let mut report = FilterStep::default();
@@ -527,10 +685,266 @@ impl SafetyFilter {
             report.infeasible |= a.report.infeasible;
             report.failed |= a.report.failed;
             report.max_slack = report.max_slack.max(a.report.max_slack);
+            st.far_field_fallbacks += a.fell_back as u64;
             st.blockers[i] = a.blocker;
         }
         report
     }
+
+    /// Builds and solves agent i's QP against `a.neighbours`; returns u*_i. When û_i already
+    /// satisfies every row and the box, no QP is built at all.
+    #[allow(clippy::too_many_arguments)]
+    fn solve_agent(
+        &self,
+        i: usize,
+        p: &[Vec3],
+        v: &[Vec3],
+        u_hat: &[Vec3],
+        dt: f64,
+        a: &mut AgentQp,
+        capture: bool,
+    ) -> Vec3 {
+        let s = &self.settings;
+        a.rows.clear();
+        a.owners.clear();
+        a.row_j.clear();
+        a.report = FilterStep::default();
+        a.blocker = None;
+        let ui = u_hat[i];
+        // Largest violation of any row at û_i, as `FilterQp::max_violation` measures it.
+        let mut worst: f64 = 0.0;
+        let brake = -2.0 * s.gamma;
+        let fi = v[i] * brake;
+        for &j in &a.neighbours {
+            let rel = Relative { dp: p[i] - p[j], dv: v[i] - v[j] };
+            // Rows are built and split in registers and stored once (re-reading rows just
+            // written stalls on store forwarding).
+            let mut pair = [CbfRow { coeff: Vec3::zeros(), bound: 0.0 }; 2];
+            let count = match s.cbf {
+                // The same rows as `SecondOrderCbf::rows`, without the dynamic call.
+                CbfKind::SecondOrder => second_order_pair(s.gamma, s.safety_distance_m, &rel, dt, &mut pair),
+                CbfKind::Braking => {
+                    let before = a.rows.len();
+                    self.barrier.rows(&rel, s.safety_distance_m, self.braking_accel(), dt, &mut a.rows);
+                    let c = a.rows.len() - before;
+                    debug_assert!(c <= 2);
+                    pair[..c].copy_from_slice(&a.rows[before..]);
+                    a.rows.truncate(before);
+                    c
+                }
+            };
+            let rows = &mut pair[..count];
+            match s.share_rule {
+                ShareRule::Fixed => rows.iter_mut().for_each(|r| r.bound *= s.share),
+                ShareRule::Brake => {
+                    // u_i^f − u_j^f = −2γ·Δv.
+                    let dfall = rel.dv * brake;
+                    for (k, r) in rows.iter_mut().enumerate() {
+                        let slack = r.bound - r.coeff.dot(&dfall);
+                        // End-of-hold rows the fallback itself misses are relaxed by that miss.
+                        let slack = if k > 0 { slack.max(0.0) } else { slack };
+                        r.bound = r.coeff.dot(&fi) + 0.5 * slack;
+                    }
+                }
+            }
+            for r in rows.iter() {
+                worst = worst.max(r.coeff.dot(&ui) - r.bound);
+            }
+            a.rows.extend_from_slice(rows);
+            a.row_j.extend(std::iter::repeat_n(j as u32, count));
+        }
+        let pairs = a.rows.len();
+        self.environment_rows(i, p[i], v[i], dt, &mut a.rows, &mut a.owners);
+        for r in &a.rows[pairs..] {
+            worst = worst.max(r.coeff.dot(&ui) - r.bound);
+        }
+        let box_bound = s.accel_bound(i);
+        if box_bound.is_finite() {
+            worst = worst.max(ui.amax() - box_bound);
+        }
+        if worst <= 0.0 {
+            return ui;
+        }
+        if capture || !self.kernel {
+            let qp = &mut a.qp;
+            qp.target.clear();
+            qp.target.extend([ui.x, ui.y, ui.z]);
+            reset_vars(qp, 3, |_| box_bound);
+            qp.rows.clear();
+            qp.rhs.clear();
+            for row in &a.rows {
+                qp.rows.cols.extend_from_slice(&[0, 1, 2]);
+                qp.rows.vals.extend_from_slice(&[row.coeff.x, row.coeff.y, row.coeff.z]);
+                qp.rows.offsets.push(qp.rows.cols.len());
+                qp.rhs.push(row.bound);
+            }
+            if capture {
+                a.captured.push(qp.clone());
+            }
+        }
+        let mut report = FilterStep::default();
+        let mut o = None;
+        if self.kernel {
+            // The common case: the exact three-variable kernel. What it cannot finish
+            // (infeasible rows, the step cap) goes to the general solver, which relaxes.
+            let t0 = Instant::now();
+            let outcome = a.projector.solve(ui, &a.rows, box_bound);
+            let el = t0.elapsed().as_secs_f64();
+            report.solves += 1;
+            report.solve_time_s += el;
+            report.max_solve_s = el;
+            if outcome == project3::Outcome::Solved {
+                o = Some(a.projector.u);
+                a.sol.row_mult.clear();
+                a.sol.row_mult.extend_from_slice(&a.projector.mult);
+            } else {
+                let qp = &mut a.qp;
+                qp.target.clear();
+                qp.target.extend([ui.x, ui.y, ui.z]);
+                reset_vars(qp, 3, |_| box_bound);
+                qp.rows.clear();
+                qp.rhs.clear();
+                for row in &a.rows {
+                    qp.rows.cols.extend_from_slice(&[0, 1, 2]);
+                    qp.rows.vals.extend_from_slice(&[row.coeff.x, row.coeff.y, row.coeff.z]);
+                    qp.rows.offsets.push(qp.rows.cols.len());
+                    qp.rhs.push(row.bound);
+                }
+            }
+        }
+        let o = match o {
+            Some(o) => o,
+            None => {
+                solve_with_relaxation(a.solver.as_mut(), &mut a.qp, &mut a.sol, s.slack_weight, &mut report);
+                Vec3::new(a.sol.x[0], a.sol.x[1], a.sol.x[2])
+            }
+        };
+        report.active = (o - ui).norm() > 1e-9;
+        a.report = report;
+        let mut best = (0.0, usize::MAX);
+        for (k, &m) in a.sol.row_mult.iter().enumerate() {
+            if m > best.0 {
+                best = (m, k);
+            }
+        }
+        if best.1 < pairs {
+            let j = a.row_j[best.1] as usize;
+            a.blocker = Some((p[j] - p[i]).try_normalize(1e-12).unwrap_or(Vec3::x()));
+        } else if best.1 != usize::MAX {
+            a.blocker = Some(a.owners[best.1 - pairs].towards);
+        }
+        o
+    }
+
+    /// Whether, in agent i's decentralized QP, every pair row of an agent j at distance ≥ `d`
+    /// (m) with ‖v_i‖ + ‖v_j‖ ≤ `w` (m/s; so ‖Δv‖ ≤ w too) is satisfied by *any* input with
+    /// ‖u_i‖ ≤ `a` (m/s²). Agent i keeps ρ·k of a pair row gᵀΔa ≤ k with fixed shares; with
+    /// brake-split shares it keeps gᵀu_i^f + ½(k − gᵀ(u_i^f − u_j^f)) ≥ ½k − γ‖g‖w (clipping the
+    /// end-of-hold rows only raises it), which is the fixed-share bound with ρ = ½ and a
+    /// raised by γw. With that:
+    ///
+    /// - Second-order rows (both τ = 0 and τ = dt; the τ = dt bound is the weaker): the bound
+    ///   k(τ) ≥ γ²(d² − D²) − (4γ + 2γ²τ)·d·w (the ‖Δv‖² terms are ≥ 0) and the coefficient
+    ///   ‖c(τ)‖ ≤ d(2 + 4γτ + γ²τ²) + w(6τ + 6γτ² + γ²τ³), so the row holds when
+    ///   f(d) = ρ·γ²(d² − D²) − ρ(4γ + 2γ²τ)dw − a·‖c‖ > 0. f is a quadratic in d whose smaller
+    ///   root is ≤ 0, so f(d) > 0 for one d > 0 implies it for every larger d.
+    /// - Braking rows: with A = a_i + a_j, the inflated distance D' = D + w·dt + ½A·dt², and
+    ///   r = √(2A(d − D')), h ≥ r − w and the bound ≥ γ(r − w)³d − A·w·d/r, so the row holds
+    ///   when ρ·(γ(r − w)³ − A·w/r) > a — increasing in d.
+    pub fn far_field_clear(&self, d: f64, a: f64, w: f64, dt: f64) -> bool {
+        let s = &self.settings;
+        let (g, dd, t) = (s.gamma, s.safety_distance_m, dt);
+        let (rho, a) = match s.share_rule {
+            ShareRule::Fixed => (s.share, a),
+            ShareRule::Brake => (0.5, a + g * w),
+        };
+        if !(d.is_finite() && a.is_finite() && w.is_finite()) {
+            return false;
+        }
+        match s.cbf {
+            CbfKind::SecondOrder => {
+                let lead = rho * g * g * (d * d - dd * dd);
+                let cross = rho * (4.0 * g + 2.0 * g * g * t) * d * w;
+                let coeff =
+                    d * (2.0 + 4.0 * g * t + g * g * t * t) + w * (6.0 * t + 6.0 * g * t * t + g * g * t * t * t);
+                lead - cross - a * coeff > 1e-9 * (1.0 + rho * g * g * d * d)
+            }
+            CbfKind::Braking => {
+                let acc = self.braking_accel();
+                let gap = d - (dd + w * t + 0.5 * acc * t * t);
+                if gap <= 0.0 || acc <= 0.0 {
+                    return false;
+                }
+                let root = (2.0 * acc * gap).sqrt();
+                if root <= w {
+                    return false;
+                }
+                let h = root - w;
+                rho * (g * h * h * h - acc * w / root) - a > 1e-9 * (1.0 + a)
+            }
+        }
+    }
+
+    /// A radius, within 0.1 % of the smallest, at which [`Self::far_field_clear`] holds for
+    /// inputs up to `a` and speeds ‖v_i‖ + ‖v_j‖ up to `w` (bracketed by doubling from 2·D_s,
+    /// then bisected); +∞ if none below 2^40·D_s.
+    fn far_field_radius(&self, a: f64, w: f64, dt: f64) -> f64 {
+        let mut lo = 0.0;
+        let mut hi = 2.0 * self.settings.safety_distance_m;
+        let mut found = false;
+        for _ in 0..40 {
+            if self.far_field_clear(hi, a, w, dt) {
+                found = true;
+                break;
+            }
+            lo = hi;
+            hi *= 2.0;
+        }
+        if !found {
+            return f64::INFINITY;
+        }
+        while hi - lo > 1e-3 * hi {
+            let mid = 0.5 * (lo + hi);
+            if self.far_field_clear(mid, a, w, dt) {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        hi
+    }
+}
+
+/// Exactly the rows of [`SecondOrderCbf::rows`] (same operations in the same order, so the same
+/// bits — a unit test holds it to that), with the quantities both rows share computed once
+/// and the τ = 0 row's vanishing terms left out. Writes them into `out`; returns how many.
+#[inline]
+fn second_order_pair(g: f64, dist: f64, rel: &Relative, dt: f64, out: &mut [CbfRow; 2]) -> usize {
+    let (dp, dv) = (rel.dp, rel.dv);
+    let (pv, vv) = (dp.dot(&dv), dv.norm_squared());
+    let h = dp.norm_squared() - dist * dist;
+    let k0 = 2.0 * vv + 4.0 * g * pv + g * g * h;
+    out[0] = CbfRow { coeff: -(dp * 2.0), bound: k0 };
+    if dt > 0.0 {
+        let tau = dt;
+        let k = k0 + tau * (4.0 * g * vv + 2.0 * g * g * pv) + tau * tau * g * g * vv;
+        let c = dp * 2.0
+            + (dv * 6.0 + dp * (4.0 * g)) * tau
+            + (dv * (6.0 * g) + dp * (g * g)) * (tau * tau)
+            + dv * (g * g * tau * tau * tau);
+        out[1] = CbfRow { coeff: -c, bound: k };
+        2
+    } else {
+        1
+    }
+}
+
+/// [`second_order_pair`] appended to a vector.
+#[cfg(test)]
+fn second_order_rows(g: f64, dist: f64, rel: &Relative, dt: f64, out: &mut Vec<CbfRow>) {
+    let mut pair = [CbfRow { coeff: Vec3::zeros(), bound: 0.0 }; 2];
+    let c = second_order_pair(g, dist, rel, dt, &mut pair);
+    out.extend_from_slice(&pair[..c]);
 }
 
 /// Resets a QP's variables to `n` unit-weight inputs with the box |x_k| ≤ `bound(k)`.
@@ -696,5 +1110,191 @@ mod tests {
         assert!(braking.validate().is_err());
         let ok = SafetySettings { cbf: CbfKind::Braking, accel_max: Some(3.0), ..SafetySettings::default() };
         assert!(ok.validate().is_ok());
+    }
+
+    mod decentralized {
+        use super::super::*;
+        use crate::builtin::{jittered_swarm, SphereSwap};
+        use crate::dynamics::{DoubleIntegrator, Dynamics};
+        use rand::{Rng, SeedableRng};
+
+        fn bits(u: &[Vec3]) -> Vec<[u64; 3]> {
+            u.iter().map(|x| [x.x.to_bits(), x.y.to_bits(), x.z.to_bits()]).collect()
+        }
+
+        /// Runs `steps` filtered steps from a jittered swarm and returns every step's inputs.
+        fn trajectory(settings: &SafetySettings, n: usize, search: NeighbourSearch, steps: usize) -> Vec<Vec<Vec3>> {
+            let f = SafetyFilter::new(settings.clone()).unwrap();
+            let mut st = FilterState::new(settings, n);
+            st.neighbour_search = search;
+            let (mut p, mut v, u_hat) = jittered_swarm(n, 2.5, 3);
+            let mut out = vec![Vec3::zeros(); n];
+            let mut all = Vec::new();
+            for _ in 0..steps {
+                f.apply(&p, &v, &u_hat, 0.01, &mut st, &mut out);
+                for i in 0..n {
+                    DoubleIntegrator.step(&mut p[i], &mut v[i], out[i], 0.01);
+                }
+                all.push(out.clone());
+            }
+            all
+        }
+
+        #[test]
+        fn fused_second_order_rows_match_the_barrier_bit_for_bit() {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+            for _ in 0..2000 {
+                let mut r3 =
+                    |s: f64| Vec3::new(rng.random_range(-s..s), rng.random_range(-s..s), rng.random_range(-s..s));
+                let rel = Relative { dp: r3(6.0), dv: r3(4.0) };
+                let mut rng2 = rand_chacha::ChaCha8Rng::seed_from_u64(rel.dp.x.to_bits());
+                let (g, dist, dt) =
+                    (rng2.random_range(0.1..12.0), rng2.random_range(0.5..3.0), rng2.random_range(0.0..0.1));
+                let (mut want, mut got) = (Vec::new(), Vec::new());
+                SecondOrderCbf { gamma: g }.rows(&rel, dist, 0.0, dt, &mut want);
+                second_order_rows(g, dist, &rel, dt, &mut got);
+                assert_eq!(want.len(), got.len());
+                for (a, b) in want.iter().zip(&got) {
+                    assert_eq!(a.bound.to_bits(), b.bound.to_bits());
+                    assert_eq!(bits(&[a.coeff]), bits(&[b.coeff]));
+                }
+            }
+        }
+
+        /// The same inputs, bit for bit, on 1, 2 and 4 threads.
+        #[test]
+        fn results_are_identical_for_any_thread_count() {
+            let settings = SphereSwap::new(400).safety;
+            let run = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                pool.install(|| trajectory(&settings, 400, NeighbourSearch::Grid, 6))
+            };
+            let one: Vec<_> = run(1).iter().map(|u| bits(u)).collect();
+            for t in [2, 4] {
+                let other: Vec<_> = run(t).iter().map(|u| bits(u)).collect();
+                assert!(one == other, "{t} threads differ from 1");
+            }
+        }
+
+        /// With a finite range the grid finds exactly the brute-force neighbours in the same
+        /// order, so the inputs are bit-identical, for both share rules.
+        #[test]
+        fn grid_and_brute_force_give_identical_inputs() {
+            for rule in [ShareRule::Brake, ShareRule::Fixed] {
+                let settings = SafetySettings { share_rule: rule, ..SphereSwap::new(300).safety };
+                let grid = trajectory(&settings, 300, NeighbourSearch::Grid, 5);
+                let brute = trajectory(&settings, 300, NeighbourSearch::BruteForce, 5);
+                assert!(grid.iter().zip(&brute).all(|(a, b)| bits(a) == bits(b)), "{rule:?}");
+                // The filter really acted.
+                let (_, _, u_hat) = jittered_swarm(300, 2.5, 3);
+                assert!(grid[0].iter().zip(&u_hat).any(|(a, b)| (a - b).norm() > 1e-3));
+            }
+        }
+
+        /// With an unlimited range the grid skips far pairs only when no skipped row could bind;
+        /// the answer is the optimum of the full QP (an agent whose check fails is re-solved
+        /// against everyone, and counted).
+        #[test]
+        fn unlimited_range_grid_is_exact() {
+            let settings = SafetySettings { sensing_range_m: None, ..SphereSwap::new(1000).safety };
+            let n = 1000;
+            let f = SafetyFilter::new(settings.clone()).unwrap();
+            let (p, mut v, u_hat) = jittered_swarm(n, 2.5, 8);
+            // Two neighbours closing fast: their braking inputs dwarf every nominal input, so
+            // the a-priori radius is too small for them and their checks must fail.
+            let axis = (p[1] - p[0]).normalize();
+            v[0] = axis * 6.0;
+            v[1] = -axis * 6.0;
+            let mut outs = Vec::new();
+            let mut fallbacks = 0;
+            for search in [NeighbourSearch::Grid, NeighbourSearch::BruteForce] {
+                let mut st = FilterState::new(&settings, n);
+                st.neighbour_search = search;
+                let mut out = vec![Vec3::zeros(); n];
+                f.apply(&p, &v, &u_hat, 0.01, &mut st, &mut out);
+                fallbacks += st.far_field_fallbacks;
+                outs.push(out);
+            }
+            assert!(fallbacks >= 1, "the oversized input should force a fall-back");
+            for (a, b) in outs[0].iter().zip(&outs[1]) {
+                assert!((a - b).norm() <= 1e-9 * (1.0 + b.norm()), "{a} vs {b}");
+            }
+        }
+
+        /// The far-field bound is sound: rows of pairs beyond a cleared radius hold for any input
+        /// within the stated norm.
+        #[test]
+        fn far_field_bound_is_sound() {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+            for rule in [ShareRule::Fixed, ShareRule::Brake] {
+                let settings = SafetySettings { sensing_range_m: None, share_rule: rule, ..SafetySettings::default() };
+                let f = SafetyFilter::new(settings.clone()).unwrap();
+                for _ in 0..300 {
+                    let (a, w, dt) = (rng.random_range(0.0..20.0), rng.random_range(0.0..10.0), 0.01);
+                    let r = f.far_field_radius(a, w, dt);
+                    assert!(r.is_finite());
+                    let dir = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), 0.3).normalize();
+                    let d = r * rng.random_range(1.0..3.0);
+                    let mut unit = || {
+                        Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0))
+                            .normalize()
+                    };
+                    let (di, dj) = (unit(), unit());
+                    let share = rng.random_range(0.0..1.0);
+                    let total = rng.random_range(0.0..w);
+                    let (vi, vj) = (di * (share * total), dj * ((1.0 - share) * total));
+                    let u = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), 0.2).normalize() * a;
+                    let rel = Relative { dp: dir * d, dv: vi - vj };
+                    let mut rows = Vec::new();
+                    second_order_rows(settings.gamma, settings.safety_distance_m, &rel, dt, &mut rows);
+                    for (k, row) in rows.iter().enumerate() {
+                        let mine = match rule {
+                            ShareRule::Fixed => settings.share * row.bound,
+                            ShareRule::Brake => {
+                                let (fi, fj) = (vi * (-2.0 * settings.gamma), vj * (-2.0 * settings.gamma));
+                                let slack = row.bound - row.coeff.dot(&(fi - fj));
+                                row.coeff.dot(&fi) + 0.5 * if k > 0 { slack.max(0.0) } else { slack }
+                            }
+                        };
+                        assert!(row.coeff.dot(&u) <= mine, "{rule:?} d={d} r={r} a={a} w={w}");
+                    }
+                }
+            }
+        }
+
+        /// The brake split: the two agents' bounds add up to the pair's bound, and the common
+        /// braking fallback is feasible, so a dense crowd closing in from every side needs no
+        /// relaxation (equal shares do).
+        #[test]
+        fn brake_split_sums_to_the_pair_bound_and_stays_feasible() {
+            let n = 343;
+            let (p, v0, _) = jittered_swarm(n, 2.4, 21);
+            // Everyone rushes towards the middle.
+            let mid = p.iter().sum::<Vec3>() / n as f64;
+            let v: Vec<Vec3> = p.iter().zip(&v0).map(|(q, w)| (mid - q).normalize() * 3.0 + w).collect();
+            let u_hat: Vec<Vec3> = p.iter().map(|q| (mid - q) * 2.0).collect();
+            let mut infeasible = Vec::new();
+            for rule in [ShareRule::Brake, ShareRule::Fixed] {
+                let settings = SafetySettings { share_rule: rule, ..SphereSwap::new(n).safety };
+                let f = SafetyFilter::new(settings.clone()).unwrap();
+                let mut st = FilterState::new(&settings, n);
+                let mut out = vec![Vec3::zeros(); n];
+                let r = f.apply(&p, &v, &u_hat, 0.01, &mut st, &mut out);
+                infeasible.push(r.infeasible);
+            }
+            assert_eq!(infeasible, vec![false, true], "brake split feasible, equal shares not");
+            // Bounds add up (τ = 0 rows exactly; end-of-hold rows unless relaxed).
+            let (g, dt) = (8.0, 0.01);
+            let (vi, vj) = (Vec3::new(1.0, -2.0, 0.5), Vec3::new(-0.5, 0.3, 2.0));
+            let dp = Vec3::new(2.2, 0.4, -0.3);
+            let mut rows_i = Vec::new();
+            let mut rows_j = Vec::new();
+            second_order_rows(g, 2.0, &Relative { dp, dv: vi - vj }, dt, &mut rows_i);
+            second_order_rows(g, 2.0, &Relative { dp: -dp, dv: vj - vi }, dt, &mut rows_j);
+            let (fi, fj) = (vi * (-2.0 * g), vj * (-2.0 * g));
+            let split = |r: &CbfRow, a: Vec3, b: Vec3| r.coeff.dot(&a) + 0.5 * (r.bound - r.coeff.dot(&(a - b)));
+            let sum = split(&rows_i[0], fi, fj) + split(&rows_j[0], fj, fi);
+            assert!((sum - rows_i[0].bound).abs() <= 1e-12 * (1.0 + sum.abs()));
+        }
     }
 }

@@ -1,0 +1,536 @@
+//! `skein bench`: the speed of the safety filter and of whole runs, measured in one process
+//! (issue 5). Every case reports its median time in seconds and a few case-specific fields.
+//!
+//! Cases (select with `--cases NAME-OR-PREFIX,…`; all but the peer run by default):
+//! - `qp/paper/<solver>`: one filter QP of the paper's run, per solver. The instances are the
+//!   QPs the paper scenario actually hands its solver (recorded with
+//!   [`FilterState::set_capture`]); each solver replays them in run order (so warm starts see
+//!   what they would in a run), every solve timed. The dedicated solver's answers are compared
+//!   with Clarabel's (largest difference, largest KKT residual).
+//! - `filter-step/<N>`: one step of the decentralized filter (the sphere-swap settings) for N
+//!   agents of a jittered lattice at 3 m spacing ([`jittered_swarm`]) — fixed density, so the
+//!   cost per agent should not grow with N.
+//! - `sphere-swap/<N>`: the whole built-in scenario at dt = 0.01 s (every step timed), with its
+//!   real-time factor, cost per agent-step and safety outcome; `sphere-swap/10000` also reports
+//!   its cost per agent-step relative to `sphere-swap/1000` when both ran.
+//! - `run/paper…`: `skein run paper` as a separate process (this very binary), all outputs
+//!   written; variants without trajectory.csv and with the dedicated solver.
+//! - `peer/python-paper` (with `--peers`): the Python reference of bench/peers/ (numpy + a
+//!   cvxopt QP each step), as a process, with its ratio to `skein run paper`. Skipped, with a
+//!   note, when python3 cannot import numpy and cvxopt.
+//!
+//! `--quick` cuts repetitions and runs only the first 5 s of sphere-swap (for smoke tests).
+
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+use serde_json::{json, Map, Value};
+use skein::builtin::{jittered_swarm, SphereSwap};
+use skein::qp::{FilterQp, QpSolution, QpStatus};
+use skein::safety::{FilterMode, FilterState, SafetyFilter, SolverChoice};
+use skein::sim::{Frame, NoObserver, Observer};
+use skein::Vec3;
+use skein_cli::load;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+/// The Python reference, embedded so `skein bench --peers` works from any folder.
+const PYTHON_PEER: &str = include_str!("../../../bench/peers/paper_robotarium.py");
+
+/// One measured case.
+#[derive(Debug, Clone, Serialize)]
+pub struct Case {
+    /// Case name, e.g. `filter-step/1000`.
+    pub name: String,
+    /// Median time of the unit the case measures (s).
+    pub median_s: f64,
+    /// Case-specific fields.
+    #[serde(flatten)]
+    pub extra: Map<String, Value>,
+}
+
+/// Command-line options of `skein bench`.
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    /// Print the cases as a JSON list instead of a table.
+    pub json: bool,
+    /// Also run the Python peer.
+    pub peers: bool,
+    /// Fewer repetitions and short sphere-swap runs.
+    pub quick: bool,
+    /// Name prefixes of the cases to run (all when empty).
+    pub cases: Vec<String>,
+}
+
+/// Every case name, in run order.
+pub fn case_names() -> Vec<String> {
+    let mut v = vec!["qp/paper/clarabel".to_string(), "qp/paper/dual-active-set".to_string()];
+    v.extend([10, 100, 1000, 10000].iter().map(|n| format!("filter-step/{n}")));
+    v.extend(["sphere-swap/1000".to_string(), "sphere-swap/10000".to_string()]);
+    v.extend(
+        [
+            "run/paper",
+            "run/paper/no-trajectory",
+            "run/paper/dual-active-set",
+            "run/paper/dual-active-set/no-trajectory",
+        ]
+        .map(String::from),
+    );
+    v.push("peer/python-paper".into());
+    v
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    }
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+fn note(opts: &Options, msg: &str) {
+    if opts.json {
+        eprintln!("{msg}");
+    } else {
+        println!("{msg}");
+    }
+}
+
+/// Runs the selected cases and prints them.
+pub fn run(opts: &Options) -> Result<()> {
+    let all = case_names();
+    for c in &opts.cases {
+        if !all.iter().any(|n| n.starts_with(c.as_str())) {
+            bail!("--cases: `{c}` matches no case (cases: {})", all.join(", "));
+        }
+    }
+    // A pattern that names a case exactly selects that case only; otherwise it is a prefix.
+    let matches = |c: &str, name: &str| if all.iter().any(|n| n == c) { name == c } else { name.starts_with(c) };
+    let wanted = |name: &str| {
+        let peer_ok = name != "peer/python-paper" || opts.peers;
+        peer_ok && (opts.cases.is_empty() || opts.cases.iter().any(|c| matches(c, name)))
+    };
+    let tmp = std::env::temp_dir().join(format!("skein-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+    let result = run_cases(opts, &wanted, &tmp);
+    let _ = std::fs::remove_dir_all(&tmp);
+    let cases = result?;
+    if opts.json {
+        println!("{}", serde_json::to_string_pretty(&cases)?);
+    } else {
+        print!("{}", table(&cases));
+    }
+    Ok(())
+}
+
+fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Result<Vec<Case>> {
+    let mut cases = Vec::new();
+    let progress = |name: &str| {
+        if !opts.json {
+            eprintln!("bench: {name} …");
+        }
+    };
+    let say = |c: Case, cases: &mut Vec<Case>| cases.push(c);
+
+    // Per-QP time on the paper's recorded instances.
+    if wanted("qp/paper/clarabel") || wanted("qp/paper/dual-active-set") {
+        progress("recording the paper's QPs");
+        let instances = paper_instances()?;
+        let rounds_clarabel = if opts.quick { 1 } else { 3 };
+        let rounds_dedicated = if opts.quick { 3 } else { 30 };
+        progress("qp/paper/clarabel");
+        let (clarabel_times, reference) = replay(&instances, SolverChoice::Clarabel, rounds_clarabel)?;
+        let clarabel_median = {
+            let mut t = clarabel_times.clone();
+            median(&mut t)
+        };
+        if wanted("qp/paper/clarabel") {
+            say(qp_case("qp/paper/clarabel", clarabel_times, instances.len(), None), &mut cases);
+        }
+        if wanted("qp/paper/dual-active-set") {
+            progress("qp/paper/dual-active-set");
+            let (times, sols) = replay(&instances, SolverChoice::DualActiveSet, rounds_dedicated)?;
+            let mut c = qp_case("qp/paper/dual-active-set", times, instances.len(), Some(clarabel_median));
+            let (dx, kkt) = agreement(&instances, &sols, &reference);
+            c.extra.insert("max_abs_diff_vs_clarabel".into(), json!(dx));
+            c.extra.insert("max_kkt_residual".into(), json!(kkt));
+            say(c, &mut cases);
+        }
+    }
+
+    // Per-step time of the decentralized filter.
+    for n in [10usize, 100, 1000, 10000] {
+        let name = format!("filter-step/{n}");
+        if wanted(&name) {
+            progress(&name);
+            say(filter_step_case(&name, n, opts.quick)?, &mut cases);
+        }
+    }
+
+    // Whole sphere-swap runs.
+    let mut per_agent_step_1000 = None;
+    for n in [1000usize, 10000] {
+        let name = format!("sphere-swap/{n}");
+        if wanted(&name) {
+            progress(&name);
+            let mut c = sphere_swap_case(&name, n, opts.quick)?;
+            let cost = c.extra["per_agent_step_s"].as_f64().unwrap_or(f64::NAN);
+            if n == 1000 {
+                per_agent_step_1000 = Some(cost);
+            } else if let Some(base) = per_agent_step_1000 {
+                c.extra.insert("per_agent_step_ratio_vs_1000".into(), json!(cost / base));
+            }
+            say(c, &mut cases);
+        }
+    }
+
+    // `skein run paper` as a process.
+    let exe = std::env::current_exe().context("cannot find the skein binary")?;
+    let reps = if opts.quick { 2 } else { 7 };
+    let mut das_file = None;
+    for (name, dedicated, trajectory) in [
+        ("run/paper", false, true),
+        ("run/paper/no-trajectory", false, false),
+        ("run/paper/dual-active-set", true, true),
+        ("run/paper/dual-active-set/no-trajectory", true, false),
+    ] {
+        if !wanted(name) {
+            continue;
+        }
+        progress(name);
+        let spec = if dedicated {
+            if das_file.is_none() {
+                das_file = Some(write_paper_with_dedicated_solver(tmp)?);
+            }
+            das_file.as_ref().expect("written").display().to_string()
+        } else {
+            "paper".to_string()
+        };
+        let mut args = vec!["run".to_string(), spec, "--quiet".into(), "--out".into()];
+        args.push(tmp.join(name.replace('/', "_")).display().to_string());
+        if !trajectory {
+            args.push("--no-trajectory".into());
+        }
+        let mut times = Vec::new();
+        for _ in 0..reps {
+            times.push(time_process(Command::new(&exe).args(&args))?);
+        }
+        let med = median(&mut times);
+        let mut extra = Map::new();
+        extra.insert("command".into(), json!(format!("skein {}", args.join(" "))));
+        extra.insert("repetitions".into(), json!(reps));
+        extra.insert("min_s".into(), json!(times[0]));
+        say(Case { name: name.into(), median_s: med, extra }, &mut cases);
+    }
+
+    // The Python peer.
+    if wanted("peer/python-paper") {
+        match python_available() {
+            Err(why) => note(opts, &format!("peer/python-paper skipped: {why}")),
+            Ok(()) => {
+                progress("peer/python-paper (tens of seconds)");
+                let script = tmp.join("paper_robotarium.py");
+                std::fs::write(&script, PYTHON_PEER)?;
+                let t0 = Instant::now();
+                let out = Command::new("python3").arg(&script).output().context("cannot run python3")?;
+                let wall = t0.elapsed().as_secs_f64();
+                if !out.status.success() {
+                    bail!("the Python peer failed: {}", String::from_utf8_lossy(&out.stderr));
+                }
+                let mut extra = Map::new();
+                if let Ok(Value::Object(m)) = serde_json::from_slice::<Value>(&out.stdout) {
+                    extra.insert("peer".into(), Value::Object(m));
+                }
+                for (key, base) in [
+                    ("ratio_vs_run_paper", "run/paper"),
+                    ("ratio_vs_run_paper_no_trajectory", "run/paper/no-trajectory"),
+                    ("ratio_vs_run_paper_dual_active_set", "run/paper/dual-active-set"),
+                    ("ratio_vs_run_paper_dual_active_set_no_trajectory", "run/paper/dual-active-set/no-trajectory"),
+                ] {
+                    if let Some(b) = cases.iter().find(|c| c.name == base) {
+                        extra.insert(key.into(), json!(wall / b.median_s));
+                    }
+                }
+                say(Case { name: "peer/python-paper".into(), median_s: wall, extra }, &mut cases);
+            }
+        }
+    }
+    Ok(cases)
+}
+
+/// The QPs the paper's run hands its solver (centralized, as configured), in run order.
+fn paper_instances() -> Result<Vec<FilterQp>> {
+    let (_, sc) = load::load("paper")?;
+    let sys = sc.build().map_err(|e| anyhow::anyhow!("paper: {e}"))?;
+    let mut st = sys.initial_state();
+    st.filter.set_capture(true);
+    sys.run_from(&mut st, true, &mut NoObserver);
+    let qps = st.filter.take_captured();
+    if qps.is_empty() {
+        bail!("the paper's run solved no QP");
+    }
+    Ok(qps)
+}
+
+/// Solves every instance in order `rounds` times with a fresh solver of `choice`; returns every
+/// solve time and the last round's solutions.
+fn replay(qps: &[FilterQp], choice: SolverChoice, rounds: usize) -> Result<(Vec<f64>, Vec<QpSolution>)> {
+    let mut solver = choice.make_for(FilterMode::Centralized);
+    let mut sols = vec![QpSolution::default(); qps.len()];
+    // One untimed round: first-touch allocations and caches.
+    for (qp, sol) in qps.iter().zip(&mut sols) {
+        solver.solve(qp, sol);
+    }
+    let mut times = Vec::with_capacity(rounds * qps.len());
+    for _ in 0..rounds {
+        for (k, (qp, sol)) in qps.iter().zip(&mut sols).enumerate() {
+            let t0 = Instant::now();
+            let status = solver.solve(qp, sol);
+            times.push(t0.elapsed().as_secs_f64());
+            if status != QpStatus::Solved {
+                bail!("{}: paper QP {k} ended {status:?}", solver.name());
+            }
+        }
+    }
+    Ok((times, sols))
+}
+
+fn qp_case(name: &str, mut times: Vec<f64>, instances: usize, clarabel_median: Option<f64>) -> Case {
+    let solves = times.len();
+    let mean = times.iter().sum::<f64>() / solves as f64;
+    let med = median(&mut times);
+    let mut extra = Map::new();
+    extra.insert("instances".into(), json!(instances));
+    extra.insert("solves".into(), json!(solves));
+    extra.insert("mean_s".into(), json!(mean));
+    extra.insert("p90_s".into(), json!(quantile(&times, 0.9)));
+    if let Some(c) = clarabel_median {
+        extra.insert("speedup_vs_clarabel".into(), json!(c / med));
+    }
+    Case { name: name.into(), median_s: med, extra }
+}
+
+/// Largest |x − x_clarabel|∞ and largest KKT residual of `sols` over the instances.
+fn agreement(qps: &[FilterQp], sols: &[QpSolution], reference: &[QpSolution]) -> (f64, f64) {
+    let mut dx: f64 = 0.0;
+    let mut kkt: f64 = 0.0;
+    for ((qp, s), r) in qps.iter().zip(sols).zip(reference) {
+        for (a, b) in s.x.iter().zip(&r.x) {
+            dx = dx.max((a - b).abs());
+        }
+        let n = qp.vars();
+        let pad = |v: &[f64]| if v.len() == n { v.to_vec() } else { vec![0.0; n] };
+        let res = qp.kkt_residuals(&s.x, &s.row_mult, &pad(&s.lower_mult), &pad(&s.upper_mult));
+        kkt = kkt.max(res.iter().copied().fold(0.0, f64::max));
+    }
+    (dx, kkt)
+}
+
+fn filter_step_case(name: &str, n: usize, quick: bool) -> Result<Case> {
+    let settings = SphereSwap::new(n).safety;
+    let filter = SafetyFilter::new(settings.clone()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut st = FilterState::new(&settings, n);
+    let (p, v, u_hat) = jittered_swarm(n, 3.0, 1);
+    let mut out = vec![Vec3::zeros(); n];
+    let dt = 0.01;
+    for _ in 0..3 {
+        filter.apply(&p, &v, &u_hat, dt, &mut st, &mut out);
+    }
+    let steps = if quick { 5 } else { (2_000_000 / n).clamp(20, 2000) };
+    let mut times = Vec::with_capacity(steps);
+    let mut solves = 0;
+    let mut infeasible = 0;
+    for _ in 0..steps {
+        let t0 = Instant::now();
+        let r = filter.apply(&p, &v, &u_hat, dt, &mut st, &mut out);
+        times.push(t0.elapsed().as_secs_f64());
+        solves = r.solves;
+        infeasible += r.infeasible as usize;
+    }
+    let modified = out.iter().zip(&u_hat).filter(|(a, b)| (*a - *b).norm() > 1e-9).count();
+    let med = median(&mut times);
+    let mut extra = Map::new();
+    extra.insert("agents".into(), json!(n));
+    extra.insert("steps".into(), json!(steps));
+    extra.insert("per_agent_s".into(), json!(med / n as f64));
+    extra.insert("qp_solves_per_step".into(), json!(solves));
+    extra.insert("agents_modified".into(), json!(modified));
+    extra.insert("infeasible_steps".into(), json!(infeasible));
+    extra.insert("threads".into(), json!(threads()));
+    Ok(Case { name: name.into(), median_s: med, extra })
+}
+
+/// Times the steps of a run between recorded frames (per step).
+struct StepTimer {
+    last: Option<(Instant, u64)>,
+    steps: Vec<f64>,
+}
+
+impl Observer for StepTimer {
+    fn frame(&mut self, f: &Frame<'_>) {
+        let now = Instant::now();
+        if let Some((t, k)) = self.last {
+            if f.step > k {
+                self.steps.push((now - t).as_secs_f64() / (f.step - k) as f64);
+            }
+        }
+        self.last = Some((now, f.step));
+    }
+}
+
+fn sphere_swap_case(name: &str, n: usize, quick: bool) -> Result<Case> {
+    let params = SphereSwap::new(n);
+    let mut sc = params.scenario();
+    if quick {
+        sc.simulation.duration_s = 5.0;
+    }
+    let sys = sc.build().map_err(|e| anyhow::anyhow!("sphere-swap: {e}"))?;
+    let mut timer = StepTimer { last: None, steps: Vec::with_capacity(sys.steps() as usize) };
+    let s = sys.run(true, &mut timer);
+    let agent_steps = n as f64 * (s.steps + 1) as f64;
+    let med = median(&mut timer.steps);
+    let mut extra = Map::new();
+    extra.insert("agents".into(), json!(n));
+    extra.insert("radius_m".into(), json!(params.radius_m()));
+    extra.insert("dt_s".into(), json!(s.dt_s));
+    extra.insert("sim_s".into(), json!(s.duration_s));
+    extra.insert("wall_s".into(), json!(s.wall_time_s));
+    extra.insert("real_time_factor".into(), json!(s.duration_s / s.wall_time_s));
+    extra.insert("per_agent_step_s".into(), json!(s.wall_time_s / agent_steps));
+    extra.insert("violations".into(), json!(s.violations));
+    extra.insert("infeasible_steps".into(), json!(s.qp.infeasible_steps));
+    extra.insert("failed_steps".into(), json!(s.qp.failed_steps));
+    extra.insert("min_distance_m".into(), json!(s.min_distance_m));
+    extra.insert("final_tracking_error_m".into(), json!(s.final_tracking_error_m));
+    extra.insert("deadlock_events".into(), json!(s.deadlock_events));
+    extra.insert("qp_solves".into(), json!(s.qp.solves));
+    extra.insert("mean_qp_s".into(), json!(s.qp.mean_solve_us * 1e-6));
+    extra.insert("threads".into(), json!(threads()));
+    Ok(Case { name: name.into(), median_s: med, extra })
+}
+
+/// The paper scenario with the dedicated solver, as a TOML file in `dir`.
+fn write_paper_with_dedicated_solver(dir: &Path) -> Result<PathBuf> {
+    let (_, mut sc) = load::load("paper")?;
+    sc.safety.solver = SolverChoice::DualActiveSet;
+    let text = toml::to_string(&sc).context("cannot write the paper scenario as TOML")?;
+    let path = dir.join("paper-dual-active-set.toml");
+    std::fs::write(&path, text)?;
+    Ok(path)
+}
+
+fn time_process(cmd: &mut Command) -> Result<f64> {
+    let t0 = Instant::now();
+    let out = cmd.output().context("cannot spawn skein")?;
+    let wall = t0.elapsed().as_secs_f64();
+    if !out.status.success() {
+        bail!("{:?} failed: {}", cmd, String::from_utf8_lossy(&out.stderr));
+    }
+    Ok(wall)
+}
+
+fn python_available() -> std::result::Result<(), String> {
+    match Command::new("python3").args(["-c", "import numpy, cvxopt"]).output() {
+        Err(e) => Err(format!("python3 not found ({e})")),
+        Ok(o) if !o.status.success() => Err(format!(
+            "python3 cannot import numpy and cvxopt ({})",
+            String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("").trim()
+        )),
+        Ok(_) => Ok(()),
+    }
+}
+
+/// Worker threads the filter's rayon pool uses (RAYON_NUM_THREADS, else the cores).
+fn threads() -> usize {
+    std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+fn fmt_s(s: f64) -> String {
+    if !s.is_finite() {
+        format!("{s}")
+    } else if s < 1e-6 {
+        format!("{:.0} ns", s * 1e9)
+    } else if s < 1e-3 {
+        format!("{:.2} µs", s * 1e6)
+    } else if s < 1.0 {
+        format!("{:.2} ms", s * 1e3)
+    } else {
+        format!("{s:.2} s")
+    }
+}
+
+fn table(cases: &[Case]) -> String {
+    let mut out = String::new();
+    let width = cases.iter().map(|c| c.name.len()).max().unwrap_or(4).max(4);
+    out += &format!("{:width$}  {:>12}  details\n", "case", "median");
+    for c in cases {
+        let g = |k: &str| c.extra.get(k).and_then(Value::as_f64);
+        let detail = match c.name.as_str() {
+            n if n.starts_with("qp/") => {
+                let mut d = format!("per QP over {} solves of {} instances", c.extra["solves"], c.extra["instances"]);
+                if let Some(x) = g("speedup_vs_clarabel") {
+                    d += &format!("; {x:.0}× Clarabel");
+                }
+                if let (Some(dx), Some(k)) = (g("max_abs_diff_vs_clarabel"), g("max_kkt_residual")) {
+                    d += &format!("; |Δx| ≤ {dx:.1e}, KKT ≤ {k:.1e}");
+                }
+                d
+            }
+            n if n.starts_with("filter-step/") => format!(
+                "per step; {} per agent, {} QPs/step",
+                fmt_s(g("per_agent_s").unwrap_or(f64::NAN)),
+                c.extra["qp_solves_per_step"]
+            ),
+            n if n.starts_with("sphere-swap/") => {
+                let mut d = format!(
+                    "per step; {:.1}× real time ({} s simulated in {}), {} per agent-step",
+                    g("real_time_factor").unwrap_or(f64::NAN),
+                    g("sim_s").unwrap_or(f64::NAN),
+                    fmt_s(g("wall_s").unwrap_or(f64::NAN)),
+                    fmt_s(g("per_agent_step_s").unwrap_or(f64::NAN)),
+                );
+                if let Some(r) = g("per_agent_step_ratio_vs_1000") {
+                    d += &format!(" ({r:.2}× the 1000-agent cost)");
+                }
+                d += &format!(
+                    "; {} violations, {} infeasible steps, min distance {:.3} m, final error {:.3} m",
+                    c.extra["violations"],
+                    c.extra["infeasible_steps"],
+                    g("min_distance_m").unwrap_or(f64::NAN),
+                    g("final_tracking_error_m").unwrap_or(f64::NAN)
+                );
+                d
+            }
+            n if n.starts_with("run/") => format!("whole process, median of {}", c.extra["repetitions"]),
+            "peer/python-paper" => {
+                let mut d = "whole process".to_string();
+                for (k, what) in [
+                    ("ratio_vs_run_paper", "skein run paper"),
+                    ("ratio_vs_run_paper_dual_active_set", "skein run paper (dual-active-set)"),
+                    ("ratio_vs_run_paper_dual_active_set_no_trajectory", "… --no-trajectory"),
+                ] {
+                    if let Some(r) = g(k) {
+                        d += &format!("; {r:.0}× {what}");
+                    }
+                }
+                d
+            }
+            _ => String::new(),
+        };
+        out += &format!("{:width$}  {:>12}  {detail}\n", c.name, fmt_s(c.median_s));
+    }
+    out
+}

@@ -1,0 +1,56 @@
+//! `skein bench` and the generated `sphere-swap` built-in, end to end (small and quick).
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn skein(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_skein")).args(args).current_dir(dir).output().expect("skein runs")
+}
+
+/// The JSON is a list of cases, each with a name and its median seconds.
+#[test]
+fn bench_json_lists_named_cases_with_medians() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = skein(tmp.path(), &["bench", "--json", "--quick", "--cases", "filter-step/10,qp/paper/dual"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let cases: Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    let cases = cases.as_array().expect("a list");
+    let names: Vec<&str> = cases.iter().map(|c| c["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["qp/paper/dual-active-set", "filter-step/10"]);
+    for c in cases {
+        let m = c["median_s"].as_f64().unwrap();
+        assert!(m > 0.0 && m < 1.0, "{c}");
+    }
+    let qp = &cases[0];
+    assert!(qp["speedup_vs_clarabel"].as_f64().unwrap() > 1.0, "{qp}");
+    assert!(qp["max_kkt_residual"].as_f64().unwrap() < 1e-8, "{qp}");
+    assert_eq!(cases[1]["agents"], 10);
+}
+
+#[test]
+fn bench_refuses_unknown_cases() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = skein(tmp.path(), &["bench", "--cases", "no-such-case"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("matches no case"));
+}
+
+/// `--agents` sizes the generated built-in; the run is safe and lands on the antipodes.
+#[test]
+fn sphere_swap_runs_with_agents() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = skein(tmp.path(), &["run", "sphere-swap", "--agents", "12", "--no-trajectory", "--quiet", "--out", "o"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s: Value = serde_json::from_str(&std::fs::read_to_string(tmp.path().join("o/summary.json")).unwrap()).unwrap();
+    assert_eq!(s["scenario"], "sphere-swap");
+    assert_eq!(s["agents"], 12);
+    assert_eq!(s["violations"], 0);
+    assert_eq!(s["qp"]["infeasible_steps"], 0);
+    assert_eq!(s["qp"]["solver"], "dual-active-set");
+    assert!(s["final_tracking_error_m"].as_f64().unwrap() < 0.05, "{s}");
+    // Only generated built-ins take --agents.
+    let out = skein(tmp.path(), &["run", "paper", "--agents", "3"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--agents applies only to sphere-swap"));
+}
