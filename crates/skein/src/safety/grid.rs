@@ -6,8 +6,10 @@
 //! cell — no comparison sort — with their positions copied into that order, so a query reads
 //! nine contiguous runs of memory (one per (y, z) row of the block: the three cells of a row
 //! are adjacent in the order). Cells are numbered densely over the bounding box when it holds
-//! at most `DENSE_CELLS_PER_AGENT`·N cells; otherwise (agents spread very thinly) each cell's
-//! run is found through a hash table keyed by the cell, three lookups per row. Building is
+//! at most `DENSE_CELLS_PER_AGENT`·N cells. Otherwise (agents spread thinly, e.g. a large hollow
+//! shell, where visiting every cell of the box would dominate) agents are grouped by (y, z) row
+//! — rows numbered densely, or through a hash table keyed by the row when even the rows are too
+//! many — each row sorted by x, and a query finds its three cells of a row by binary search. Building is
 //! O(N) (plus the box, bounded by O(N) too), a query O(1) at bounded density — and the safety
 //! distance itself bounds the density of agents that are close — so a whole step is O(N).
 //!
@@ -19,14 +21,29 @@
 use crate::Vec3;
 use rayon::prelude::*;
 
-/// Dense cell numbering is used while the box holds at most this many cells per agent.
-const DENSE_CELLS_PER_AGENT: usize = 16;
+/// Dense cell numbering is used while the box holds at most this many cells per agent (the
+/// build visits every cell); dense row numbering while it holds at most `DENSE_ROWS_PER_AGENT`
+/// rows per agent; a hash table of rows beyond.
+const DENSE_CELLS_PER_AGENT: usize = 32;
+const DENSE_ROWS_PER_AGENT: usize = 32;
 /// Hash-mode cell coordinates live in [1, 2^21 − 2] so that ±1 never carries into another
 /// axis of the packed key and the key 0 is free to mark empty slots.
 const BITS: u32 = 21;
 const AXIS_MAX: i64 = (1 << BITS) - 2;
 /// Below this many agents the closest-pair search runs on one thread.
 const PAR_MIN_AGENTS: usize = 256;
+
+/// How runs of the sorted order are found.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+enum Mode {
+    /// Cells numbered densely over the box: a row's three cells are one run.
+    #[default]
+    Cells,
+    /// (y, z) rows numbered densely, each sorted by x (binary search for the cells).
+    Rows,
+    /// (y, z) rows through a hash table, each sorted by x.
+    HashedRows,
+}
 
 #[derive(Debug, Clone, Copy, Default)]
 struct Slot {
@@ -43,12 +60,12 @@ pub struct SpatialGrid {
     origin: Vec3,
     /// Cells along x, y, z (dense mode: the box plus one empty layer on every side).
     dims: [usize; 3],
-    dense: bool,
+    mode: Mode,
     /// Each agent's cell coordinates (offset so that every neighbour coordinate is ≥ 0).
     coords: Vec<[u32; 3]>,
     /// Dense mode: run of cell c is `order[start[c]..start[c + 1]]`.
     start: Vec<u32>,
-    /// Hash mode: open-addressing table of cells.
+    /// Hash mode: open-addressing table of (y, z) rows.
     table: Vec<Slot>,
     mask: usize,
     /// Agents sorted by cell, increasing index inside a cell, and their positions.
@@ -58,8 +75,8 @@ pub struct SpatialGrid {
     xs: Vec<f64>,
     ys: Vec<f64>,
     zs: Vec<f64>,
-    /// Where agent i sits in `order`.
-    rank: Vec<u32>,
+    /// Hash mode: the x cell coordinate of each entry of `order`.
+    cxs: Vec<u32>,
     scratch: Vec<u32>,
     built: bool,
 }
@@ -128,64 +145,100 @@ impl SpatialGrid {
             total *= k;
         }
         self.dims = dims;
-        self.dense = total <= (DENSE_CELLS_PER_AGENT * n.max(64)) as f64;
+        let rows = dims[1] as f64 * dims[2] as f64;
+        self.mode = if total <= (DENSE_CELLS_PER_AGENT * n.max(64)) as f64 {
+            Mode::Cells
+        } else if rows <= (DENSE_ROWS_PER_AGENT * n.max(64)) as f64 {
+            Mode::Rows
+        } else {
+            Mode::HashedRows
+        };
         self.coords.clear();
         self.coords.extend(p.iter().map(|q| {
-            let c = |x: f64, o: f64| (((x - o) * self.inv_cell).floor() as i64 + 1).clamp(1, AXIS_MAX) as u32;
+            // x − o ≥ 0, so truncation is the floor (and `as` saturates).
+            let c = |x: f64, o: f64| (((x - o) * self.inv_cell) as i64 + 1).clamp(1, AXIS_MAX) as u32;
             [c(q.x, lo.x), c(q.y, lo.y), c(q.z, lo.z)]
         }));
         self.order.clear();
         self.order.resize(n, 0);
-        self.rank.clear();
-        self.rank.resize(n, 0);
-        if self.dense {
-            let cells = dims[0] * dims[1] * dims[2];
-            self.start.clear();
-            self.start.resize(cells + 1, 0);
-            for c in &self.coords {
-                let id = Self::dense_id(dims, *c);
-                self.start[id + 1] += 1;
-            }
-            for k in 0..cells {
-                self.start[k + 1] += self.start[k];
-            }
-            self.scratch.clear();
-            self.scratch.extend_from_slice(&self.start[..cells]);
-            for (i, c) in self.coords.iter().enumerate() {
-                let id = Self::dense_id(dims, *c);
-                let r = self.scratch[id];
-                self.order[r as usize] = i as u32;
-                self.rank[i] = r;
-                self.scratch[id] += 1;
-            }
-        } else {
-            let cap = (2 * n).next_power_of_two().max(16);
-            self.table.clear();
-            self.table.resize(cap, Slot::default());
-            self.mask = cap - 1;
-            self.scratch.clear();
-            for k in 0..n {
-                let key = pack(self.coords[k]);
-                let s = self.find_or_insert(key);
-                self.table[s].end += 1; // a count for now
-                self.scratch.push(s as u32);
-            }
-            let mut run = 0u32;
-            for s in &mut self.table {
-                if s.key != 0 {
-                    let count = s.end;
-                    s.start = run;
-                    s.end = run;
-                    run += count;
+        match self.mode {
+            Mode::Cells | Mode::Rows => {
+                // Counting sort by cell (or by row), increasing index inside each.
+                let id_of = |c: &[u32; 3]| match self.mode {
+                    Mode::Cells => Self::dense_id(dims, *c),
+                    _ => c[2] as usize * dims[1] + c[1] as usize,
+                };
+                let count = if self.mode == Mode::Cells { dims[0] * dims[1] * dims[2] } else { dims[1] * dims[2] };
+                self.start.clear();
+                self.start.resize(count + 1, 0);
+                for c in &self.coords {
+                    self.start[id_of(c)] += 1;
+                }
+                // Exclusive prefix sums, the running total kept in a register (a sum carried
+                // through memory stalls on store forwarding at every cell).
+                let mut acc = 0u32;
+                for v in self.start.iter_mut() {
+                    let c = *v;
+                    *v = acc;
+                    acc += c;
+                }
+                self.scratch.clear();
+                self.scratch.extend_from_slice(&self.start[..count]);
+                for (i, c) in self.coords.iter().enumerate() {
+                    let id = id_of(c);
+                    let r = self.scratch[id];
+                    self.order[r as usize] = i as u32;
+                    self.scratch[id] += 1;
+                }
+                if self.mode == Mode::Rows {
+                    for k in 0..count {
+                        let (a, b) = (self.start[k] as usize, self.start[k + 1] as usize);
+                        if b - a > 1 {
+                            let coords = &self.coords;
+                            self.order[a..b].sort_by_key(|&i| coords[i as usize][0]);
+                        }
+                    }
                 }
             }
-            for i in 0..n {
-                let s = self.scratch[i] as usize;
-                let r = self.table[s].end;
-                self.order[r as usize] = i as u32;
-                self.rank[i] = r;
-                self.table[s].end += 1;
+            Mode::HashedRows => {
+                let cap = (2 * n).next_power_of_two().max(16);
+                self.table.clear();
+                self.table.resize(cap, Slot::default());
+                self.mask = cap - 1;
+                self.scratch.clear();
+                for k in 0..n {
+                    let c = self.coords[k];
+                    let s = self.find_or_insert(pack([0, c[1], c[2]]));
+                    self.table[s].end += 1; // a count for now
+                    self.scratch.push(s as u32);
+                }
+                let mut run = 0u32;
+                for s in &mut self.table {
+                    if s.key != 0 {
+                        let count = s.end;
+                        s.start = run;
+                        s.end = run;
+                        run += count;
+                    }
+                }
+                for i in 0..n {
+                    let s = self.scratch[i] as usize;
+                    let r = self.table[s].end;
+                    self.order[r as usize] = i as u32;
+                    self.table[s].end += 1;
+                }
+                for k in 0..self.table.len() {
+                    let slot = self.table[k];
+                    if slot.key != 0 && slot.end - slot.start > 1 {
+                        let coords = &self.coords;
+                        self.order[slot.start as usize..slot.end as usize].sort_by_key(|&i| coords[i as usize][0]);
+                    }
+                }
             }
+        }
+        if self.mode != Mode::Cells {
+            self.cxs.clear();
+            self.cxs.extend(self.order.iter().map(|&i| self.coords[i as usize][0]));
         }
         self.sorted_p.clear();
         self.sorted_p.extend(self.order.iter().map(|&i| p[i as usize]));
@@ -238,7 +291,7 @@ impl SpatialGrid {
     /// (y, z) (coordinates already offset; the caller guarantees y, z are valid rows).
     #[inline]
     fn row_runs(&self, c: [u32; 3], mut f: impl FnMut(std::ops::Range<usize>)) {
-        if self.dense {
+        if self.mode == Mode::Cells {
             let d = self.dims;
             if c[1] as usize >= d[1] || c[2] as usize >= d[2] {
                 return;
@@ -246,23 +299,38 @@ impl SpatialGrid {
             let id = Self::dense_id(d, c);
             // Cells x − 1 … x + 1 are consecutive ids (x ≥ 1 and x + 1 < dims[0] always hold).
             f(self.start[id - 1] as usize..self.start[id + 2] as usize);
-        } else {
-            for dx in 0..3u32 {
-                if let Some((s, e)) = self.find(pack([c[0] + dx - 1, c[1], c[2]])) {
-                    f(s as usize..e as usize);
-                }
-            }
+        } else if let Some(r) = self.x_range(c, c[0] - 1, c[0] + 1) {
+            f(r);
         }
+    }
+
+    /// Row modes: the run of row (y, z) of `c` with x in [x0, x1] (rows are sorted by x).
+    #[inline]
+    fn x_range(&self, c: [u32; 3], x0: u32, x1: u32) -> Option<std::ops::Range<usize>> {
+        let (s, e) = if self.mode == Mode::Rows {
+            let d = self.dims;
+            if c[1] as usize >= d[1] || c[2] as usize >= d[2] {
+                return None;
+            }
+            let k = c[2] as usize * d[1] + c[1] as usize;
+            (self.start[k], self.start[k + 1])
+        } else {
+            self.find(pack([0, c[1], c[2]]))?
+        };
+        let row = &self.cxs[s as usize..e as usize];
+        let lo = row.partition_point(|&x| x < x0);
+        let hi = lo + row[lo..].partition_point(|&x| x <= x1);
+        Some(s as usize + lo..s as usize + hi)
     }
 
     /// The run of `order` holding cell `c` (empty when the cell is).
     #[inline]
     fn cell_run(&self, c: [u32; 3]) -> std::ops::Range<usize> {
-        if self.dense {
+        if self.mode == Mode::Cells {
             let id = Self::dense_id(self.dims, c);
             self.start[id] as usize..self.start[id + 1] as usize
         } else {
-            self.find(pack(c)).map_or(0..0, |(s, e)| s as usize..e as usize)
+            self.x_range(c, c[0], c[0]).unwrap_or(0..0)
         }
     }
 
@@ -291,10 +359,10 @@ impl SpatialGrid {
         debug_assert!(radius <= self.cell);
         out.clear();
         let pi = p[i];
-        // The runs to scan (9 in dense mode, up to 27 hashed), then one branch-free pass with
+        // The nine runs to scan (one per row of the block), then one branch-free pass with
         // a squared-distance pre-test carrying a relative margin (candidates mostly fail it,
         // unpredictably), then the exact test on the few that pass.
-        let mut runs = [(0usize, 0usize); 27];
+        let mut runs = [(0usize, 0usize); 9];
         let mut nr = 0;
         let mut total = 0;
         let c = self.coords[i];
@@ -414,10 +482,20 @@ mod tests {
         let mut grid = SpatialGrid::new();
         let mut p_far = cloud(150, 5.0, 9);
         p_far.extend(cloud(150, 5.0, 10).into_iter().map(|q| q + Vec3::new(1e4, -3e3, 7e3)));
-        let sets = [(cloud(300, 10.0, 0), 2.5), (cloud(500, 40.0, 1), 6.0), (cloud(50, 1.0, 2), 3.0), (p_far, 2.0)];
+        // A long thin swarm: too many cells for dense numbering, few rows.
+        let thin: Vec<Vec3> =
+            cloud(400, 1.0, 11).iter().map(|q| Vec3::new(q.x * 9000.0, q.y * 4.0, q.z * 4.0)).collect();
+        let sets = [
+            (cloud(300, 10.0, 0), 2.5),
+            (cloud(500, 40.0, 1), 6.0),
+            (cloud(50, 1.0, 2), 3.0),
+            (p_far, 2.0),
+            (thin, 3.0),
+        ];
         for (k, (p, r)) in sets.iter().enumerate() {
             assert!(grid.build(p, *r));
-            assert_eq!(grid.dense, k != 3, "set {k}");
+            let want = [Mode::Cells, Mode::Cells, Mode::Cells, Mode::HashedRows, Mode::Rows][k];
+            assert_eq!(grid.mode, want, "set {k}");
             let mut got = Vec::new();
             for i in 0..p.len() {
                 grid.neighbours_within(p, i, *r, &mut got);
@@ -453,10 +531,14 @@ mod tests {
             assert!(grid.build(&p, 1.5));
             assert_eq!(grid.closest_pair_within_cell(), Some(brute(&p)), "side {side}");
         }
+        let thin: Vec<Vec3> = cloud(300, 1.0, 12).iter().map(|q| Vec3::new(q.x * 9000.0, q.y * 3.0, q.z)).collect();
+        assert!(grid.build(&thin, 2.0));
+        assert_eq!(grid.mode, Mode::Rows);
+        assert_eq!(grid.closest_pair_within_cell(), Some(brute(&thin)));
         let mut far = cloud(40, 3.0, 4);
-        far.push(Vec3::new(1e7, 0.0, 0.0));
+        far.push(Vec3::new(1e7, 1e7, 1e7));
         assert!(grid.build(&far, 0.7));
-        assert!(!grid.dense);
+        assert_eq!(grid.mode, Mode::HashedRows);
         assert_eq!(grid.closest_pair_within_cell(), Some(brute(&far)));
         // Nothing within a tiny cell.
         let sparse = cloud(20, 100.0, 3);
