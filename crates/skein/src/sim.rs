@@ -302,7 +302,7 @@ impl System {
                 errors[i] = TrackingError { ep: ep[i], ev: ev[i] };
                 ref_acc[i] = refs[i].a;
             }
-            m.measure(t, &st.p, &ep, ds);
+            m.measure(t, &st.p, &ep, ds, st.filter.grid_mut(), self.filter.settings().sensing_range_m);
             protocol_inputs(&self.gains, &self.topologies[mode], &errors, &ref_acc, &mut u_hat);
             if cbf {
                 let s = self.filter.settings();
@@ -586,15 +586,23 @@ impl Metrics {
     }
 
     /// Records one sample. The minimum distance is exact at every size: a scan of every pair up
-    /// to [`EXACT_METRICS_MAX_AGENTS`] agents, [`min_pair_distance_with_grid`] above, starting
-    /// from cells 1.25× the last sample's minimum (distances change little in one step, so the
-    /// first round usually succeeds with few agents per cell).
-    fn measure(&mut self, t: f64, p: &[Vec3], ep: &[Vec3], ds: f64) {
+    /// to [`EXACT_METRICS_MAX_AGENTS`] agents; above, with a finite sensing range R, the closest
+    /// pair within R from `shared` built at R (the filter's grid, which the filter then finds
+    /// built), else [`min_pair_distance_with_grid`] on the metrics' own grid, starting from
+    /// cells 1.25× the last sample's minimum (distances change little in one step, so the first
+    /// round usually succeeds with few agents per cell).
+    fn measure(&mut self, t: f64, p: &[Vec3], ep: &[Vec3], ds: f64, shared: &mut SpatialGrid, range: Option<f64>) {
         let closest = if p.len() <= EXACT_METRICS_MAX_AGENTS {
             min_pair_distance(p)
         } else {
-            let start = if self.last_min.is_finite() { (1.25 * self.last_min).max(0.1 * ds) } else { 2.0 * ds };
-            min_pair_distance_with_grid(p, start, &mut self.grid)
+            let near = match range {
+                Some(r) if shared.build(p, r) => shared.closest_pair_within_cell(),
+                _ => None,
+            };
+            near.or_else(|| {
+                let start = if self.last_min.is_finite() { (1.25 * self.last_min).max(0.1 * ds) } else { 2.0 * ds };
+                min_pair_distance_with_grid(p, start, &mut self.grid)
+            })
         };
         self.last_min = closest.map_or(f64::INFINITY, |c| c.0);
         if let Some((d, i, j)) = closest {

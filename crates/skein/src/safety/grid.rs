@@ -79,6 +79,9 @@ pub struct SpatialGrid {
     cxs: Vec<u32>,
     scratch: Vec<u32>,
     built: bool,
+    /// Positions and requested cell of the last build (building again from them is free).
+    input: Vec<Vec3>,
+    requested: f64,
 }
 
 #[inline]
@@ -111,8 +114,12 @@ impl SpatialGrid {
 
     /// Bins `p` into cubes of side at least `cell` (m). Returns false (and the grid is unusable)
     /// when a position is not finite or `cell` is not positive and finite; callers then fall
-    /// back to a brute-force scan.
+    /// back to a brute-force scan. Building again from the same positions and cell does
+    /// nothing (the run metrics and the filter share one grid within a step).
     pub fn build(&mut self, p: &[Vec3], cell: f64) -> bool {
+        if self.built && cell == self.requested && p == &self.input[..] {
+            return true;
+        }
         self.built = false;
         let n = p.len();
         if !(cell.is_finite() && cell > 0.0) || n >= u32::MAX as usize / 2 {
@@ -248,6 +255,9 @@ impl SpatialGrid {
         self.xs.extend(self.sorted_p.iter().map(|q| q.x));
         self.ys.extend(self.sorted_p.iter().map(|q| q.y));
         self.zs.extend(self.sorted_p.iter().map(|q| q.z));
+        self.input.clear();
+        self.input.extend_from_slice(p);
+        self.requested = cell;
         self.built = true;
         true
     }
@@ -410,13 +420,22 @@ impl SpatialGrid {
     pub fn closest_pair_within_cell(&self) -> Option<(f64, usize, usize)> {
         let n = self.order.len();
         let limit = self.cell * self.cell;
+        let (xs, ys, zs) = (&self.xs, &self.ys, &self.zs);
         let best_of = |range: std::ops::Range<usize>| {
             let mut best: Option<(f64, u32, u32)> = None;
+            // Candidates farther than the best so far fail at once (a predictable branch).
+            let mut bound = limit;
             for s in range {
                 let (ps, is) = (self.sorted_p[s], self.order[s]);
                 let c = self.coords[is as usize];
                 let mut visit = |r: std::ops::Range<usize>| {
                     for k in r {
+                        let (dx, dy, dz) = (xs[k] - ps.x, ys[k] - ps.y, zs[k] - ps.z);
+                        let d2 = dx * dx + dy * dy + dz * dz;
+                        if d2 > bound {
+                            continue;
+                        }
+                        // The exact squared distance, as the brute-force scan computes it.
                         let d2 = (ps - self.sorted_p[k]).norm_squared();
                         if d2 > limit {
                             continue;
@@ -429,6 +448,8 @@ impl SpatialGrid {
                         };
                         if better {
                             best = Some((d2, a, b));
+                            // A margin so that rounding in the fast test never hides a tie.
+                            bound = d2 * (1.0 + 1e-12);
                         }
                     }
                 };

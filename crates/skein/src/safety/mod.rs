@@ -396,6 +396,12 @@ impl FilterState {
         }
     }
 
+    /// The decentralized filter's neighbour grid. The run metrics build it at the sensing range
+    /// from the same positions first, so the filter finds it built (see [`SpatialGrid::build`]).
+    pub fn grid_mut(&mut self) -> &mut SpatialGrid {
+        &mut self.grid
+    }
+
     /// Name of the solver in use.
     pub fn solver_name(&self) -> &'static str {
         self.solver.name()
@@ -715,43 +721,51 @@ impl SafetyFilter {
         let mut worst: f64 = 0.0;
         let brake = -2.0 * s.gamma;
         let fi = v[i] * brake;
+        // Agent i's part of a pair row: its share of the bound (`end_of_hold`: a row after the
+        // pair's first, which the brake split may relax; see [`ShareRule::Brake`]).
+        let share = |r: CbfRow, dfall: Vec3, end_of_hold: bool| -> CbfRow {
+            match s.share_rule {
+                ShareRule::Fixed => CbfRow { coeff: r.coeff, bound: r.bound * s.share },
+                ShareRule::Brake => {
+                    let slack = r.bound - r.coeff.dot(&dfall);
+                    // End-of-hold rows the fallback itself misses are relaxed by that miss.
+                    let slack = if end_of_hold { slack.max(0.0) } else { slack };
+                    CbfRow { coeff: r.coeff, bound: r.coeff.dot(&fi) + 0.5 * slack }
+                }
+            }
+        };
         for &j in &a.neighbours {
             let rel = Relative { dp: p[i] - p[j], dv: v[i] - v[j] };
-            // Rows are built and split in registers and stored once (re-reading rows just
-            // written stalls on store forwarding).
-            let mut pair = [CbfRow { coeff: Vec3::zeros(), bound: 0.0 }; 2];
-            let count = match s.cbf {
-                // The same rows as `SecondOrderCbf::rows`, without the dynamic call.
-                CbfKind::SecondOrder => second_order_pair(s.gamma, s.safety_distance_m, &rel, dt, &mut pair),
+            // u_i^f − u_j^f = −2γ·Δv.
+            let dfall = rel.dv * brake;
+            match s.cbf {
+                // The same rows as `SecondOrderCbf::rows`, without the dynamic call, built and
+                // split in registers and stored once (re-reading rows just written in pieces
+                // stalls on store forwarding).
+                CbfKind::SecondOrder => {
+                    let (r0, r1) = second_order_pair(s.gamma, s.safety_distance_m, &rel, dt);
+                    let r0 = share(r0, dfall, false);
+                    worst = worst.max(r0.coeff.dot(&ui) - r0.bound);
+                    a.rows.push(r0);
+                    a.row_j.push(j as u32);
+                    if let Some(r1) = r1 {
+                        let r1 = share(r1, dfall, true);
+                        worst = worst.max(r1.coeff.dot(&ui) - r1.bound);
+                        a.rows.push(r1);
+                        a.row_j.push(j as u32);
+                    }
+                }
                 CbfKind::Braking => {
                     let before = a.rows.len();
                     self.barrier.rows(&rel, s.safety_distance_m, self.braking_accel(), dt, &mut a.rows);
-                    let c = a.rows.len() - before;
-                    debug_assert!(c <= 2);
-                    pair[..c].copy_from_slice(&a.rows[before..]);
-                    a.rows.truncate(before);
-                    c
-                }
-            };
-            let rows = &mut pair[..count];
-            match s.share_rule {
-                ShareRule::Fixed => rows.iter_mut().for_each(|r| r.bound *= s.share),
-                ShareRule::Brake => {
-                    // u_i^f − u_j^f = −2γ·Δv.
-                    let dfall = rel.dv * brake;
-                    for (k, r) in rows.iter_mut().enumerate() {
-                        let slack = r.bound - r.coeff.dot(&dfall);
-                        // End-of-hold rows the fallback itself misses are relaxed by that miss.
-                        let slack = if k > 0 { slack.max(0.0) } else { slack };
-                        r.bound = r.coeff.dot(&fi) + 0.5 * slack;
+                    for k in before..a.rows.len() {
+                        let r = share(a.rows[k], dfall, k > before);
+                        worst = worst.max(r.coeff.dot(&ui) - r.bound);
+                        a.rows[k] = r;
+                        a.row_j.push(j as u32);
                     }
                 }
             }
-            for r in rows.iter() {
-                worst = worst.max(r.coeff.dot(&ui) - r.bound);
-            }
-            a.rows.extend_from_slice(rows);
-            a.row_j.extend(std::iter::repeat_n(j as u32, count));
         }
         let pairs = a.rows.len();
         self.environment_rows(i, p[i], v[i], dt, &mut a.rows, &mut a.owners);
@@ -917,14 +931,15 @@ impl SafetyFilter {
 
 /// Exactly the rows of [`SecondOrderCbf::rows`] (same operations in the same order, so the same
 /// bits — a unit test holds it to that), with the quantities both rows share computed once
-/// and the τ = 0 row's vanishing terms left out. Writes them into `out`; returns how many.
+/// and the τ = 0 row's vanishing terms left out: the row at the sample and, when dt > 0, the
+/// end-of-hold row.
 #[inline]
-fn second_order_pair(g: f64, dist: f64, rel: &Relative, dt: f64, out: &mut [CbfRow; 2]) -> usize {
+fn second_order_pair(g: f64, dist: f64, rel: &Relative, dt: f64) -> (CbfRow, Option<CbfRow>) {
     let (dp, dv) = (rel.dp, rel.dv);
     let (pv, vv) = (dp.dot(&dv), dv.norm_squared());
     let h = dp.norm_squared() - dist * dist;
     let k0 = 2.0 * vv + 4.0 * g * pv + g * g * h;
-    out[0] = CbfRow { coeff: -(dp * 2.0), bound: k0 };
+    let r0 = CbfRow { coeff: -(dp * 2.0), bound: k0 };
     if dt > 0.0 {
         let tau = dt;
         let k = k0 + tau * (4.0 * g * vv + 2.0 * g * g * pv) + tau * tau * g * g * vv;
@@ -932,19 +947,18 @@ fn second_order_pair(g: f64, dist: f64, rel: &Relative, dt: f64, out: &mut [CbfR
             + (dv * 6.0 + dp * (4.0 * g)) * tau
             + (dv * (6.0 * g) + dp * (g * g)) * (tau * tau)
             + dv * (g * g * tau * tau * tau);
-        out[1] = CbfRow { coeff: -c, bound: k };
-        2
+        (r0, Some(CbfRow { coeff: -c, bound: k }))
     } else {
-        1
+        (r0, None)
     }
 }
 
 /// [`second_order_pair`] appended to a vector.
 #[cfg(test)]
 fn second_order_rows(g: f64, dist: f64, rel: &Relative, dt: f64, out: &mut Vec<CbfRow>) {
-    let mut pair = [CbfRow { coeff: Vec3::zeros(), bound: 0.0 }; 2];
-    let c = second_order_pair(g, dist, rel, dt, &mut pair);
-    out.extend_from_slice(&pair[..c]);
+    let (r0, r1) = second_order_pair(g, dist, rel, dt);
+    out.push(r0);
+    out.extend(r1);
 }
 
 /// Resets a QP's variables to `n` unit-weight inputs with the box |x_k| ≤ `bound(k)`.
