@@ -215,8 +215,9 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
         } else {
             "paper".to_string()
         };
+        let out_dir = tmp.join(name.replace('/', "_"));
         let mut args = vec!["run".to_string(), spec, "--quiet".into(), "--out".into()];
-        args.push(tmp.join(name.replace('/', "_")).display().to_string());
+        args.push(out_dir.display().to_string());
         if !trajectory {
             args.push("--no-trajectory".into());
         }
@@ -229,6 +230,14 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
         extra.insert("command".into(), json!(format!("skein {}", args.join(" "))));
         extra.insert("repetitions".into(), json!(reps));
         extra.insert("min_s".into(), json!(times[0]));
+        // The run loop's own time (summary.json: the simulation, and the CSV it streams).
+        if let Ok(text) = std::fs::read_to_string(out_dir.join("summary.json")) {
+            if let Ok(v) = serde_json::from_str::<Value>(&text) {
+                extra.insert("simulation_s".into(), v["wall_time_s"].clone());
+                extra.insert("qp_solver".into(), v["qp"]["solver"].clone());
+                extra.insert("violations".into(), v["violations"].clone());
+            }
+        }
         say(Case { name: name.into(), median_s: med, extra }, &mut cases);
     }
 
@@ -249,6 +258,17 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
                 let mut extra = Map::new();
                 if let Ok(Value::Object(m)) = serde_json::from_slice::<Value>(&out.stdout) {
                     extra.insert("peer".into(), Value::Object(m));
+                }
+                // The simulation loops alone: the peer's own timer against skein's summary.
+                let peer_loop = extra.get("peer").and_then(|p| p["wall_time_s"].as_f64());
+                for (key, base) in [
+                    ("simulation_ratio_vs_run_paper", "run/paper"),
+                    ("simulation_ratio_vs_run_paper_dual_active_set", "run/paper/dual-active-set"),
+                ] {
+                    let sim = cases.iter().find(|c| c.name == base).and_then(|c| c.extra.get("simulation_s"));
+                    if let (Some(p), Some(s)) = (peer_loop, sim.and_then(Value::as_f64)) {
+                        extra.insert(key.into(), json!(p / s));
+                    }
                 }
                 for (key, base) in [
                     ("ratio_vs_run_paper", "run/paper"),
@@ -514,7 +534,12 @@ fn table(cases: &[Case]) -> String {
                 );
                 d
             }
-            n if n.starts_with("run/") => format!("whole process, median of {}", c.extra["repetitions"]),
+            n if n.starts_with("run/") => format!(
+                "whole process, median of {} ({}; run loop {})",
+                c.extra["repetitions"],
+                c.extra.get("qp_solver").and_then(Value::as_str).unwrap_or("?"),
+                fmt_s(g("simulation_s").unwrap_or(f64::NAN))
+            ),
             "peer/python-paper" => {
                 let mut d = "whole process".to_string();
                 for (k, what) in [
@@ -525,6 +550,9 @@ fn table(cases: &[Case]) -> String {
                     if let Some(r) = g(k) {
                         d += &format!("; {r:.0}× {what}");
                     }
+                }
+                if let Some(r) = g("simulation_ratio_vs_run_paper_dual_active_set") {
+                    d += &format!("; simulation loops alone {r:.0}× (dual-active-set)");
                 }
                 d
             }
