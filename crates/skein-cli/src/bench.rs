@@ -14,7 +14,7 @@
 //!   real-time factor, cost per agent-step and safety outcome; `sphere-swap/10000` also reports
 //!   its cost per agent-step relative to `sphere-swap/1000` when both ran.
 //! - `run/paper…`: `skein run paper` as a separate process (this very binary), all outputs
-//!   written; variants without trajectory.csv and with the dedicated solver.
+//!   written; variants without trajectory.csv and with Clarabel instead of the default solver.
 //! - `peer/python-paper` (with `--peers`): the Python reference of bench/peers/ (numpy + a
 //!   cvxopt QP each step), as a process, with its ratio to `skein run paper`. Skipped, with a
 //!   note, when python3 cannot import numpy and cvxopt.
@@ -68,13 +68,8 @@ pub fn case_names() -> Vec<String> {
     v.extend([10, 100, 1000, 10000].iter().map(|n| format!("filter-step/{n}")));
     v.extend(["sphere-swap/1000".to_string(), "sphere-swap/10000".to_string()]);
     v.extend(
-        [
-            "run/paper",
-            "run/paper/no-trajectory",
-            "run/paper/dual-active-set",
-            "run/paper/dual-active-set/no-trajectory",
-        ]
-        .map(String::from),
+        ["run/paper", "run/paper/no-trajectory", "run/paper/clarabel", "run/paper/clarabel/no-trajectory"]
+            .map(String::from),
     );
     v.push("peer/python-paper".into());
     v
@@ -196,22 +191,22 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
     // `skein run paper` as a process.
     let exe = std::env::current_exe().context("cannot find the skein binary")?;
     let reps = if opts.quick { 2 } else { 7 };
-    let mut das_file = None;
-    for (name, dedicated, trajectory) in [
+    let mut clarabel_file = None;
+    for (name, oracle, trajectory) in [
         ("run/paper", false, true),
         ("run/paper/no-trajectory", false, false),
-        ("run/paper/dual-active-set", true, true),
-        ("run/paper/dual-active-set/no-trajectory", true, false),
+        ("run/paper/clarabel", true, true),
+        ("run/paper/clarabel/no-trajectory", true, false),
     ] {
         if !wanted(name) {
             continue;
         }
         progress(name);
-        let spec = if dedicated {
-            if das_file.is_none() {
-                das_file = Some(write_paper_with_dedicated_solver(tmp)?);
+        let spec = if oracle {
+            if clarabel_file.is_none() {
+                clarabel_file = Some(write_paper_with_clarabel(tmp)?);
             }
-            das_file.as_ref().expect("written").display().to_string()
+            clarabel_file.as_ref().expect("written").display().to_string()
         } else {
             "paper".to_string()
         };
@@ -263,7 +258,7 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
                 let peer_loop = extra.get("peer").and_then(|p| p["wall_time_s"].as_f64());
                 for (key, base) in [
                     ("simulation_ratio_vs_run_paper", "run/paper"),
-                    ("simulation_ratio_vs_run_paper_dual_active_set", "run/paper/dual-active-set"),
+                    ("simulation_ratio_vs_run_paper_clarabel", "run/paper/clarabel"),
                 ] {
                     let sim = cases.iter().find(|c| c.name == base).and_then(|c| c.extra.get("simulation_s"));
                     if let (Some(p), Some(s)) = (peer_loop, sim.and_then(Value::as_f64)) {
@@ -273,8 +268,8 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
                 for (key, base) in [
                     ("ratio_vs_run_paper", "run/paper"),
                     ("ratio_vs_run_paper_no_trajectory", "run/paper/no-trajectory"),
-                    ("ratio_vs_run_paper_dual_active_set", "run/paper/dual-active-set"),
-                    ("ratio_vs_run_paper_dual_active_set_no_trajectory", "run/paper/dual-active-set/no-trajectory"),
+                    ("ratio_vs_run_paper_clarabel", "run/paper/clarabel"),
+                    ("ratio_vs_run_paper_clarabel_no_trajectory", "run/paper/clarabel/no-trajectory"),
                 ] {
                     if let Some(b) = cases.iter().find(|c| c.name == base) {
                         extra.insert(key.into(), json!(wall / b.median_s));
@@ -438,12 +433,13 @@ fn sphere_swap_case(name: &str, n: usize, quick: bool) -> Result<Case> {
     Ok(Case { name: name.into(), median_s: med, extra })
 }
 
-/// The paper scenario with the dedicated solver, as a TOML file in `dir`.
-fn write_paper_with_dedicated_solver(dir: &Path) -> Result<PathBuf> {
+/// The paper scenario with Clarabel instead of the default dedicated solver, as a TOML file in
+/// `dir`.
+fn write_paper_with_clarabel(dir: &Path) -> Result<PathBuf> {
     let (_, mut sc) = load::load("paper")?;
-    sc.safety.solver = SolverChoice::DualActiveSet;
+    sc.safety.solver = SolverChoice::Clarabel;
     let text = toml::to_string(&sc).context("cannot write the paper scenario as TOML")?;
-    let path = dir.join("paper-dual-active-set.toml");
+    let path = dir.join("paper-clarabel.toml");
     std::fs::write(&path, text)?;
     Ok(path)
 }
@@ -544,15 +540,15 @@ fn table(cases: &[Case]) -> String {
                 let mut d = "whole process".to_string();
                 for (k, what) in [
                     ("ratio_vs_run_paper", "skein run paper"),
-                    ("ratio_vs_run_paper_dual_active_set", "skein run paper (dual-active-set)"),
-                    ("ratio_vs_run_paper_dual_active_set_no_trajectory", "… --no-trajectory"),
+                    ("ratio_vs_run_paper_no_trajectory", "… --no-trajectory"),
+                    ("ratio_vs_run_paper_clarabel", "skein run paper with Clarabel"),
                 ] {
                     if let Some(r) = g(k) {
                         d += &format!("; {r:.0}× {what}");
                     }
                 }
-                if let Some(r) = g("simulation_ratio_vs_run_paper_dual_active_set") {
-                    d += &format!("; simulation loops alone {r:.0}× (dual-active-set)");
+                if let Some(r) = g("simulation_ratio_vs_run_paper") {
+                    d += &format!("; simulation loops alone {r:.0}×");
                 }
                 d
             }

@@ -162,15 +162,16 @@ fn bad_input_exits_2_with_a_message() {
     assert_eq!(out.status.code(), Some(2));
 }
 
-/// The dedicated solver is selectable per scenario and flies the paper run like the oracle.
+/// The dedicated solver (the default) flies the paper run like the oracle, Clarabel, selected
+/// per scenario.
 #[test]
 fn dual_active_set_solver_matches_clarabel_on_the_paper_run() {
     let tmp = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string(scenarios_dir().join("paper.toml")).unwrap();
-    let text = text.replace("[safety]\n", "[safety]\nsolver = \"dual-active-set\"\n");
+    let text = text.replace("[safety]\n", "[safety]\nsolver = \"clarabel\"\n");
     std::fs::write(tmp.path().join("p.toml"), text).unwrap();
-    let a = skein(tmp.path(), &["run", "p.toml", "--out", "das", "--quiet", "--no-trajectory"]);
-    let b = skein(tmp.path(), &["run", "paper", "--out", "cl", "--quiet", "--no-trajectory"]);
+    let a = skein(tmp.path(), &["run", "paper", "--out", "das", "--quiet", "--no-trajectory"]);
+    let b = skein(tmp.path(), &["run", "p.toml", "--out", "cl", "--quiet", "--no-trajectory"]);
     assert!(a.status.success() && b.status.success(), "{}", String::from_utf8_lossy(&a.stderr));
     let (sa, sb) = (summary(&tmp.path().join("das")), summary(&tmp.path().join("cl")));
     assert_eq!(sa["qp"]["solver"], "dual-active-set");

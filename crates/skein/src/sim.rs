@@ -19,9 +19,11 @@ use crate::dynamics::{DoubleIntegrator, Dynamics};
 use crate::graph::Topology;
 use crate::protocol::{protocol_inputs, Gains, TrackingError};
 use crate::reference::{FormationPlan, RefState};
+use crate::safety::verlet::NeighbourLists;
 use crate::safety::{DeadlockState, FilterState, SafetyError, SafetyFilter, SafetySettings, SpatialGrid};
 use crate::switching::{Schedule, SwitchingError, SwitchingSignal};
 use crate::Vec3;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -295,14 +297,20 @@ impl System {
             let k = st.step;
             let t = k as f64 * dt;
             let mode = self.schedule.mode_at_step(k);
+            // Evaluating the references is most of the per-agent serial work: spread it on the
+            // pool for large swarms (each entry depends on i and t only).
+            if n >= PAR_MIN_AGENTS {
+                refs.par_iter_mut().enumerate().for_each(|(i, r)| *r = self.plan.reference(i, t));
+            } else {
+                refs.iter_mut().enumerate().for_each(|(i, r)| *r = self.plan.reference(i, t));
+            }
             for i in 0..n {
-                refs[i] = self.plan.reference(i, t);
                 ep[i] = st.p[i] - refs[i].p;
                 ev[i] = st.v[i] - refs[i].v;
                 errors[i] = TrackingError { ep: ep[i], ev: ev[i] };
                 ref_acc[i] = refs[i].a;
             }
-            m.measure(t, &st.p, &ep, ds, st.filter.grid_mut(), self.filter.settings().sensing_range_m);
+            m.measure(t, &st.p, &ep, ds, st.filter.lists_mut(), self.filter.settings().sensing_range_m);
             protocol_inputs(&self.gains, &self.topologies[mode], &errors, &ref_acc, &mut u_hat);
             if cbf {
                 let s = self.filter.settings();
@@ -532,6 +540,10 @@ pub fn min_pair_distance(p: &[Vec3]) -> Option<(f64, usize, usize)> {
     best.map(|(_, i, j)| (best_sq.sqrt(), i, j))
 }
 
+/// Below this many agents per-agent loops of a step run on one thread (the pool's overhead
+/// would exceed the work).
+const PAR_MIN_AGENTS: usize = 256;
+
 /// Largest swarm whose run metrics scan every pair; above it they use a [`SpatialGrid`].
 pub const EXACT_METRICS_MAX_AGENTS: usize = 64;
 
@@ -587,16 +599,16 @@ impl Metrics {
 
     /// Records one sample. The minimum distance is exact at every size: a scan of every pair up
     /// to [`EXACT_METRICS_MAX_AGENTS`] agents; above, with a finite sensing range R, the closest
-    /// pair within R from `shared` built at R (the filter's grid, which the filter then finds
-    /// built), else [`min_pair_distance_with_grid`] on the metrics' own grid, starting from
+    /// pair within R from the filter's Verlet lists at R (refreshed here for the positions the
+    /// filter then sees), else [`min_pair_distance_with_grid`] on the metrics' own grid, starting from
     /// cells 1.25× the last sample's minimum (distances change little in one step, so the first
     /// round usually succeeds with few agents per cell).
-    fn measure(&mut self, t: f64, p: &[Vec3], ep: &[Vec3], ds: f64, shared: &mut SpatialGrid, range: Option<f64>) {
+    fn measure(&mut self, t: f64, p: &[Vec3], ep: &[Vec3], ds: f64, lists: &mut NeighbourLists, range: Option<f64>) {
         let closest = if p.len() <= EXACT_METRICS_MAX_AGENTS {
             min_pair_distance(p)
         } else {
             let near = match range {
-                Some(r) if shared.build(p, r) => shared.closest_pair_within_cell(),
+                Some(r) if lists.refresh(p, r) => lists.closest_pair(p),
                 _ => None,
             };
             near.or_else(|| {

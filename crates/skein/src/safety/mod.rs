@@ -10,6 +10,7 @@ pub mod cbf;
 pub mod deadlock;
 pub mod grid;
 pub mod project3;
+pub mod verlet;
 
 use crate::qp::{ClarabelSolver, DualActiveSetSolver, FilterQp, QpSolution, QpSolver, QpStatus};
 use crate::Vec3;
@@ -46,35 +47,24 @@ pub enum FilterMode {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SolverChoice {
-    /// The dedicated dual active-set solver for the decentralized filter (many tiny QPs), Clarabel
-    /// for the centralized one (default).
+    /// The dedicated Goldfarb–Idnani dual active-set solver, warm-started ([`DualActiveSetSolver`])
+    /// (default: it returns Clarabel's optimum, ~100× faster on the filter's QPs).
     #[default]
-    Auto,
+    DualActiveSet,
     /// Clarabel interior point (the oracle).
     Clarabel,
-    /// The dedicated Goldfarb–Idnani dual active-set solver, warm-started ([`DualActiveSetSolver`]).
-    DualActiveSet,
 }
 
 impl SolverChoice {
-    /// The concrete solver this choice means for a filter in `mode`.
-    pub fn resolve(self, mode: FilterMode) -> SolverChoice {
-        match (self, mode) {
-            (SolverChoice::Auto, FilterMode::Centralized) => SolverChoice::Clarabel,
-            (SolverChoice::Auto, FilterMode::Decentralized) => SolverChoice::DualActiveSet,
-            (c, _) => c,
-        }
-    }
-
-    /// A fresh solver of this kind for a filter in `mode`.
-    pub fn make_for(self, mode: FilterMode) -> Box<dyn QpSolver> {
-        match self.resolve(mode) {
+    /// A fresh solver of this kind for a filter in `mode` (the same kind for either mode).
+    pub fn make_for(self, _mode: FilterMode) -> Box<dyn QpSolver> {
+        match self {
             SolverChoice::DualActiveSet => Box::new(DualActiveSetSolver::default()),
-            _ => Box::new(ClarabelSolver::default()),
+            SolverChoice::Clarabel => Box::new(ClarabelSolver::default()),
         }
     }
 
-    /// A fresh solver of this kind (`Auto` means the centralized choice).
+    /// A fresh solver of this kind.
     pub fn make(self) -> Box<dyn QpSolver> {
         self.make_for(FilterMode::Centralized)
     }
@@ -131,7 +121,7 @@ pub struct SafetySettings {
     pub accel_max: Option<f64>,
     /// Centralized or decentralized (default: centralized).
     pub mode: FilterMode,
-    /// QP solver (default: auto — dual-active-set when decentralized, clarabel when centralized).
+    /// QP solver (default: dual-active-set; clarabel is the oracle).
     pub solver: SolverChoice,
     /// Agent i's share ρ_ij of each pair's bound in decentralized mode (default: 0.5).
     pub share: f64,
@@ -170,7 +160,7 @@ impl Default for SafetySettings {
             sensing_range_m: None,
             accel_max: None,
             mode: FilterMode::Centralized,
-            solver: SolverChoice::Auto,
+            solver: SolverChoice::DualActiveSet,
             share: 0.5,
             share_rule: ShareRule::Fixed,
             slack_weight: 1e6,
@@ -298,7 +288,8 @@ pub struct FilterStep {
 struct RowOwner {
     i: usize,
     j: Option<usize>,
-    /// Unit direction from agent i towards what blocks it.
+    /// Direction from agent i towards what blocks it: a unit vector for environment rows,
+    /// p_j − p_i (normalised only when used) for pair rows.
     towards: Vec3,
 }
 
@@ -348,6 +339,7 @@ pub struct FilterState {
     rows: Vec<CbfRow>,
     agents: Vec<AgentQp>,
     grid: SpatialGrid,
+    lists: verlet::NeighbourLists,
     capture: Option<Vec<FilterQp>>,
     /// Per agent: direction (unit) towards its most binding constraint in the last step.
     pub blockers: Vec<Option<Vec3>>,
@@ -389,6 +381,7 @@ impl FilterState {
             rows: Vec::new(),
             agents,
             grid: SpatialGrid::new(),
+            lists: verlet::NeighbourLists::new(),
             capture: None,
             blockers: vec![None; n],
             neighbour_search: NeighbourSearch::Auto,
@@ -396,10 +389,10 @@ impl FilterState {
         }
     }
 
-    /// The decentralized filter's neighbour grid. The run metrics build it at the sensing range
-    /// from the same positions first, so the filter finds it built (see [`SpatialGrid::build`]).
-    pub fn grid_mut(&mut self) -> &mut SpatialGrid {
-        &mut self.grid
+    /// The decentralized filter's neighbour lists at the sensing range ([`verlet`]). The run
+    /// metrics refresh them from the same positions first and read the closest pair off them.
+    pub fn lists_mut(&mut self) -> &mut verlet::NeighbourLists {
+        &mut self.lists
     }
 
     /// Name of the solver in use.
@@ -437,7 +430,7 @@ impl SafetyFilter {
     pub fn new(settings: SafetySettings) -> Result<Self, SafetyError> {
         settings.validate()?;
         let barrier = settings.barrier();
-        let kernel = settings.solver.resolve(FilterMode::Decentralized) == SolverChoice::DualActiveSet;
+        let kernel = settings.solver == SolverChoice::DualActiveSet;
         Ok(Self { settings, barrier, kernel })
     }
 
@@ -530,8 +523,10 @@ impl SafetyFilter {
         let range = s.sensing_range_m.unwrap_or(f64::INFINITY);
         st.rows.clear();
         st.owners.clear();
+        // Largest violation of any row or bound at û, summed as `FilterQp::max_violation` sums
+        // it (so the early exit below decides exactly as `solve_with_relaxation` would).
+        let mut worst: f64 = 0.0;
         // Pair rows on Δa = u_i − u_j, i < j.
-        let mut pair_rows: Vec<(usize, usize)> = Vec::new();
         for i in 0..n {
             for j in (i + 1)..n {
                 let rel = Relative { dp: p[i] - p[j], dv: v[i] - v[j] };
@@ -540,17 +535,46 @@ impl SafetyFilter {
                     continue;
                 }
                 let before = st.rows.len();
-                self.barrier.rows(&rel, s.safety_distance_m, self.braking_accel(), dt, &mut st.rows);
-                let towards = (-rel.dp).try_normalize(1e-12).unwrap_or(Vec3::x());
-                for _ in before..st.rows.len() {
+                match s.cbf {
+                    // The barrier's own rows, with the τ = 0 row's vanishing terms left out.
+                    CbfKind::SecondOrder => {
+                        let (r0, r1) = second_order_pair(s.gamma, s.safety_distance_m, &rel, dt);
+                        st.rows.push(r0);
+                        st.rows.extend(r1);
+                    }
+                    CbfKind::Braking => {
+                        self.barrier.rows(&rel, s.safety_distance_m, self.braking_accel(), dt, &mut st.rows)
+                    }
+                }
+                let towards = -rel.dp;
+                let (ui, uj) = (u_hat[i], u_hat[j]);
+                for r in &st.rows[before..] {
+                    let c = r.coeff;
+                    let terms = [c.x * ui.x, c.y * ui.y, c.z * ui.z, -c.x * uj.x, -c.y * uj.y, -c.z * uj.z];
+                    worst = worst.max(terms.iter().sum::<f64>() - r.bound);
                     st.owners.push(RowOwner { i, j: Some(j), towards });
-                    pair_rows.push((i, j));
                 }
             }
         }
         let pair_count = st.rows.len();
         for i in 0..n {
+            let before = st.rows.len();
             self.environment_rows(i, p[i], v[i], dt, &mut st.rows, &mut st.owners);
+            let ui = u_hat[i];
+            for r in &st.rows[before..] {
+                let c = r.coeff;
+                worst = worst.max([c.x * ui.x, c.y * ui.y, c.z * ui.z].iter().sum::<f64>() - r.bound);
+            }
+            let b = s.accel_bound(i);
+            for x in [ui.x, ui.y, ui.z] {
+                worst = worst.max(-b - x).max(x - b);
+            }
+        }
+        if worst <= 0.0 {
+            // û satisfies everything: nothing to solve, no multipliers, no blockers.
+            out.copy_from_slice(u_hat);
+            st.blockers.iter_mut().for_each(|b| *b = None);
+            return FilterStep::default();
         }
 
         let qp = &mut st.qp;
@@ -562,8 +586,7 @@ impl SafetyFilter {
         for (k, row) in st.rows.iter().enumerate() {
             let owner = st.owners[k];
             let (i, c) = (owner.i, row.coeff);
-            if k < pair_count {
-                let j = pair_rows[k].1;
+            if let (true, Some(j)) = (k < pair_count, owner.j) {
                 qp.rows.push_row([
                     (3 * i, c.x),
                     (3 * i + 1, c.y),
@@ -594,14 +617,18 @@ impl SafetyFilter {
         st.blockers.iter_mut().for_each(|b| *b = None);
         for (k, owner) in st.owners.iter().enumerate() {
             let m = st.sol.row_mult.get(k).copied().unwrap_or(0.0);
+            let towards = match owner.j {
+                Some(_) => owner.towards.try_normalize(1e-12).unwrap_or(Vec3::x()),
+                None => owner.towards,
+            };
             if m > best[owner.i] {
                 best[owner.i] = m;
-                st.blockers[owner.i] = Some(owner.towards);
+                st.blockers[owner.i] = Some(towards);
             }
             if let Some(j) = owner.j {
                 if m > best[j] {
                     best[j] = m;
-                    st.blockers[j] = Some(-owner.towards);
+                    st.blockers[j] = Some(-towards);
                 }
             }
         }
@@ -657,15 +684,19 @@ impl SafetyFilter {
             }
             None => (f64::INFINITY, false),
         };
-        let grid = if use_grid && st.grid.build(p, radius) { Some(&st.grid) } else { None };
+        // A finite range: Verlet lists (exact, reused across steps). Unlimited: the grid at the
+        // far-field radius, rebuilt every step.
+        let lists = if use_grid && !check_far && st.lists.refresh(p, radius) { Some(&st.lists) } else { None };
+        let grid = if use_grid && lists.is_none() && st.grid.build(p, radius) { Some(&st.grid) } else { None };
         let range = s.sensing_range_m.unwrap_or(f64::INFINITY);
         let capture = st.capture.is_some();
         st.agents.par_iter_mut().zip(out.par_iter_mut()).enumerate().for_each(|(i, (a, o))| {
             a.report = FilterStep::default();
             a.fell_back = false;
-            match grid {
-                Some(g) => g.neighbours_within(p, i, radius, &mut a.neighbours),
-                None => {
+            match (lists, grid) {
+                (Some(l), _) => l.neighbours(p, i, &mut a.neighbours),
+                (None, Some(g)) => g.neighbours_within(p, i, radius, &mut a.neighbours),
+                (None, None) => {
                     a.neighbours.clear();
                     a.neighbours.extend((0..n).filter(|&j| j != i && (p[i] - p[j]).norm() <= range));
                 }

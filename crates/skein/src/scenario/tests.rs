@@ -1,6 +1,6 @@
 use super::*;
 use crate::reference::Sine;
-use crate::safety::CbfKind;
+use crate::safety::{CbfKind, FilterMode, ShareRule};
 use crate::sim::{Frame, Observer};
 
 /// SPEC §7's scenario, written in Rust (the TOML file is tested by the CLI).
@@ -393,4 +393,18 @@ fn key_paths_parse_and_print() {
     assert_eq!(KeyPath::root().to_string(), "(top level)");
     assert_eq!(validate::did_you_mean("raduis", ["radius", "phase_deg"]), Some("radius"));
     assert_eq!(validate::did_you_mean("zzzz", ["radius", "phase_deg"]), None);
+}
+
+#[test]
+fn brake_shares_with_an_acceleration_box_warn() {
+    let mut sc = paper();
+    sc.safety.mode = FilterMode::Decentralized;
+    sc.safety.share_rule = ShareRule::Brake;
+    assert!(warnings(&sc).iter().all(|w| !w.starts_with("safety.share_rule")), "{:?}", warnings(&sc));
+    sc.agents[2].accel_max = Some(3.0);
+    let w = warnings(&sc);
+    assert!(w.iter().any(|w| w.starts_with("safety.share_rule: brake-split shares count on")), "{w:?}");
+    assert!(errors(&sc).is_empty());
+    sc.safety.speed_max_mps = Some(-1.0);
+    assert!(errors(&sc).iter().any(|e| e.starts_with("safety.speed_max_mps")), "{:?}", errors(&sc));
 }

@@ -7,7 +7,7 @@
 
 use super::{CentreKind, CentreSpec, Dwell, Scenario, SwitchingSpec, TopologySpec};
 use crate::reference::{ReferenceError, Shape, Transition};
-use crate::safety::{CbfKind, FilterMode};
+use crate::safety::{CbfKind, FilterMode, ShareRule};
 use crate::sim::MAX_STEPS;
 use crate::Vec3;
 use std::collections::{HashMap, HashSet};
@@ -814,6 +814,17 @@ impl Checker<'_> {
                 "a number in (0, 1)",
                 num(s.share),
             );
+        }
+        if let Some(vm) = s.speed_max_mps {
+            self.positive(p.key("speed_max_mps"), vm, "the speed limit", MAX_RATE);
+        }
+        let boxed = s.accel_max.is_some() || self.sc.agents.iter().any(|a| a.accel_max.is_some());
+        if s.mode == FilterMode::Decentralized && s.share_rule == ShareRule::Brake && boxed {
+            self.push(Diagnostic::warning(
+                p.key("share_rule"),
+                "brake-split shares count on every agent braking at 2γ‖v‖, which an acceleration box may not \
+                 allow: agents' own QPs can become infeasible (each such step is relaxed and counted)",
+            ));
         }
         if s.cbf == CbfKind::Braking && s.accel_max.is_none() {
             self.push(

@@ -1,0 +1,232 @@
+//! Verlet neighbour lists: the agents each agent senses (‖p_i − p_j‖ ≤ R, SPEC §6), kept
+//! across steps instead of searched for every step.
+//!
+//! At a rebuild every agent lists, from a [`SpatialGrid`], the agents within R + s, where the
+//! skin s is a fraction of R; the positions are remembered as anchors. As long as no agent has
+//! moved more than s/2 from its anchor, every pair now within R was within R + s at the rebuild
+//! (triangle inequality), so filtering an agent's list by the exact distance test gives exactly
+//! the brute-force neighbour set, in increasing index order. Agents move a few centimetres a
+//! step, so a rebuild is needed only every few steps, and between rebuilds an agent checks
+//! about (1 + s/R)³ times its true neighbours instead of a 3 × 3 × 3 block of grid cells (about
+//! 6.4 times the sensing ball's volume). The rebuild decision depends on positions only, and the
+//! filtered lists equal the brute-force ones, so nothing depends on the thread count.
+//!
+//! The same lists give the run metrics' closest pair: the closest listed pair is the closest
+//! pair overall whenever it is within R (every such pair is listed).
+
+use super::grid::SpatialGrid;
+use crate::Vec3;
+use rayon::prelude::*;
+
+/// Default skin as a fraction of the radius.
+pub const DEFAULT_SKIN_FRACTION: f64 = 0.15;
+/// Below this many agents the lists are built and scanned on one thread.
+const PAR_MIN_AGENTS: usize = 256;
+
+/// Verlet lists at one radius (see the module docs). Allocations are reused.
+#[derive(Debug, Clone)]
+pub struct NeighbourLists {
+    /// Skin s as a fraction of the radius.
+    pub skin_fraction: f64,
+    radius: f64,
+    skin: f64,
+    valid: bool,
+    anchor: Vec<Vec3>,
+    lists: Vec<Vec<u32>>,
+    grid: SpatialGrid,
+    /// Rebuilds so far.
+    pub rebuilds: u64,
+}
+
+impl Default for NeighbourLists {
+    fn default() -> Self {
+        Self {
+            skin_fraction: DEFAULT_SKIN_FRACTION,
+            radius: f64::NAN,
+            skin: 0.0,
+            valid: false,
+            anchor: Vec::new(),
+            lists: Vec::new(),
+            grid: SpatialGrid::new(),
+            rebuilds: 0,
+        }
+    }
+}
+
+impl NeighbourLists {
+    /// Empty lists (the first [`Self::refresh`] builds them).
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Makes the lists valid for positions `p` (m) and sensing radius `radius` (m), rebuilding
+    /// when an agent moved too far, the radius or agent count changed, or nothing is built.
+    /// Returns false — lists unusable, use another search — for non-finite input.
+    pub fn refresh(&mut self, p: &[Vec3], radius: f64) -> bool {
+        if !(radius.is_finite() && radius > 0.0) {
+            self.valid = false;
+            return false;
+        }
+        if self.valid && radius == self.radius && p.len() == self.anchor.len() {
+            // f64::max ignores NaN: count a NaN displacement as infinite.
+            let far = |(q, a): (&Vec3, &Vec3)| {
+                let d = (q - a).norm();
+                if d.is_nan() {
+                    f64::INFINITY
+                } else {
+                    d
+                }
+            };
+            let moved = if p.len() >= PAR_MIN_AGENTS {
+                p.par_iter().zip(&self.anchor).map(far).reduce(|| 0.0, f64::max)
+            } else {
+                p.iter().zip(&self.anchor).map(far).fold(0.0, f64::max)
+            };
+            // A margin for the rounding of the computed norms (relative ~1e-16).
+            let limit = self.skin - 1e-9 * (radius + self.skin);
+            // Non-finite positions force a rebuild, which rejects them.
+            if 2.0 * moved <= limit {
+                return true;
+            }
+        }
+        self.rebuild(p, radius)
+    }
+
+    fn rebuild(&mut self, p: &[Vec3], radius: f64) -> bool {
+        self.valid = false;
+        let skin = self.skin_fraction.max(0.0) * radius;
+        let reach = radius + skin;
+        if !self.grid.build(p, reach) {
+            return false;
+        }
+        let n = p.len();
+        self.lists.resize_with(n, Vec::new);
+        self.lists.truncate(n);
+        let grid = &self.grid;
+        let fill = |(i, list): (usize, &mut Vec<u32>), tmp: &mut Vec<usize>| {
+            grid.neighbours_within(p, i, reach, tmp);
+            list.clear();
+            list.extend(tmp.iter().map(|&j| j as u32));
+        };
+        if n >= PAR_MIN_AGENTS {
+            self.lists.par_iter_mut().enumerate().for_each_init(Vec::new, |tmp, item| fill(item, tmp));
+        } else {
+            let mut tmp = Vec::new();
+            self.lists.iter_mut().enumerate().for_each(|item| fill(item, &mut tmp));
+        }
+        self.anchor.clear();
+        self.anchor.extend_from_slice(p);
+        self.radius = radius;
+        self.skin = skin;
+        self.valid = true;
+        self.rebuilds += 1;
+        true
+    }
+
+    /// Agent i's neighbours within the radius of the last [`Self::refresh`] at positions `p`
+    /// (which must be the positions refreshed for): exactly `{ j ≠ i : ‖p_i − p_j‖ ≤ R }`, in
+    /// increasing order — the test and order of a brute-force scan.
+    pub fn neighbours(&self, p: &[Vec3], i: usize, out: &mut Vec<usize>) {
+        debug_assert!(self.valid);
+        out.clear();
+        let pi = p[i];
+        let r = self.radius;
+        for &j in &self.lists[i] {
+            let j = j as usize;
+            if (pi - p[j]).norm() <= r {
+                out.push(j);
+            }
+        }
+    }
+
+    /// The closest pair (d, i, j), i < j, at positions `p` (as refreshed for) when it is within
+    /// the radius — then it is exactly what [`crate::sim::min_pair_distance`] reports, ties
+    /// towards the smallest (i, j) included. `None` when no pair is within the radius.
+    pub fn closest_pair(&self, p: &[Vec3]) -> Option<(f64, usize, usize)> {
+        debug_assert!(self.valid);
+        let best_of = |i: usize, list: &Vec<u32>| {
+            let mut best: Option<(f64, u32, u32)> = None;
+            let pi = p[i];
+            for &j in list.iter().filter(|&&j| j as usize > i) {
+                let d2 = (pi - p[j as usize]).norm_squared();
+                if best.is_none_or(|(bd, _, _)| d2 < bd) {
+                    best = Some((d2, i as u32, j));
+                }
+            }
+            best
+        };
+        // Lexicographic minimum over (d², i, j): the same whatever the reduction order.
+        let pick = |a: Option<(f64, u32, u32)>, b: Option<(f64, u32, u32)>| match (a, b) {
+            (Some(x), Some(y)) => Some(if (y.0, y.1, y.2) < (x.0, x.1, x.2) { y } else { x }),
+            (x, None) => x,
+            (None, y) => y,
+        };
+        let best = if p.len() >= PAR_MIN_AGENTS {
+            self.lists.par_iter().enumerate().map(|(i, l)| best_of(i, l)).reduce(|| None, pick)
+        } else {
+            self.lists.iter().enumerate().map(|(i, l)| best_of(i, l)).fold(None, pick)
+        };
+        let (d2, i, j) = best?;
+        let d = d2.sqrt();
+        (d <= self.radius).then_some((d, i as usize, j as usize))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::min_pair_distance;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn brute(p: &[Vec3], i: usize, r: f64) -> Vec<usize> {
+        (0..p.len()).filter(|&j| j != i && (p[i] - p[j]).norm() <= r).collect()
+    }
+
+    /// Along random walks (steps small and large, so lists are both reused and rebuilt) the
+    /// lists give exactly the brute-force neighbours and closest pair at every step.
+    #[test]
+    fn lists_match_brute_force_along_random_walks() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for case in 0..12 {
+            let n = [5, 40, 300][case % 3];
+            let side = [6.0, 20.0][case % 2];
+            let r = 4.0;
+            let mut p: Vec<Vec3> = (0..n)
+                .map(|_| {
+                    Vec3::new(rng.random_range(0.0..side), rng.random_range(0.0..side), rng.random_range(0.0..side))
+                })
+                .collect();
+            let mut lists = NeighbourLists::new();
+            let mut out = Vec::new();
+            for step in 0..60 {
+                let jump = if step % 17 == 16 { 1.0 } else { 0.04 };
+                for q in &mut p {
+                    *q += Vec3::new(rng.random_range(-jump..jump), rng.random_range(-jump..jump), 0.0);
+                }
+                if step == 30 {
+                    // A pair exactly at the radius, and a tie in the closest pair.
+                    p[1] = p[0] + Vec3::new(r, 0.0, 0.0);
+                }
+                assert!(lists.refresh(&p, r));
+                for i in 0..n {
+                    lists.neighbours(&p, i, &mut out);
+                    assert_eq!(out, brute(&p, i, r), "case {case} step {step} agent {i}");
+                }
+                let want = min_pair_distance(&p).filter(|c| c.0 <= r);
+                assert_eq!(lists.closest_pair(&p), want, "case {case} step {step}");
+            }
+            assert!(lists.rebuilds >= 2 && lists.rebuilds < 60, "{} rebuilds", lists.rebuilds);
+        }
+    }
+
+    #[test]
+    fn non_finite_positions_are_refused() {
+        let mut lists = NeighbourLists::new();
+        let mut p = vec![Vec3::zeros(), Vec3::new(1.0, 0.0, 0.0)];
+        assert!(lists.refresh(&p, 4.0));
+        p[1].x = f64::NAN;
+        assert!(!lists.refresh(&p, 4.0));
+        assert!(!lists.refresh(&[Vec3::zeros()], f64::INFINITY));
+    }
+}
