@@ -237,11 +237,16 @@ pub fn run_to(sc: &Scenario, dir: &Path, cbf: bool, progress: bool, trajectory: 
     let csv = trajectory.then(|| dir.join("trajectory.csv"));
     let mut rec = record::Recorder::new(system.agents(), system.steps(), csv.as_deref(), progress)?;
     let summary = system.run(cbf, &mut rec);
-    let plot = rec.finish()?;
+    // The figures and summary are made while the writer thread finishes trajectory.csv.
+    let (plot, csv) = rec.finish();
     let json = serde_json::to_string_pretty(&summary)?;
-    std::fs::write(dir.join("summary.json"), json + "\n")
-        .with_context(|| format!("cannot write {}/summary.json", dir.display()))?;
+    let written = std::fs::write(dir.join("summary.json"), json + "\n")
+        .with_context(|| format!("cannot write {}/summary.json", dir.display()));
     let names: Vec<String> = system.topologies().iter().map(|t| t.name().to_string()).collect();
-    plots::draw_all(dir, &plot, &names, system.safety().safety_distance_m)?;
+    let drawn = written.and_then(|()| plots::draw_all(dir, &plot, &names, system.safety().safety_distance_m));
+    if let Some(csv) = csv {
+        csv.wait()?;
+    }
+    drawn?;
     Ok(summary)
 }

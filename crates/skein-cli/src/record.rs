@@ -1,18 +1,30 @@
 //! The run observer of the CLI: streams `trajectory.csv`, keeps decimated data for the figures,
 //! and drives the progress bar.
+//!
+//! The simulation thread only copies each frame's numbers into a chunk; a writer thread formats
+//! chunks (shortest round-trip decimal, so every value parses back to the exact f64) and writes
+//! them, overlapping the run on a second core.
 
-use anyhow::{Context, Result};
+use anyhow::{anyhow, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use skein::sim::{Frame, Observer};
 use skein::Vec3;
 use std::fs::File;
-use std::io::BufWriter;
-use std::path::Path;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{channel, sync_channel, Receiver, Sender, SyncSender};
+use std::thread::JoinHandle;
 
 /// Largest agent count for which per-agent figures are drawn.
 pub const PLOT_MAX_AGENTS: usize = 50;
 /// Samples kept for figures (decimated evenly).
 const PLOT_SAMPLES: u64 = 2500;
+/// Values per chunk handed to the writer thread (about 0.5 MB of f64).
+const CHUNK_VALUES: usize = 1 << 16;
+/// Chunks in flight: bounds memory if writing is slower than simulating.
+const CHUNKS_IN_FLIGHT: usize = 4;
+/// Quantities per agent in a row, in column order.
+const QUANTITIES: [&str; 5] = ["p", "v", "u", "uhat", "r"];
 
 /// Data the figures need, decimated.
 #[derive(Default)]
@@ -27,38 +39,173 @@ pub struct PlotData {
     pub r: Vec<Vec<Vec3>>,
 }
 
+/// Rows on their way to the writer: per row t then the agents' values, and the 0-based topology.
+#[derive(Default)]
+struct Chunk {
+    values: Vec<f64>,
+    modes: Vec<usize>,
+}
+
+/// `trajectory.csv` being written by its own thread.
+pub struct TrajectoryWriter {
+    path: PathBuf,
+    handle: Option<JoinHandle<std::io::Result<()>>>,
+}
+
+impl TrajectoryWriter {
+    /// Waits until every row is written; any write error names the file.
+    pub fn wait(mut self) -> Result<()> {
+        let handle = self.handle.take().expect("joined only here or on drop");
+        match handle.join() {
+            Ok(r) => r.with_context(|| format!("cannot write {}", self.path.display())),
+            Err(_) => Err(anyhow!("the writer of {} panicked", self.path.display())),
+        }
+    }
+}
+
+impl Drop for TrajectoryWriter {
+    // An early return elsewhere must not end the process while rows are still being written.
+    fn drop(&mut self) {
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+/// The simulation side of the CSV stream.
+struct Csv {
+    width: usize,
+    rows_per_chunk: usize,
+    chunk: Chunk,
+    tx: Option<SyncSender<Chunk>>,
+    /// Emptied chunks coming back for reuse.
+    spare: Receiver<Chunk>,
+    writer: TrajectoryWriter,
+}
+
+impl Csv {
+    fn start(path: &Path, agents: usize) -> Result<Self> {
+        let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+        let mut header = String::from("t_s,topology");
+        for i in 1..=agents {
+            for q in QUANTITIES {
+                for ax in ["x", "y", "z"] {
+                    header.push_str(&format!(",{q}{i}_{ax}"));
+                }
+            }
+        }
+        header.push('\n');
+        let width = 1 + 3 * QUANTITIES.len() * agents;
+        let (tx, rx) = sync_channel::<Chunk>(CHUNKS_IN_FLIGHT);
+        let (back_tx, back_rx) = channel::<Chunk>();
+        let handle = std::thread::Builder::new()
+            .name("trajectory.csv".into())
+            .spawn(move || write_rows(file, header.as_bytes(), width, rx, back_tx))
+            .context("cannot start the trajectory writer thread")?;
+        Ok(Self {
+            width,
+            rows_per_chunk: (CHUNK_VALUES / width).max(1),
+            chunk: Chunk::default(),
+            tx: Some(tx),
+            spare: back_rx,
+            writer: TrajectoryWriter { path: path.to_path_buf(), handle: Some(handle) },
+        })
+    }
+
+    fn push(&mut self, f: &Frame<'_>) {
+        if self.tx.is_none() {
+            return; // the writer stopped on an error; finish() reports it
+        }
+        if self.chunk.values.capacity() == 0 {
+            self.chunk = self.spare.try_recv().unwrap_or_else(|_| Chunk {
+                values: Vec::with_capacity(self.rows_per_chunk * self.width),
+                modes: Vec::with_capacity(self.rows_per_chunk),
+            });
+        }
+        let v = &mut self.chunk.values;
+        v.push(f.t);
+        for i in 0..f.p.len() {
+            for q in [&f.p[i], &f.v[i], &f.u[i], &f.u_hat[i], &f.r[i].p] {
+                v.extend_from_slice(q.as_slice());
+            }
+        }
+        self.chunk.modes.push(f.mode);
+        if self.chunk.modes.len() >= self.rows_per_chunk {
+            self.send();
+        }
+    }
+
+    fn send(&mut self) {
+        let chunk = std::mem::take(&mut self.chunk);
+        if chunk.modes.is_empty() {
+            return;
+        }
+        if let Some(tx) = &self.tx {
+            if tx.send(chunk).is_err() {
+                self.tx = None; // receiver gone: the writer returned its error
+            }
+        }
+    }
+
+    /// Hands over the last rows and closes the stream.
+    fn close(mut self) -> TrajectoryWriter {
+        self.send();
+        drop(self.tx.take());
+        self.writer
+    }
+}
+
+/// The writer thread: formats chunks and writes them, header first.
+fn write_rows(
+    mut file: File,
+    header: &[u8],
+    width: usize,
+    rx: Receiver<Chunk>,
+    back: Sender<Chunk>,
+) -> std::io::Result<()> {
+    file.write_all(header)?;
+    let mut out = Vec::new();
+    let mut num = ryu::Buffer::new();
+    for mut chunk in rx {
+        out.clear();
+        for (row, mode) in chunk.values.chunks_exact(width).zip(&chunk.modes) {
+            push_f64(&mut out, &mut num, row[0]);
+            write!(out, ",{}", mode + 1)?;
+            for &x in &row[1..] {
+                out.push(b',');
+                push_f64(&mut out, &mut num, x);
+            }
+            out.push(b'\n');
+        }
+        file.write_all(&out)?;
+        chunk.values.clear();
+        chunk.modes.clear();
+        let _ = back.send(chunk); // the recorder may already be gone
+    }
+    file.flush()
+}
+
+/// Appends the shortest decimal that parses back to exactly `x`; NaN, inf and -inf as std
+/// prints them; integral values without the ".0" (as std's Display, e.g. `2`, `-0`).
+fn push_f64(out: &mut Vec<u8>, num: &mut ryu::Buffer, x: f64) {
+    let s = num.format(x).as_bytes();
+    out.extend_from_slice(s.strip_suffix(b".0").unwrap_or(s));
+}
+
 /// Records a run.
 pub struct Recorder {
-    csv: Option<csv::Writer<BufWriter<File>>>,
-    csv_error: Option<anyhow::Error>,
+    csv: Option<Csv>,
     plot_every: u64,
     keep_agents: bool,
     /// What the figures draw.
     pub plot: PlotData,
     bar: Option<ProgressBar>,
-    row: Vec<String>,
 }
 
 impl Recorder {
     /// A recorder for `agents` agents over `steps` steps; writes `csv_path` when given.
     pub fn new(agents: usize, steps: u64, csv_path: Option<&Path>, progress: bool) -> Result<Self> {
-        let csv = match csv_path {
-            Some(path) => {
-                let f = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-                let mut w = csv::Writer::from_writer(BufWriter::new(f));
-                let mut header = vec!["t_s".to_string(), "topology".to_string()];
-                for i in 1..=agents {
-                    for q in ["p", "v", "u", "uhat", "r"] {
-                        for ax in ["x", "y", "z"] {
-                            header.push(format!("{q}{i}_{ax}"));
-                        }
-                    }
-                }
-                w.write_record(&header)?;
-                Some(w)
-            }
-            None => None,
-        };
+        let csv = csv_path.map(|p| Csv::start(p, agents)).transpose()?;
         let bar = progress.then(|| {
             let b = ProgressBar::new(steps);
             b.set_style(
@@ -69,46 +216,27 @@ impl Recorder {
         });
         Ok(Self {
             csv,
-            csv_error: None,
             plot_every: (steps / PLOT_SAMPLES).max(1),
             keep_agents: agents <= PLOT_MAX_AGENTS,
             plot: PlotData::default(),
             bar,
-            row: Vec::new(),
         })
     }
 
-    /// Flushes the CSV and reports any write error that happened during the run.
-    pub fn finish(mut self) -> Result<PlotData> {
+    /// Ends recording: the figure data, and the trajectory writer still finishing its rows
+    /// (call [`TrajectoryWriter::wait`] to learn whether every row was written).
+    pub fn finish(mut self) -> (PlotData, Option<TrajectoryWriter>) {
         if let Some(b) = self.bar.take() {
             b.finish_and_clear();
         }
-        if let Some(e) = self.csv_error.take() {
-            return Err(e);
-        }
-        if let Some(mut w) = self.csv.take() {
-            w.flush().context("cannot write trajectory.csv")?;
-        }
-        Ok(self.plot)
+        (self.plot, self.csv.take().map(Csv::close))
     }
 }
 
 impl Observer for Recorder {
     fn frame(&mut self, f: &Frame<'_>) {
-        if let Some(w) = self.csv.as_mut().filter(|_| self.csv_error.is_none()) {
-            self.row.clear();
-            self.row.push(format!("{}", f.t));
-            self.row.push(format!("{}", f.mode + 1));
-            for i in 0..f.p.len() {
-                for q in [f.p[i], f.v[i], f.u[i], f.u_hat[i], f.r[i].p] {
-                    for c in q.iter() {
-                        self.row.push(format!("{c}"));
-                    }
-                }
-            }
-            if let Err(e) = w.write_record(&self.row) {
-                self.csv_error = Some(anyhow::Error::new(e).context("cannot write trajectory.csv"));
-            }
+        if let Some(csv) = &mut self.csv {
+            csv.push(f);
         }
         if f.step % self.plot_every == 0 {
             self.plot.t.push(f.t);
@@ -123,6 +251,47 @@ impl Observer for Recorder {
     fn progress(&mut self, step: u64, _total: u64) {
         if let Some(b) = &self.bar {
             b.set_position(step);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn text(x: f64) -> String {
+        let mut out = Vec::new();
+        push_f64(&mut out, &mut ryu::Buffer::new(), x);
+        String::from_utf8(out).unwrap()
+    }
+
+    #[test]
+    fn special_values_print_as_std_does() {
+        for x in [f64::NAN, -f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 0.0, -0.0, 2.0, -3.0, 0.5, 0.1 + 0.2] {
+            assert_eq!(text(x), format!("{x}"));
+        }
+    }
+
+    #[test]
+    fn tiny_and_huge_values_round_trip() {
+        for x in [1e-10, 5e-324, f64::MIN_POSITIVE, f64::MAX, -f64::MAX, 1e16, 123456789.125, -1.5e-7] {
+            let s = text(x);
+            assert_eq!(s.parse::<f64>().unwrap().to_bits(), x.to_bits(), "{s}");
+        }
+        assert_eq!(text(1e-10), "1e-10");
+    }
+
+    proptest! {
+        #[test]
+        fn every_f64_round_trips(bits in any::<u64>()) {
+            let x = f64::from_bits(bits);
+            let back: f64 = text(x).parse().unwrap();
+            if x.is_nan() {
+                prop_assert!(back.is_nan());
+            } else {
+                prop_assert_eq!(back.to_bits(), x.to_bits());
+            }
         }
     }
 }
