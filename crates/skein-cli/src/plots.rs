@@ -2,7 +2,7 @@
 
 use crate::record::PlotData;
 use anyhow::{anyhow, Result};
-use plotters::coord::Shift;
+use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 use skein::Vec3;
 use std::path::{Path, PathBuf};
@@ -49,31 +49,63 @@ fn colour(i: usize) -> RGBColor {
     }
 }
 
-/// Draws every figure into `dir`; returns the files written.
+/// Keeps a point only if it lands on another backend pixel than the previous kept one.
+///
+/// plotters draws integer pixel coordinates, so this removes only repeated vertices: the
+/// picture is the same (extremes included, being on their own pixel). `pixel` must be the
+/// chart's own mapping (`as_coord_spec().translate`); with `thin` false every point is kept.
+fn distinct_pixels<C>(thin: bool, pixel: impl Fn(&C) -> (i32, i32), points: impl Iterator<Item = C>) -> Vec<C> {
+    let mut last = None;
+    points
+        .filter(|p| {
+            if !thin {
+                return true;
+            }
+            let px = Some(pixel(p));
+            let new = px != last;
+            last = px;
+            new
+        })
+        .collect()
+}
+
+/// The figures and their file names; each draws one file.
+type Figure = fn(&Path, &PlotData, &[String], f64, bool) -> Result<()>;
+const FIGURES: [(&str, Figure); 5] = [
+    ("fig2_topology.svg", |p, d, names, _, thin| topology(p, d, names, thin)),
+    ("fig3_distances.svg", |p, d, _, ds, thin| distances(p, d, ds, thin)),
+    ("fig4_trajectories.svg", |p, d, _, _, thin| trajectories(p, d, thin)),
+    ("fig5_tracking_error.svg", |p, d, _, _, thin| tracking_error(p, d, thin)),
+    ("fig6_actual_vs_reference.svg", |p, d, _, _, thin| axes(p, d, thin)),
+];
+
+/// Draws every figure into `dir`, in parallel; returns the files written.
 pub fn draw_all(dir: &Path, data: &PlotData, topology_names: &[String], ds: f64) -> Result<Vec<PathBuf>> {
-    let mut out = Vec::new();
+    draw_all_with(dir, data, topology_names, ds, true)
+}
+
+/// [`draw_all`], with or without dropping repeated pixels (`thin`).
+fn draw_all_with(dir: &Path, data: &PlotData, names: &[String], ds: f64, thin: bool) -> Result<Vec<PathBuf>> {
     if data.t.is_empty() {
-        return Ok(out);
+        return Ok(Vec::new());
     }
-    let f = dir.join("fig2_topology.svg");
-    topology(&f, data, topology_names)?;
-    out.push(f);
-    if data.p.is_empty() {
-        return Ok(out); // too many agents for per-agent figures
-    }
-    let f = dir.join("fig3_distances.svg");
-    distances(&f, data, ds)?;
-    out.push(f);
-    let f = dir.join("fig4_trajectories.svg");
-    trajectories(&f, data)?;
-    out.push(f);
-    let f = dir.join("fig5_tracking_error.svg");
-    tracking_error(&f, data)?;
-    out.push(f);
-    let f = dir.join("fig6_actual_vs_reference.svg");
-    axes(&f, data)?;
-    out.push(f);
-    Ok(out)
+    // Too many agents for per-agent figures: only the topology.
+    let figures = if data.p.is_empty() { &FIGURES[..1] } else { &FIGURES[..] };
+    std::thread::scope(|s| {
+        let jobs: Vec<_> = figures
+            .iter()
+            .map(|&(name, draw)| {
+                let path = dir.join(name);
+                s.spawn(move || draw(&path, data, names, ds, thin).map(|()| path))
+            })
+            .collect();
+        // Join every figure before reporting the first error.
+        let done: Vec<_> = jobs.into_iter().map(|j| j.join()).collect();
+        done.into_iter()
+            .zip(figures)
+            .map(|(r, (name, _))| r.unwrap_or_else(|_| Err(anyhow!("plotting {name}: drawing panicked"))))
+            .collect()
+    })
 }
 
 fn t_range(data: &PlotData) -> std::ops::Range<f64> {
@@ -81,7 +113,7 @@ fn t_range(data: &PlotData) -> std::ops::Range<f64> {
 }
 
 /// Fig. 2: the active topology σ(t).
-fn topology(path: &Path, data: &PlotData, names: &[String]) -> Result<()> {
+fn topology(path: &Path, data: &PlotData, names: &[String], thin: bool) -> Result<()> {
     let root = SVGBackend::new(path, (900, 300)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let m = names.len().max(1) as i32;
@@ -115,13 +147,15 @@ fn topology(path: &Path, data: &PlotData, names: &[String]) -> Result<()> {
         }
         pts.push((data.t[k], y));
     }
+    let spec = chart.as_coord_spec();
+    let pts = distinct_pixels(thin, |p| spec.translate(p), pts.into_iter());
     chart.draw_series(LineSeries::new(pts, BLUE.stroke_width(2))).map_err(err)?;
     root.present().map_err(err)?;
     Ok(())
 }
 
 /// Fig. 3: every pairwise distance with the D_s line.
-fn distances(path: &Path, data: &PlotData, ds: f64) -> Result<()> {
+fn distances(path: &Path, data: &PlotData, ds: f64, thin: bool) -> Result<()> {
     let n = data.p[0].len();
     let dist = |k: usize, i: usize, j: usize| (data.p[k][i] - data.p[k][j]).norm();
     let mut hi: f64 = ds;
@@ -147,12 +181,10 @@ fn distances(path: &Path, data: &PlotData, ds: f64) -> Result<()> {
         for j in (i + 1)..n {
             let col = colour(c);
             c += 1;
-            let s = chart
-                .draw_series(LineSeries::new(
-                    (0..data.t.len()).map(|k| (data.t[k], dist(k, i, j))),
-                    col.stroke_width(1),
-                ))
-                .map_err(err)?;
+            let spec = chart.as_coord_spec();
+            let pts =
+                distinct_pixels(thin, |p| spec.translate(p), (0..data.t.len()).map(|k| (data.t[k], dist(k, i, j))));
+            let s = chart.draw_series(LineSeries::new(pts, col.stroke_width(1))).map_err(err)?;
             if n <= 6 {
                 s.label(format!("{}–{}", i + 1, j + 1))
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col));
@@ -171,7 +203,7 @@ fn distances(path: &Path, data: &PlotData, ds: f64) -> Result<()> {
 }
 
 /// Fig. 4: 3-D trajectories (solid) and references (dashed grey).
-fn trajectories(path: &Path, data: &PlotData) -> Result<()> {
+fn trajectories(path: &Path, data: &PlotData, thin: bool) -> Result<()> {
     let n = data.p[0].len();
     let all = || data.p.iter().chain(&data.r).flat_map(|v| v.iter());
     let (x, y, z) = (range(all().map(|p| p.x)), range(all().map(|p| p.y)), range(all().map(|p| p.z)));
@@ -191,14 +223,12 @@ fn trajectories(path: &Path, data: &PlotData) -> Result<()> {
     chart.configure_axes().draw().map_err(err)?;
     for i in 0..n {
         let col = colour(i);
+        let spec = chart.as_coord_spec();
+        let refs = distinct_pixels(thin, |p| spec.translate(p), data.r.iter().map(|r| (r[i].x, r[i].z, r[i].y)));
+        let path = distinct_pixels(thin, |p| spec.translate(p), data.p.iter().map(|p| (p[i].x, p[i].z, p[i].y)));
+        chart.draw_series(LineSeries::new(refs, RGBColor(170, 170, 170).stroke_width(1))).map_err(err)?;
         chart
-            .draw_series(LineSeries::new(
-                data.r.iter().map(|r| (r[i].x, r[i].z, r[i].y)),
-                RGBColor(170, 170, 170).stroke_width(1),
-            ))
-            .map_err(err)?;
-        chart
-            .draw_series(LineSeries::new(data.p.iter().map(|p| (p[i].x, p[i].z, p[i].y)), col.stroke_width(2)))
+            .draw_series(LineSeries::new(path, col.stroke_width(2)))
             .map_err(err)?
             .label(format!("UAV {}", i + 1))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col));
@@ -215,7 +245,7 @@ fn trajectories(path: &Path, data: &PlotData) -> Result<()> {
 }
 
 /// Fig. 5: tracking error ‖p_i − r_ip‖ per agent.
-fn tracking_error(path: &Path, data: &PlotData) -> Result<()> {
+fn tracking_error(path: &Path, data: &PlotData, thin: bool) -> Result<()> {
     let n = data.p[0].len();
     let e = |k: usize, i: usize| (data.p[k][i] - data.r[k][i]).norm();
     let hi = (0..data.t.len()).flat_map(|k| (0..n).map(move |i| (k, i))).map(|(k, i)| e(k, i)).fold(0.0, f64::max);
@@ -231,8 +261,10 @@ fn tracking_error(path: &Path, data: &PlotData) -> Result<()> {
     chart.configure_mesh().x_desc("t (s)").y_desc("error (m)").draw().map_err(err)?;
     for i in 0..n {
         let col = colour(i);
+        let spec = chart.as_coord_spec();
+        let pts = distinct_pixels(thin, |p| spec.translate(p), (0..data.t.len()).map(|k| (data.t[k], e(k, i))));
         chart
-            .draw_series(LineSeries::new((0..data.t.len()).map(|k| (data.t[k], e(k, i))), col.stroke_width(2)))
+            .draw_series(LineSeries::new(pts, col.stroke_width(2)))
             .map_err(err)?
             .label(format!("UAV {}", i + 1))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col));
@@ -245,20 +277,20 @@ fn tracking_error(path: &Path, data: &PlotData) -> Result<()> {
 }
 
 /// Fig. 6: actual (solid) vs reference (dashed) per axis.
-fn axes(path: &Path, data: &PlotData) -> Result<()> {
+fn axes(path: &Path, data: &PlotData, thin: bool) -> Result<()> {
     let n = data.p[0].len();
     let root = SVGBackend::new(path, (900, 900)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let panels = root.split_evenly((3, 1));
     let pick: [fn(&Vec3) -> f64; 3] = [|v| v.x, |v| v.y, |v| v.z];
     for (ax, (area, get)) in panels.iter().zip(pick).enumerate() {
-        axis_panel(area, data, n, ["x", "y", "z"][ax], get)?;
+        axis_panel(area, data, n, ["x", "y", "z"][ax], get, thin)?;
     }
     root.present().map_err(err)?;
     Ok(())
 }
 
-fn axis_panel(area: &Area<'_>, data: &PlotData, n: usize, name: &str, get: fn(&Vec3) -> f64) -> Result<()> {
+fn axis_panel(area: &Area<'_>, data: &PlotData, n: usize, name: &str, get: fn(&Vec3) -> f64, thin: bool) -> Result<()> {
     let (lo, hi) = range(data.p.iter().chain(&data.r).flat_map(|v| v.iter().map(get)));
     let mut chart = ChartBuilder::on(area)
         .caption(format!("{name}: actual (solid) and reference (dashed)"), ("sans-serif", 16))
@@ -270,20 +302,117 @@ fn axis_panel(area: &Area<'_>, data: &PlotData, n: usize, name: &str, get: fn(&V
     chart.configure_mesh().x_desc("t (s)").y_desc(format!("{name} (m)")).draw().map_err(err)?;
     for i in 0..n {
         let col = colour(i);
-        chart
-            .draw_series(DashedLineSeries::new(
-                (0..data.t.len()).map(|k| (data.t[k], get(&data.r[k][i]))),
-                6,
-                4,
-                col.stroke_width(1),
-            ))
-            .map_err(err)?;
-        chart
-            .draw_series(LineSeries::new(
-                (0..data.t.len()).map(|k| (data.t[k], get(&data.p[k][i]))),
-                col.stroke_width(2),
-            ))
-            .map_err(err)?;
+        let spec = chart.as_coord_spec();
+        // Dashes are laid out along the pixel path, which skips zero-length steps: unchanged.
+        let refs =
+            distinct_pixels(thin, |p| spec.translate(p), (0..data.t.len()).map(|k| (data.t[k], get(&data.r[k][i]))));
+        let path =
+            distinct_pixels(thin, |p| spec.translate(p), (0..data.t.len()).map(|k| (data.t[k], get(&data.p[k][i]))));
+        chart.draw_series(DashedLineSeries::new(refs, 6, 4, col.stroke_width(1))).map_err(err)?;
+        chart.draw_series(LineSeries::new(path, col.stroke_width(2))).map_err(err)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A figure-sized data set: slow curves, jitter below a pixel and one sharp one-sample dip
+    /// of UAVs 1 and 2 (the kind of minimum fig. 3 must keep).
+    fn data() -> PlotData {
+        let mut d = PlotData::default();
+        let mut seed = 12345u64;
+        let mut noise = move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for k in 0..2500 {
+            let t = k as f64 * 0.02;
+            d.t.push(t);
+            d.mode.push((k / 300) % 3);
+            let mut p = Vec::new();
+            let mut r = Vec::new();
+            for i in 0..5 {
+                let c = Vec3::new(4.0 * i as f64 + (0.3 * t).sin(), 2.0 * (0.1 * t + i as f64).cos(), 3.0 + 0.01 * t);
+                r.push(c);
+                p.push(c + Vec3::new(noise(), noise(), noise()) * 1e-3 * (-0.1 * t).exp());
+            }
+            if k == 1234 {
+                p[1] = p[0] + Vec3::new(0.05, 0.0, 0.0);
+            }
+            d.p.push(p);
+            d.r.push(r);
+        }
+        d
+    }
+
+    /// Every `points="…"` list, as vertices.
+    fn polylines(svg: &str) -> Vec<Vec<&str>> {
+        svg.split("points=\"").skip(1).map(|s| s[..s.find('"').unwrap()].split_whitespace().collect()).collect()
+    }
+
+    /// The SVG with every points list blanked, for comparing everything else.
+    fn without_points(svg: &str) -> String {
+        let mut out = String::new();
+        for (k, s) in svg.split("points=\"").enumerate() {
+            out.push_str(if k == 0 { s } else { &s[s.find('"').unwrap()..] });
+        }
+        out
+    }
+
+    fn collapse<'a>(v: &[&'a str]) -> Vec<&'a str> {
+        let mut out: Vec<&str> = v.to_vec();
+        out.dedup();
+        out
+    }
+
+    /// Dropping repeated pixels changes nothing but repeated vertices, in every figure.
+    #[test]
+    fn thinning_only_drops_repeated_vertices() {
+        let (data, names) = (data(), vec!["G1".to_string(), "G2".to_string(), "G3".to_string()]);
+        let (full, thin) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let a = draw_all_with(full.path(), &data, &names, 2.0, false).unwrap();
+        let b = draw_all_with(thin.path(), &data, &names, 2.0, true).unwrap();
+        assert_eq!(a.len(), 5);
+        assert_eq!(b.len(), 5);
+        let (mut before, mut after) = (0, 0);
+        for (fa, fb) in a.iter().zip(&b) {
+            assert_eq!(fa.file_name(), fb.file_name());
+            let (sa, sb) = (std::fs::read_to_string(fa).unwrap(), std::fs::read_to_string(fb).unwrap());
+            let name = fa.file_name().unwrap().to_string_lossy();
+            assert_eq!(without_points(&sa), without_points(&sb), "{name}: text outside the polylines");
+            let (pa, pb) = (polylines(&sa), polylines(&sb));
+            assert_eq!(pa.len(), pb.len(), "{name}: polyline count");
+            for (k, (x, y)) in pa.iter().zip(&pb).enumerate() {
+                assert_eq!(collapse(x), collapse(y), "{name}: polyline {k}");
+                before += x.len();
+                after += y.len();
+            }
+        }
+        assert!(after * 2 < before, "thinning drops repeated vertices: {before} → {after}");
+    }
+
+    /// Solid series keep no repeated vertex, and the one-sample dip of fig. 3 is drawn exactly.
+    #[test]
+    fn distance_dip_is_kept() {
+        let data = data();
+        let dir = tempfile::tempdir().unwrap();
+        let draw = |thin: bool| {
+            let path = dir.path().join(format!("fig3-{thin}.svg"));
+            distances(&path, &data, 2.0, thin).unwrap();
+            std::fs::read_to_string(&path).unwrap()
+        };
+        let (full, thin) = (draw(false), draw(true));
+        // The first polyline of 2500 vertices (one per sample) is the 1–2 distance.
+        let raw = polylines(&full).into_iter().find(|l| l.len() == 2500).expect("the 1–2 distance series");
+        let kept = polylines(&thin).into_iter().find(|l| collapse(l) == collapse(&raw)).expect("thinned 1–2");
+        assert_eq!(collapse(&kept), kept, "no repeated vertex left");
+        let y = |v: &str| v.split(',').nth(1).unwrap().parse::<i32>().unwrap();
+        let lowest = raw.iter().map(|v| y(v)).max().unwrap();
+        assert_eq!(y(raw[1234]), lowest, "sample 1234 is the dip (largest y pixel)");
+        assert!(y(raw[1233]) < lowest && y(raw[1235]) < lowest);
+        let at = kept.iter().position(|v| *v == raw[1234]).expect("dip vertex kept");
+        assert_eq!(kept[at - 1..=at + 1], raw[1233..=1235], "the dip with its neighbours");
+    }
 }
