@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use skein::sim::{Frame, Observer};
 use skein::Vec3;
 use std::fs::File;
-use std::io::Write;
+use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{channel, sync_channel, Receiver, Sender, SyncSender};
 use std::thread::JoinHandle;
@@ -155,7 +155,10 @@ impl Csv {
     }
 }
 
-/// The writer thread: formats chunks and writes them, header first.
+/// The writer thread: formats chunks and writes them in order, header first.
+///
+/// When the run outpaces it, chunks queue up; it then formats the queued ones in parallel
+/// (plain threads, not rayon's pool, which the simulation may be using).
 fn write_rows(
     mut file: File,
     header: &[u8],
@@ -164,25 +167,58 @@ fn write_rows(
     back: Sender<Chunk>,
 ) -> std::io::Result<()> {
     file.write_all(header)?;
-    let mut out = Vec::new();
-    let mut num = ryu::Buffer::new();
-    for mut chunk in rx {
-        out.clear();
-        for (row, mode) in chunk.values.chunks_exact(width).zip(&chunk.modes) {
-            push_f64(&mut out, &mut num, row[0]);
-            write!(out, ",{}", mode + 1)?;
-            for &x in &row[1..] {
-                out.push(b',');
-                push_f64(&mut out, &mut num, x);
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(CHUNKS_IN_FLIGHT);
+    let mut outs: Vec<Vec<u8>> = vec![Vec::new(); threads];
+    let mut batch = Vec::with_capacity(threads);
+    while let Ok(first) = rx.recv() {
+        batch.push(first);
+        while batch.len() < threads {
+            match rx.try_recv() {
+                Ok(c) => batch.push(c),
+                Err(_) => break,
             }
-            out.push(b'\n');
         }
-        file.write_all(&out)?;
-        chunk.values.clear();
-        chunk.modes.clear();
-        let _ = back.send(chunk); // the recorder may already be gone
+        let (head, rest) = outs.split_at_mut(1);
+        let mut unspawned = Vec::new();
+        std::thread::scope(|s| {
+            for (k, (chunk, out)) in batch[1..].iter().zip(rest.iter_mut()).enumerate() {
+                let job = std::thread::Builder::new().spawn_scoped(s, move || format_rows(chunk, width, out));
+                if job.is_err() {
+                    unspawned.push(k + 1);
+                }
+            }
+            format_rows(&batch[0], width, &mut head[0]);
+        });
+        // No thread to be had: format here, each chunk still into its own place.
+        for k in unspawned {
+            format_rows(&batch[k], width, &mut outs[k]);
+        }
+        for out in &outs[..batch.len()] {
+            file.write_all(out)?;
+        }
+        for mut chunk in batch.drain(..) {
+            chunk.values.clear();
+            chunk.modes.clear();
+            let _ = back.send(chunk); // the recorder may already be gone
+        }
     }
     file.flush()
+}
+
+/// Formats the rows of `chunk` into `out` (cleared first).
+fn format_rows(chunk: &Chunk, width: usize, out: &mut Vec<u8>) {
+    let mut num = ryu::Buffer::new();
+    out.clear();
+    for (row, mode) in chunk.values.chunks_exact(width).zip(&chunk.modes) {
+        push_f64(out, &mut num, row[0]);
+        out.push(b',');
+        out.extend_from_slice((mode + 1).to_string().as_bytes());
+        for &x in &row[1..] {
+            out.push(b',');
+            push_f64(out, &mut num, x);
+        }
+        out.push(b'\n');
+    }
 }
 
 /// Appends the shortest decimal that parses back to exactly `x`; NaN, inf and -inf as std
@@ -280,6 +316,79 @@ mod tests {
             assert_eq!(s.parse::<f64>().unwrap().to_bits(), x.to_bits(), "{s}");
         }
         assert_eq!(text(1e-10), "1e-10");
+    }
+
+    /// Frames arrive far faster than they are formatted, so chunks queue and are formatted in
+    /// parallel: the file must still hold every row, in order, every value exact.
+    #[test]
+    fn queued_chunks_keep_order_and_values() {
+        use skein::reference::RefState;
+        let (agents, steps) = (3usize, 20_000u64);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("trajectory.csv");
+        let mut rec = Recorder::new(agents, steps, Some(&path), false).unwrap();
+        let mut seed = 7u64;
+        let mut next = move || loop {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let x = f64::from_bits(seed ^ (seed >> 29));
+            if x.is_finite() {
+                return x;
+            }
+        };
+        let mut want = Vec::new();
+        for step in 0..steps {
+            let mut v3 = || Vec3::new(next(), next(), next());
+            let (p, v, u, uh): (Vec<Vec3>, Vec<Vec3>, Vec<Vec3>, Vec<Vec3>) =
+                (0..agents).map(|_| (v3(), v3(), v3(), v3())).fold(Default::default(), |mut a, x| {
+                    a.0.push(x.0);
+                    a.1.push(x.1);
+                    a.2.push(x.2);
+                    a.3.push(x.3);
+                    a
+                });
+            let r: Vec<RefState> = (0..agents).map(|_| RefState { p: v3(), ..Default::default() }).collect();
+            let t = step as f64 * 0.01;
+            let mode = (step as usize / 7) % 4;
+            let mut row = vec![t];
+            for i in 0..agents {
+                for q in [p[i], v[i], u[i], uh[i], r[i].p] {
+                    row.extend(q.iter().copied());
+                }
+            }
+            want.push((mode + 1, row));
+            rec.frame(&Frame { step, t, mode, p: &p, v: &v, u: &u, u_hat: &uh, r: &r });
+        }
+        let (_, csv) = rec.finish();
+        csv.unwrap().wait().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let mut lines = text.lines();
+        assert_eq!(lines.next().unwrap().split(',').count(), 2 + 15 * agents);
+        let mut n = 0;
+        for (line, (mode, row)) in lines.zip(&want) {
+            let cells: Vec<&str> = line.split(',').collect();
+            assert_eq!(cells[1].parse::<usize>().unwrap(), *mode, "row {n}");
+            let values = std::iter::once(cells[0]).chain(cells[2..].iter().copied());
+            let got: Vec<u64> = values.map(|c| c.parse::<f64>().unwrap().to_bits()).collect();
+            assert_eq!(got, row.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), "row {n}");
+            n += 1;
+        }
+        assert_eq!(n, want.len());
+    }
+
+    /// An unwritable file is an error naming it, however many rows were still to come.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn write_error_names_the_file() {
+        let path = Path::new("/dev/full");
+        let mut rec = Recorder::new(1, 10_000, Some(path), false).unwrap();
+        let z = [Vec3::zeros()];
+        let r = [skein::reference::RefState::default()];
+        for step in 0..10_000 {
+            rec.frame(&Frame { step, t: step as f64, mode: 0, p: &z, v: &z, u: &z, u_hat: &z, r: &r });
+        }
+        let (_, csv) = rec.finish();
+        let e = format!("{:#}", csv.unwrap().wait().unwrap_err());
+        assert!(e.starts_with("cannot write /dev/full"), "{e}");
     }
 
     proptest! {
