@@ -122,6 +122,8 @@ impl Csv {
                 modes: Vec::with_capacity(self.rows_per_chunk),
             });
         }
+        // Rows are cut by width alone: every frame must carry the header's agents.
+        debug_assert_eq!(1 + 3 * QUANTITIES.len() * f.p.len(), self.width);
         let v = &mut self.chunk.values;
         v.push(f.t);
         for i in 0..f.p.len() {
