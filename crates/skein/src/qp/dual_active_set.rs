@@ -95,16 +95,28 @@ struct Data {
     sw: Vec<f64>,
     /// 1/√w.
     inv_sw: Vec<f64>,
-    /// Every normal's (column, scaled value) entries: (i, 1/√w_i) for each upper bound, then
-    /// (i, −1/√w_i) for each lower bound (both kept while the weights do not change), then the
-    /// rows' (at 2n + the rows' offsets, values times 1/√w of their column).
-    ent: Vec<(usize, f64)>,
+    /// Every weight is 1: the scaled rows are the caller's, read in place (no copy).
+    unit: bool,
+    /// The rows' scaled values (the caller's times 1/√w of their column) at the rows' offsets;
+    /// empty with unit weights.
+    ent: Vec<f64>,
+    /// The bound normals' single entries: column `bcol[j]`, value `bval[j]`, with (i, 1/√w_i) for
+    /// each upper bound, then (i, −1/√w_i) for each lower bound (kept while the weights do not
+    /// change).
+    bcol: Vec<usize>,
+    bval: Vec<f64>,
     /// Largest ℓ1 norm of a scaled normal with a finite right-hand side.
     max_nrm1: f64,
     /// Euclidean norm of every scaled row.
     nrm: Vec<f64>,
     /// Scratch of n zeros.
     acc: Vec<f64>,
+    /// Per column, the last value of `stamp` whose row named it (finds repeated columns).
+    mark: Vec<u64>,
+    /// Counts rows over all solves, so `mark` never needs clearing.
+    stamp: u64,
+    /// Number of finite bounds.
+    finite_bounds: usize,
     /// √w ∘ x̂.
     yhat: Vec<f64>,
     /// Variables with a finite bound.
@@ -116,18 +128,21 @@ struct Data {
 struct Prob<'a> {
     qp: &'a FilterQp,
     rows: &'a SparseRows,
+    /// The rows' scaled values (the caller's with unit weights, else `d.ent`).
+    vals: &'a [f64],
     d: &'a Data,
 }
 
 impl<'a> Prob<'a> {
-    /// The (column, scaled value) entries of constraint c's normal.
+    /// The columns and scaled values of constraint c's normal.
     #[inline]
-    fn normal(&self, c: usize) -> &'a [(usize, f64)] {
-        let (m, n) = (self.d.m, self.d.n);
+    fn normal(&self, c: usize) -> (&'a [usize], &'a [f64]) {
+        let m = self.d.m;
         if c < m {
-            &self.d.ent[2 * n + self.rows.offsets[c]..2 * n + self.rows.offsets[c + 1]]
+            let r = self.rows.offsets[c]..self.rows.offsets[c + 1];
+            (&self.rows.cols[r.clone()], &self.vals[r])
         } else {
-            &self.d.ent[c - m..c - m + 1]
+            (&self.d.bcol[c - m..c - m + 1], &self.d.bval[c - m..c - m + 1])
         }
     }
 
@@ -160,7 +175,8 @@ impl<'a> Prob<'a> {
     /// n_c · y.
     #[inline]
     fn dot(&self, c: usize, y: &[f64]) -> f64 {
-        self.normal(c).iter().map(|&(i, v)| v * y[i]).sum()
+        let (cols, vals) = self.normal(c);
+        cols.iter().zip(vals).map(|(&i, v)| v * y[i]).sum()
     }
 }
 
@@ -242,10 +258,10 @@ impl Work {
     fn project(&mut self, p: &Prob, c: usize) -> f64 {
         let n = self.n;
         let q = self.active.len();
-        let ent = p.normal(c);
+        let (cols, vals) = p.normal(c);
         let z = &mut self.z[..n];
         z.fill(0.0);
-        for &(i, v) in ent {
+        for (&i, &v) in cols.iter().zip(vals) {
             z[i] += v;
         }
         if q == 0 {
@@ -254,7 +270,7 @@ impl Work {
         let q1 = &self.q1;
         for j in 0..q {
             let col = &q1[j * n..j * n + n];
-            self.d1[j] = ent.iter().map(|&(i, v)| v * col[i]).sum();
+            self.d1[j] = cols.iter().zip(vals).map(|(&i, v)| v * col[i]).sum();
         }
         for j in 0..q {
             axpy(-self.d1[j], &q1[j * n..j * n + n], z);
@@ -374,7 +390,8 @@ impl Work {
         self.y.copy_from_slice(&p.d.yhat);
         for j in 0..q {
             let lj = self.lam[j];
-            for &(i, v) in p.normal(self.active[j]) {
+            let (cols, vals) = p.normal(self.active[j]);
+            for (&i, &v) in cols.iter().zip(vals) {
                 self.y[i] -= lj * v;
             }
         }
@@ -386,7 +403,8 @@ impl Work {
         for j in 0..q {
             let dj = self.tmp[j];
             self.lam[j] -= dj;
-            for &(i, v) in p.normal(self.active[j]) {
+            let (cols, vals) = p.normal(self.active[j]);
+            for (&i, &v) in cols.iter().zip(vals) {
                 self.y[i] += dj * v;
             }
         }
@@ -400,7 +418,6 @@ impl Work {
         let d = p.d;
         let (m, n) = (d.m, d.n);
         let y = &self.y;
-        let rows = &d.ent[2 * n..];
         let mut best = None;
         let mut best_ratio = 0.0;
         for c in 0..m {
@@ -408,7 +425,8 @@ impl Work {
                 continue;
             }
             let (mut s, mut a) = (0.0, 0.0);
-            for &(i, v) in &rows[p.rows.offsets[c]..p.rows.offsets[c + 1]] {
+            let r = p.rows.offsets[c]..p.rows.offsets[c + 1];
+            for (&i, &v) in p.rows.cols[r.clone()].iter().zip(&p.vals[r]) {
                 let t = v * y[i];
                 s += t;
                 a += t.abs();
@@ -629,34 +647,50 @@ impl DualActiveSetSolver {
             // The weights rarely change between steps: keep their square roots.
             d.weights.clear();
             d.weights.extend_from_slice(&qp.weights);
+            d.unit = qp.weights.iter().all(|&w| w == 1.0);
             d.sw.clear();
             d.sw.extend(qp.weights.iter().map(|w| w.sqrt()));
             d.inv_sw.clear();
             d.inv_sw.extend(d.sw.iter().map(|s| 1.0 / s));
-            d.ent.clear();
-            d.ent.extend(d.inv_sw.iter().enumerate().map(|(i, &s)| (i, s)));
-            d.ent.extend(d.inv_sw.iter().enumerate().map(|(i, &s)| (i, -s)));
+            d.bcol.clear();
+            d.bcol.extend((0..n).chain(0..n));
+            d.bval.clear();
+            d.bval.extend(d.inv_sw.iter().copied());
+            d.bval.extend(d.inv_sw.iter().map(|&s| -s));
         }
         d.yhat.clear();
         d.yhat.extend(qp.target.iter().zip(&d.sw).map(|(t, s)| t * s));
-        d.ent.truncate(2 * n);
-        d.ent.extend(qp.rows.cols.iter().zip(&qp.rows.vals).map(|(&c, v)| (c, v * d.inv_sw[c])));
+        d.ent.clear();
+        if !d.unit {
+            d.ent.extend(qp.rows.cols.iter().zip(&qp.rows.vals).map(|(&c, v)| v * d.inv_sw[c]));
+        }
+        let vals = if d.unit { &qp.rows.vals[..] } else { &d.ent[..] };
         d.nrm.clear();
         d.max_nrm1 = 0.0;
-        // ‖n_k‖₂ must be exact (the scan's skipping relies on it) also when a row names a column
-        // twice: sum such entries in `acc` (all zero between uses) before squaring.
-        d.acc.clear();
         d.acc.resize(n, 0.0);
+        d.mark.resize(n, 0);
         for k in 0..m {
-            let row = &d.ent[2 * n + qp.rows.offsets[k]..2 * n + qp.rows.offsets[k + 1]];
-            let (mut s2, mut s1) = (0.0, 0.0);
-            for &(c, v) in row {
-                d.acc[c] += v;
+            let r = qp.rows.offsets[k]..qp.rows.offsets[k + 1];
+            let (cols, vals) = (&qp.rows.cols[r.clone()], &vals[r]);
+            d.stamp += 1;
+            let (mut s2, mut s1, mut repeated) = (0.0, 0.0, false);
+            for (&c, &v) in cols.iter().zip(vals) {
+                s2 += v * v;
                 s1 += v.abs();
+                repeated |= d.mark[c] == d.stamp;
+                d.mark[c] = d.stamp;
             }
-            for &(c, _) in row {
-                s2 += d.acc[c] * d.acc[c];
-                d.acc[c] = 0.0;
+            if repeated {
+                // ‖n_k‖₂ must be exact (the scan's skipping relies on it) also when a row names a
+                // column twice: sum such entries in `acc` (all zero between uses) before squaring.
+                s2 = 0.0;
+                for (&c, &v) in cols.iter().zip(vals) {
+                    d.acc[c] += v;
+                }
+                for &c in cols {
+                    s2 += d.acc[c] * d.acc[c];
+                    d.acc[c] = 0.0;
+                }
             }
             d.nrm.push(s2.sqrt());
             if qp.rhs[k].is_finite() {
@@ -664,10 +698,13 @@ impl DualActiveSetSolver {
             }
         }
         d.bounded.clear();
+        d.finite_bounds = 0;
         for i in 0..n {
-            if qp.lower[i].is_finite() || qp.upper[i].is_finite() {
+            let (lo, hi) = (qp.lower[i].is_finite(), qp.upper[i].is_finite());
+            if lo || hi {
                 d.bounded.push(i);
                 d.max_nrm1 = d.max_nrm1.max(d.inv_sw[i]);
+                d.finite_bounds += usize::from(lo) + usize::from(hi);
             }
         }
     }
@@ -761,9 +798,9 @@ impl QpSolver for DualActiveSetSolver {
         }
 
         self.prepare(qp);
-        let finite_bounds = qp.lower.iter().chain(&qp.upper).filter(|v| v.is_finite()).count();
-        let cap = self.max_iterations.unwrap_or(100 + 10 * (m + finite_bounds));
-        let p = Prob { qp, rows: &qp.rows, d: &self.data };
+        let cap = self.max_iterations.unwrap_or(100 + 10 * (m + self.data.finite_bounds));
+        let vals = if self.data.unit { &qp.rows.vals[..] } else { &self.data.ent[..] };
+        let p = Prob { qp, rows: &qp.rows, vals, d: &self.data };
         let work = &mut self.work;
         work.iters = 0;
         let mut status = None;
