@@ -135,7 +135,7 @@ struct Prob<'a> {
 
 impl<'a> Prob<'a> {
     /// The columns and scaled values of constraint c's normal.
-    #[inline]
+    #[inline(always)]
     fn normal(&self, c: usize) -> (&'a [usize], &'a [f64]) {
         let m = self.d.m;
         if c < m {
@@ -147,7 +147,7 @@ impl<'a> Prob<'a> {
     }
 
     /// Right-hand side b_c (±∞ for an absent bound).
-    #[inline]
+    #[inline(always)]
     fn b(&self, c: usize) -> f64 {
         let (m, n) = (self.d.m, self.d.n);
         if c < m {
@@ -160,7 +160,7 @@ impl<'a> Prob<'a> {
     }
 
     /// ‖n_c‖₂.
-    #[inline]
+    #[inline(always)]
     fn nrm(&self, c: usize) -> f64 {
         let (m, n) = (self.d.m, self.d.n);
         if c < m {
@@ -173,7 +173,7 @@ impl<'a> Prob<'a> {
     }
 
     /// n_c · y.
-    #[inline]
+    #[inline(always)]
     fn dot(&self, c: usize, y: &[f64]) -> f64 {
         let (cols, vals) = self.normal(c);
         cols.iter().zip(vals).map(|(&i, v)| v * y[i]).sum()
@@ -259,7 +259,9 @@ impl Work {
         let n = self.n;
         let q = self.active.len();
         let (cols, vals) = p.normal(c);
-        let z = &mut self.z[..n];
+        // Disjoint borrows of the fields, so the compiler keeps their pointers in registers.
+        let Work { z, d1, tmp, q1, .. } = self;
+        let z = &mut z[..n];
         z.fill(0.0);
         for (&i, &v) in cols.iter().zip(vals) {
             z[i] += v;
@@ -267,13 +269,13 @@ impl Work {
         if q == 0 {
             return dot(z, z).sqrt();
         }
-        let q1 = &self.q1;
-        for j in 0..q {
-            let col = &q1[j * n..j * n + n];
-            self.d1[j] = cols.iter().zip(vals).map(|(&i, v)| v * col[i]).sum();
+        // q ≥ 1 implies n ≥ 1; `max(1)` only spares `chunks_exact` a zero size.
+        let (q1, d1, tmp) = (&q1[..q * n], &mut d1[..q], &mut tmp[..q]);
+        for (dj, col) in d1.iter_mut().zip(q1.chunks_exact(n.max(1))) {
+            *dj = cols.iter().zip(vals).map(|(&i, v)| v * col[i]).sum();
         }
-        for j in 0..q {
-            axpy(-self.d1[j], &q1[j * n..j * n + n], z);
+        for (&dj, col) in d1.iter().zip(q1.chunks_exact(n.max(1))) {
+            axpy(-dj, col, z);
         }
         let mut before = p.nrm(c);
         let mut zn = dot(z, z).sqrt();
@@ -281,13 +283,13 @@ impl Work {
             if zn == 0.0 || zn > std::f64::consts::FRAC_1_SQRT_2 * before {
                 break;
             }
-            for j in 0..q {
-                let cj = dot(&q1[j * n..j * n + n], z);
-                self.tmp[j] = cj;
-                self.d1[j] += cj;
+            for ((t, dj), col) in tmp.iter_mut().zip(d1.iter_mut()).zip(q1.chunks_exact(n.max(1))) {
+                let cj = dot(col, z);
+                *t = cj;
+                *dj += cj;
             }
-            for j in 0..q {
-                axpy(-self.tmp[j], &q1[j * n..j * n + n], z);
+            for (&t, col) in tmp.iter().zip(q1.chunks_exact(n.max(1))) {
+                axpy(-t, col, z);
             }
             before = zn;
             zn = dot(z, z).sqrt();
@@ -379,37 +381,38 @@ impl Work {
     /// Returns false on non-finite values.
     fn polish(&mut self, p: &Prob) -> bool {
         let (n, q) = (self.n, self.active.len());
-        for j in 0..q {
-            self.tmp[j] = p.b(self.active[j]);
+        let Work { y, tmp, q1, rr, active, lam, .. } = self;
+        let (active, tmp, lam, yhat) = (&active[..q], &mut tmp[..q], &mut lam[..q], &p.d.yhat[..n]);
+        for (t, &c) in tmp.iter_mut().zip(active) {
+            *t = p.b(c);
         }
-        Self::solve_rt_in_place(&self.rr, n, q, &mut self.tmp);
-        for j in 0..q {
-            self.lam[j] = dot(&self.q1[j * n..j * n + n], &p.d.yhat) - self.tmp[j];
+        Self::solve_rt_in_place(rr, n, q, tmp);
+        for ((l, &t), col) in lam.iter_mut().zip(tmp.iter()).zip(q1.chunks_exact(n.max(1))) {
+            *l = dot(col, yhat) - t;
         }
-        Self::solve_r_in_place(&self.rr, n, q, &mut self.lam);
-        self.y.copy_from_slice(&p.d.yhat);
-        for j in 0..q {
-            let lj = self.lam[j];
-            let (cols, vals) = p.normal(self.active[j]);
+        Self::solve_r_in_place(rr, n, q, lam);
+        let y = &mut y[..n];
+        y.copy_from_slice(yhat);
+        for (&c, &lj) in active.iter().zip(lam.iter()) {
+            let (cols, vals) = p.normal(c);
             for (&i, &v) in cols.iter().zip(vals) {
-                self.y[i] -= lj * v;
+                y[i] -= lj * v;
             }
         }
-        for j in 0..q {
-            self.tmp[j] = p.b(self.active[j]) - p.dot(self.active[j], &self.y);
+        for (t, &c) in tmp.iter_mut().zip(active) {
+            *t = p.b(c) - p.dot(c, y);
         }
-        Self::solve_rt_in_place(&self.rr, n, q, &mut self.tmp);
-        Self::solve_r_in_place(&self.rr, n, q, &mut self.tmp);
-        for j in 0..q {
-            let dj = self.tmp[j];
-            self.lam[j] -= dj;
-            let (cols, vals) = p.normal(self.active[j]);
+        Self::solve_rt_in_place(rr, n, q, tmp);
+        Self::solve_r_in_place(rr, n, q, tmp);
+        for ((&c, l), &dj) in active.iter().zip(lam.iter_mut()).zip(tmp.iter()) {
+            *l -= dj;
+            let (cols, vals) = p.normal(c);
             for (&i, &v) in cols.iter().zip(vals) {
-                self.y[i] += dj * v;
+                y[i] += dj * v;
             }
         }
         // Any NaN or infinity makes the sum non-finite.
-        (self.lam.iter().sum::<f64>() + self.y.iter().sum::<f64>()).is_finite()
+        (lam.iter().sum::<f64>() + y.iter().sum::<f64>()).is_finite()
     }
 
     /// The inactive constraint with the largest violation per unit normal, if any is violated.
@@ -417,26 +420,30 @@ impl Work {
     fn most_violated(&mut self, p: &Prob) -> Option<usize> {
         let d = p.d;
         let (m, n) = (d.m, d.n);
-        let y = &self.y;
+        let y = &self.y[..];
         let mut best = None;
         let mut best_ratio = 0.0;
+        // Slices of known length m: no bounds checks per row.
+        let travel = self.travel;
+        let (offsets, rhs, nrm) = (&p.rows.offsets[..=m], &p.qp.rhs[..m], &d.nrm[..m]);
+        let (is_active, slack, seen) = (&self.is_active[..m], &mut self.slack[..m], &mut self.seen[..m]);
         for c in 0..m {
-            if self.is_active[c] || self.slack[c] - d.nrm[c] * (self.travel - self.seen[c]) > 0.0 {
+            if is_active[c] || slack[c] - nrm[c] * (travel - seen[c]) > 0.0 {
                 continue;
             }
             let (mut s, mut a) = (0.0, 0.0);
-            let r = p.rows.offsets[c]..p.rows.offsets[c + 1];
+            let r = offsets[c]..offsets[c + 1];
             for (&i, &v) in p.rows.cols[r.clone()].iter().zip(&p.vals[r]) {
                 let t = v * y[i];
                 s += t;
                 a += t.abs();
             }
-            let bc = p.qp.rhs[c];
+            let bc = rhs[c];
             let viol = s - bc;
-            self.slack[c] = -viol;
-            self.seen[c] = self.travel;
+            slack[c] = -viol;
+            seen[c] = travel;
             if viol > FEAS_TOL * (1.0 + bc.abs() + a) {
-                let ratio = if d.nrm[c] > 0.0 { viol / d.nrm[c] } else { f64::INFINITY };
+                let ratio = if nrm[c] > 0.0 { viol / nrm[c] } else { f64::INFINITY };
                 if ratio > best_ratio {
                     best_ratio = ratio;
                     best = Some(c);
@@ -665,38 +672,43 @@ impl DualActiveSetSolver {
             d.ent.extend(qp.rows.cols.iter().zip(&qp.rows.vals).map(|(&c, v)| v * d.inv_sw[c]));
         }
         let vals = if d.unit { &qp.rows.vals[..] } else { &d.ent[..] };
-        d.nrm.clear();
-        d.max_nrm1 = 0.0;
+        d.nrm.resize(m, 0.0);
         d.acc.resize(n, 0.0);
         d.mark.resize(n, 0);
-        for k in 0..m {
-            let r = qp.rows.offsets[k]..qp.rows.offsets[k + 1];
+        // Locals, so that the stores into `mark` need not be assumed to move the other arrays.
+        let (acc, mark) = (&mut d.acc[..], &mut d.mark[..]);
+        let (offsets, mut stamp, mut max_nrm1) = (&qp.rows.offsets, d.stamp, 0.0f64);
+        for (k, nrm) in d.nrm.iter_mut().enumerate() {
+            let r = offsets[k]..offsets[k + 1];
             let (cols, vals) = (&qp.rows.cols[r.clone()], &vals[r]);
-            d.stamp += 1;
+            stamp += 1;
             let (mut s2, mut s1, mut repeated) = (0.0, 0.0, false);
             for (&c, &v) in cols.iter().zip(vals) {
                 s2 += v * v;
                 s1 += v.abs();
-                repeated |= d.mark[c] == d.stamp;
-                d.mark[c] = d.stamp;
+                repeated |= mark[c] == stamp;
+                mark[c] = stamp;
             }
             if repeated {
                 // ‖n_k‖₂ must be exact (the scan's skipping relies on it) also when a row names a
                 // column twice: sum such entries in `acc` (all zero between uses) before squaring.
                 s2 = 0.0;
                 for (&c, &v) in cols.iter().zip(vals) {
-                    d.acc[c] += v;
+                    acc[c] += v;
                 }
                 for &c in cols {
-                    s2 += d.acc[c] * d.acc[c];
-                    d.acc[c] = 0.0;
+                    s2 += acc[c] * acc[c];
+                    acc[c] = 0.0;
                 }
             }
-            d.nrm.push(s2.sqrt());
-            if qp.rhs[k].is_finite() {
-                d.max_nrm1 = d.max_nrm1.max(s1);
+            *nrm = s2.sqrt();
+            let h = qp.rhs[k];
+            if h.is_finite() {
+                max_nrm1 = max_nrm1.max(s1);
             }
         }
+        d.stamp = stamp;
+        d.max_nrm1 = max_nrm1;
         d.bounded.clear();
         d.finite_bounds = 0;
         for i in 0..n {
@@ -727,20 +739,19 @@ fn validate(qp: &FilterQp) -> Result<(), QpStatus> {
     }
     // One pass over each array, without branches in the loops (`&`/`|` on bools).
     let (mut ok, mut infeasible) = (true, false);
-    for i in 0..n {
-        let (w, t, lo, hi) = (qp.weights[i], qp.target[i], qp.lower[i], qp.upper[i]);
+    for (((&w, &t), &lo), &hi) in qp.weights.iter().zip(&qp.target).zip(&qp.lower).zip(&qp.upper) {
         ok &= (w > 0.0) & w.is_finite() & t.is_finite() & !lo.is_nan() & !hi.is_nan();
         // Bounds that contradict each other.
         infeasible |= (lo > hi) | (lo == f64::INFINITY) | (hi == f64::NEG_INFINITY);
     }
-    for k in 0..m {
-        ok &= (r.offsets[k] <= r.offsets[k + 1]) & !qp.rhs[k].is_nan();
+    for (o, &h) in r.offsets.windows(2).zip(&qp.rhs) {
+        ok &= (o[0] <= o[1]) & !h.is_nan();
         // A row no point satisfies.
-        infeasible |= qp.rhs[k] == f64::NEG_INFINITY;
+        infeasible |= h == f64::NEG_INFINITY;
     }
-    for (&c, &v) in r.cols.iter().zip(&r.vals) {
-        ok &= (c < n) & v.is_finite();
-    }
+    // Separate folds over the columns and the values, which the compiler can vectorise.
+    ok &= r.cols.iter().fold(true, |ok, &c| ok & (c < n));
+    ok &= r.vals.iter().fold(true, |ok, v| ok & v.is_finite());
     if !ok {
         Err(QpStatus::Failed)
     } else if infeasible {
