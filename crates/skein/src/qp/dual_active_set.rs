@@ -105,8 +105,6 @@ struct Data {
     /// change).
     bcol: Vec<usize>,
     bval: Vec<f64>,
-    /// Largest ℓ1 norm of a scaled normal with a finite right-hand side.
-    max_nrm1: f64,
     /// Euclidean norm of every scaled row.
     nrm: Vec<f64>,
     /// Scratch of n zeros.
@@ -177,6 +175,19 @@ impl<'a> Prob<'a> {
     fn dot(&self, c: usize, y: &[f64]) -> f64 {
         let (cols, vals) = self.normal(c);
         cols.iter().zip(vals).map(|(&i, v)| v * y[i]).sum()
+    }
+
+    /// Largest ℓ1 norm of a scaled normal with a finite right-hand side (only needed after a long
+    /// solve, so computed then rather than per solve).
+    fn max_nrm1(&self) -> f64 {
+        let (m, d) = (self.d.m, self.d);
+        let mut worst = d.bounded.iter().fold(0.0f64, |a, &i| a.max(d.inv_sw[i]));
+        for k in 0..m {
+            if self.qp.rhs[k].is_finite() {
+                worst = worst.max(self.normal(k).1.iter().map(|v| v.abs()).sum::<f64>());
+            }
+        }
+        worst
     }
 }
 
@@ -431,18 +442,21 @@ impl Work {
             if is_active[c] || slack[c] - nrm[c] * (travel - seen[c]) > 0.0 {
                 continue;
             }
-            let (mut s, mut a) = (0.0, 0.0);
             let r = offsets[c]..offsets[c + 1];
-            for (&i, &v) in p.rows.cols[r.clone()].iter().zip(&p.vals[r]) {
-                let t = v * y[i];
-                s += t;
-                a += t.abs();
+            let (cols, vals) = (&p.rows.cols[r.clone()], &p.vals[r]);
+            let mut s = 0.0;
+            for (&i, &v) in cols.iter().zip(vals) {
+                s += v * y[i];
             }
             let bc = rhs[c];
             let viol = s - bc;
             slack[c] = -viol;
             seen[c] = travel;
-            if viol > FEAS_TOL * (1.0 + bc.abs() + a) {
+            // The size of the terms matters only for a positive excess (most rows have none).
+            if viol > 0.0
+                && viol
+                    > FEAS_TOL * (1.0 + bc.abs() + cols.iter().zip(vals).map(|(&i, v)| (v * y[i]).abs()).sum::<f64>())
+            {
                 let ratio = if nrm[c] > 0.0 { viol / nrm[c] } else { f64::INFINITY };
                 if ratio > best_ratio {
                     best_ratio = ratio;
@@ -501,7 +515,7 @@ impl Work {
                     moved2 += (u - v) * (u - v);
                 }
                 self.travel += moved2.sqrt();
-                if moved * p.d.max_nrm1 <= 0.1 * FEAS_TOL {
+                if moved * p.max_nrm1() <= 0.1 * FEAS_TOL {
                     return QpStatus::Solved;
                 }
                 polished = true;
@@ -677,15 +691,14 @@ impl DualActiveSetSolver {
         d.mark.resize(n, 0);
         // Locals, so that the stores into `mark` need not be assumed to move the other arrays.
         let (acc, mark) = (&mut d.acc[..], &mut d.mark[..]);
-        let (offsets, mut stamp, mut max_nrm1) = (&qp.rows.offsets, d.stamp, 0.0f64);
+        let (offsets, mut stamp) = (&qp.rows.offsets, d.stamp);
         for (k, nrm) in d.nrm.iter_mut().enumerate() {
             let r = offsets[k]..offsets[k + 1];
             let (cols, vals) = (&qp.rows.cols[r.clone()], &vals[r]);
             stamp += 1;
-            let (mut s2, mut s1, mut repeated) = (0.0, 0.0, false);
+            let (mut s2, mut repeated) = (0.0, false);
             for (&c, &v) in cols.iter().zip(vals) {
                 s2 += v * v;
-                s1 += v.abs();
                 repeated |= mark[c] == stamp;
                 mark[c] = stamp;
             }
@@ -702,20 +715,14 @@ impl DualActiveSetSolver {
                 }
             }
             *nrm = s2.sqrt();
-            let h = qp.rhs[k];
-            if h.is_finite() {
-                max_nrm1 = max_nrm1.max(s1);
-            }
         }
         d.stamp = stamp;
-        d.max_nrm1 = max_nrm1;
         d.bounded.clear();
         d.finite_bounds = 0;
         for i in 0..n {
             let (lo, hi) = (qp.lower[i].is_finite(), qp.upper[i].is_finite());
             if lo || hi {
                 d.bounded.push(i);
-                d.max_nrm1 = d.max_nrm1.max(d.inv_sw[i]);
                 d.finite_bounds += usize::from(lo) + usize::from(hi);
             }
         }
