@@ -7,7 +7,8 @@
 //! Hessian is the identity and the unconstrained minimiser is ŷ. Every row and every finite
 //! bound becomes a constraint n_c·y ≤ b_c with n_c = g_c / √w (a bound x_i ≤ hi_i has the single
 //! entry 1/√w_i, a bound x_i ≥ lo_i the entry −1/√w_i and b_c = −lo_i); the multipliers of the
-//! scaled problem are those of the original one.
+//! scaled problem are those of the original one. With unit weights the scaled rows are the
+//! caller's and are read in place.
 //!
 //! Goldfarb–Idnani keeps a *dual feasible* pair: an active set A with multipliers λ_A ≥ 0 and
 //! y = ŷ − N_A λ_A with N_Aᵀ y = b_A. Each major step picks the most violated constraint p
