@@ -7,7 +7,8 @@
 //! Hessian is the identity and the unconstrained minimiser is ŷ. Every row and every finite
 //! bound becomes a constraint n_c·y ≤ b_c with n_c = g_c / √w (a bound x_i ≤ hi_i has the single
 //! entry 1/√w_i, a bound x_i ≥ lo_i the entry −1/√w_i and b_c = −lo_i); the multipliers of the
-//! scaled problem are those of the original one.
+//! scaled problem are those of the original one. With unit weights the scaled rows are the
+//! caller's and are read in place.
 //!
 //! Goldfarb–Idnani keeps a *dual feasible* pair: an active set A with multipliers λ_A ≥ 0 and
 //! y = ŷ − N_A λ_A with N_Aᵀ y = b_A. Each major step picks the most violated constraint p
@@ -95,16 +96,26 @@ struct Data {
     sw: Vec<f64>,
     /// 1/√w.
     inv_sw: Vec<f64>,
-    /// Every normal's (column, scaled value) entries: (i, 1/√w_i) for each upper bound, then
-    /// (i, −1/√w_i) for each lower bound (both kept while the weights do not change), then the
-    /// rows' (at 2n + the rows' offsets, values times 1/√w of their column).
-    ent: Vec<(usize, f64)>,
-    /// Largest ℓ1 norm of a scaled normal with a finite right-hand side.
-    max_nrm1: f64,
+    /// Every weight is 1: the scaled rows are the caller's, read in place (no copy).
+    unit: bool,
+    /// The rows' scaled values (the caller's times 1/√w of their column) at the rows' offsets;
+    /// empty with unit weights.
+    ent: Vec<f64>,
+    /// The bound normals' single entries: column `bcol[j]`, value `bval[j]`, with (i, 1/√w_i) for
+    /// each upper bound, then (i, −1/√w_i) for each lower bound (kept while the weights do not
+    /// change).
+    bcol: Vec<usize>,
+    bval: Vec<f64>,
     /// Euclidean norm of every scaled row.
     nrm: Vec<f64>,
     /// Scratch of n zeros.
     acc: Vec<f64>,
+    /// Per column, the last value of `stamp` whose row named it (finds repeated columns).
+    mark: Vec<u64>,
+    /// Counts rows over all solves, so `mark` never needs clearing.
+    stamp: u64,
+    /// Number of finite bounds.
+    finite_bounds: usize,
     /// √w ∘ x̂.
     yhat: Vec<f64>,
     /// Variables with a finite bound.
@@ -116,23 +127,26 @@ struct Data {
 struct Prob<'a> {
     qp: &'a FilterQp,
     rows: &'a SparseRows,
+    /// The rows' scaled values (the caller's with unit weights, else `d.ent`).
+    vals: &'a [f64],
     d: &'a Data,
 }
 
 impl<'a> Prob<'a> {
-    /// The (column, scaled value) entries of constraint c's normal.
-    #[inline]
-    fn normal(&self, c: usize) -> &'a [(usize, f64)] {
-        let (m, n) = (self.d.m, self.d.n);
+    /// The columns and scaled values of constraint c's normal.
+    #[inline(always)]
+    fn normal(&self, c: usize) -> (&'a [usize], &'a [f64]) {
+        let m = self.d.m;
         if c < m {
-            &self.d.ent[2 * n + self.rows.offsets[c]..2 * n + self.rows.offsets[c + 1]]
+            let r = self.rows.offsets[c]..self.rows.offsets[c + 1];
+            (&self.rows.cols[r.clone()], &self.vals[r])
         } else {
-            &self.d.ent[c - m..c - m + 1]
+            (&self.d.bcol[c - m..c - m + 1], &self.d.bval[c - m..c - m + 1])
         }
     }
 
     /// Right-hand side b_c (±∞ for an absent bound).
-    #[inline]
+    #[inline(always)]
     fn b(&self, c: usize) -> f64 {
         let (m, n) = (self.d.m, self.d.n);
         if c < m {
@@ -145,7 +159,7 @@ impl<'a> Prob<'a> {
     }
 
     /// ‖n_c‖₂.
-    #[inline]
+    #[inline(always)]
     fn nrm(&self, c: usize) -> f64 {
         let (m, n) = (self.d.m, self.d.n);
         if c < m {
@@ -158,9 +172,23 @@ impl<'a> Prob<'a> {
     }
 
     /// n_c · y.
-    #[inline]
+    #[inline(always)]
     fn dot(&self, c: usize, y: &[f64]) -> f64 {
-        self.normal(c).iter().map(|&(i, v)| v * y[i]).sum()
+        let (cols, vals) = self.normal(c);
+        cols.iter().zip(vals).map(|(&i, v)| v * y[i]).sum()
+    }
+
+    /// Largest ℓ1 norm of a scaled normal with a finite right-hand side (only needed after a long
+    /// solve, so computed then rather than per solve).
+    fn max_nrm1(&self) -> f64 {
+        let (m, d) = (self.d.m, self.d);
+        let mut worst = d.bounded.iter().fold(0.0f64, |a, &i| a.max(d.inv_sw[i]));
+        for k in 0..m {
+            if self.qp.rhs[k].is_finite() {
+                worst = worst.max(self.normal(k).1.iter().map(|v| v.abs()).sum::<f64>());
+            }
+        }
+        worst
     }
 }
 
@@ -242,22 +270,24 @@ impl Work {
     fn project(&mut self, p: &Prob, c: usize) -> f64 {
         let n = self.n;
         let q = self.active.len();
-        let ent = p.normal(c);
-        let z = &mut self.z[..n];
+        let (cols, vals) = p.normal(c);
+        // Disjoint borrows of the fields, so the compiler keeps their pointers in registers.
+        let Work { z, d1, tmp, q1, .. } = self;
+        let z = &mut z[..n];
         z.fill(0.0);
-        for &(i, v) in ent {
+        for (&i, &v) in cols.iter().zip(vals) {
             z[i] += v;
         }
         if q == 0 {
             return dot(z, z).sqrt();
         }
-        let q1 = &self.q1;
-        for j in 0..q {
-            let col = &q1[j * n..j * n + n];
-            self.d1[j] = ent.iter().map(|&(i, v)| v * col[i]).sum();
+        // q ≥ 1 implies n ≥ 1; `max(1)` only spares `chunks_exact` a zero size.
+        let (q1, d1, tmp) = (&q1[..q * n], &mut d1[..q], &mut tmp[..q]);
+        for (dj, col) in d1.iter_mut().zip(q1.chunks_exact(n.max(1))) {
+            *dj = cols.iter().zip(vals).map(|(&i, v)| v * col[i]).sum();
         }
-        for j in 0..q {
-            axpy(-self.d1[j], &q1[j * n..j * n + n], z);
+        for (&dj, col) in d1.iter().zip(q1.chunks_exact(n.max(1))) {
+            axpy(-dj, col, z);
         }
         let mut before = p.nrm(c);
         let mut zn = dot(z, z).sqrt();
@@ -265,13 +295,13 @@ impl Work {
             if zn == 0.0 || zn > std::f64::consts::FRAC_1_SQRT_2 * before {
                 break;
             }
-            for j in 0..q {
-                let cj = dot(&q1[j * n..j * n + n], z);
-                self.tmp[j] = cj;
-                self.d1[j] += cj;
+            for ((t, dj), col) in tmp.iter_mut().zip(d1.iter_mut()).zip(q1.chunks_exact(n.max(1))) {
+                let cj = dot(col, z);
+                *t = cj;
+                *dj += cj;
             }
-            for j in 0..q {
-                axpy(-self.tmp[j], &q1[j * n..j * n + n], z);
+            for (&t, col) in tmp.iter().zip(q1.chunks_exact(n.max(1))) {
+                axpy(-t, col, z);
             }
             before = zn;
             zn = dot(z, z).sqrt();
@@ -363,35 +393,38 @@ impl Work {
     /// Returns false on non-finite values.
     fn polish(&mut self, p: &Prob) -> bool {
         let (n, q) = (self.n, self.active.len());
-        for j in 0..q {
-            self.tmp[j] = p.b(self.active[j]);
+        let Work { y, tmp, q1, rr, active, lam, .. } = self;
+        let (active, tmp, lam, yhat) = (&active[..q], &mut tmp[..q], &mut lam[..q], &p.d.yhat[..n]);
+        for (t, &c) in tmp.iter_mut().zip(active) {
+            *t = p.b(c);
         }
-        Self::solve_rt_in_place(&self.rr, n, q, &mut self.tmp);
-        for j in 0..q {
-            self.lam[j] = dot(&self.q1[j * n..j * n + n], &p.d.yhat) - self.tmp[j];
+        Self::solve_rt_in_place(rr, n, q, tmp);
+        for ((l, &t), col) in lam.iter_mut().zip(tmp.iter()).zip(q1.chunks_exact(n.max(1))) {
+            *l = dot(col, yhat) - t;
         }
-        Self::solve_r_in_place(&self.rr, n, q, &mut self.lam);
-        self.y.copy_from_slice(&p.d.yhat);
-        for j in 0..q {
-            let lj = self.lam[j];
-            for &(i, v) in p.normal(self.active[j]) {
-                self.y[i] -= lj * v;
+        Self::solve_r_in_place(rr, n, q, lam);
+        let y = &mut y[..n];
+        y.copy_from_slice(yhat);
+        for (&c, &lj) in active.iter().zip(lam.iter()) {
+            let (cols, vals) = p.normal(c);
+            for (&i, &v) in cols.iter().zip(vals) {
+                y[i] -= lj * v;
             }
         }
-        for j in 0..q {
-            self.tmp[j] = p.b(self.active[j]) - p.dot(self.active[j], &self.y);
+        for (t, &c) in tmp.iter_mut().zip(active) {
+            *t = p.b(c) - p.dot(c, y);
         }
-        Self::solve_rt_in_place(&self.rr, n, q, &mut self.tmp);
-        Self::solve_r_in_place(&self.rr, n, q, &mut self.tmp);
-        for j in 0..q {
-            let dj = self.tmp[j];
-            self.lam[j] -= dj;
-            for &(i, v) in p.normal(self.active[j]) {
-                self.y[i] += dj * v;
+        Self::solve_rt_in_place(rr, n, q, tmp);
+        Self::solve_r_in_place(rr, n, q, tmp);
+        for ((&c, l), &dj) in active.iter().zip(lam.iter_mut()).zip(tmp.iter()) {
+            *l -= dj;
+            let (cols, vals) = p.normal(c);
+            for (&i, &v) in cols.iter().zip(vals) {
+                y[i] += dj * v;
             }
         }
         // Any NaN or infinity makes the sum non-finite.
-        (self.lam.iter().sum::<f64>() + self.y.iter().sum::<f64>()).is_finite()
+        (lam.iter().sum::<f64>() + y.iter().sum::<f64>()).is_finite()
     }
 
     /// The inactive constraint with the largest violation per unit normal, if any is violated.
@@ -399,26 +432,33 @@ impl Work {
     fn most_violated(&mut self, p: &Prob) -> Option<usize> {
         let d = p.d;
         let (m, n) = (d.m, d.n);
-        let y = &self.y;
-        let rows = &d.ent[2 * n..];
+        let y = &self.y[..];
         let mut best = None;
         let mut best_ratio = 0.0;
+        // Slices of known length m: no bounds checks per row.
+        let travel = self.travel;
+        let (offsets, rhs, nrm) = (&p.rows.offsets[..=m], &p.qp.rhs[..m], &d.nrm[..m]);
+        let (is_active, slack, seen) = (&self.is_active[..m], &mut self.slack[..m], &mut self.seen[..m]);
         for c in 0..m {
-            if self.is_active[c] || self.slack[c] - d.nrm[c] * (self.travel - self.seen[c]) > 0.0 {
+            if is_active[c] || slack[c] - nrm[c] * (travel - seen[c]) > 0.0 {
                 continue;
             }
-            let (mut s, mut a) = (0.0, 0.0);
-            for &(i, v) in &rows[p.rows.offsets[c]..p.rows.offsets[c + 1]] {
-                let t = v * y[i];
-                s += t;
-                a += t.abs();
+            let r = offsets[c]..offsets[c + 1];
+            let (cols, vals) = (&p.rows.cols[r.clone()], &p.vals[r]);
+            let mut s = 0.0;
+            for (&i, &v) in cols.iter().zip(vals) {
+                s += v * y[i];
             }
-            let bc = p.qp.rhs[c];
+            let bc = rhs[c];
             let viol = s - bc;
-            self.slack[c] = -viol;
-            self.seen[c] = self.travel;
-            if viol > FEAS_TOL * (1.0 + bc.abs() + a) {
-                let ratio = if d.nrm[c] > 0.0 { viol / d.nrm[c] } else { f64::INFINITY };
+            slack[c] = -viol;
+            seen[c] = travel;
+            // The size of the terms matters only for a positive excess (most rows have none).
+            if viol > 0.0
+                && viol
+                    > FEAS_TOL * (1.0 + bc.abs() + cols.iter().zip(vals).map(|(&i, v)| (v * y[i]).abs()).sum::<f64>())
+            {
+                let ratio = if nrm[c] > 0.0 { viol / nrm[c] } else { f64::INFINITY };
                 if ratio > best_ratio {
                     best_ratio = ratio;
                     best = Some(c);
@@ -476,7 +516,7 @@ impl Work {
                     moved2 += (u - v) * (u - v);
                 }
                 self.travel += moved2.sqrt();
-                if moved * p.d.max_nrm1 <= 0.1 * FEAS_TOL {
+                if moved * p.max_nrm1() <= 0.1 * FEAS_TOL {
                     return QpStatus::Solved;
                 }
                 polished = true;
@@ -629,45 +669,62 @@ impl DualActiveSetSolver {
             // The weights rarely change between steps: keep their square roots.
             d.weights.clear();
             d.weights.extend_from_slice(&qp.weights);
+            d.unit = qp.weights.iter().all(|&w| w == 1.0);
             d.sw.clear();
             d.sw.extend(qp.weights.iter().map(|w| w.sqrt()));
             d.inv_sw.clear();
             d.inv_sw.extend(d.sw.iter().map(|s| 1.0 / s));
-            d.ent.clear();
-            d.ent.extend(d.inv_sw.iter().enumerate().map(|(i, &s)| (i, s)));
-            d.ent.extend(d.inv_sw.iter().enumerate().map(|(i, &s)| (i, -s)));
+            d.bcol.clear();
+            d.bcol.extend((0..n).chain(0..n));
+            d.bval.clear();
+            d.bval.extend(d.inv_sw.iter().copied());
+            d.bval.extend(d.inv_sw.iter().map(|&s| -s));
         }
         d.yhat.clear();
         d.yhat.extend(qp.target.iter().zip(&d.sw).map(|(t, s)| t * s));
-        d.ent.truncate(2 * n);
-        d.ent.extend(qp.rows.cols.iter().zip(&qp.rows.vals).map(|(&c, v)| (c, v * d.inv_sw[c])));
-        d.nrm.clear();
-        d.max_nrm1 = 0.0;
-        // ‖n_k‖₂ must be exact (the scan's skipping relies on it) also when a row names a column
-        // twice: sum such entries in `acc` (all zero between uses) before squaring.
-        d.acc.clear();
-        d.acc.resize(n, 0.0);
-        for k in 0..m {
-            let row = &d.ent[2 * n + qp.rows.offsets[k]..2 * n + qp.rows.offsets[k + 1]];
-            let (mut s2, mut s1) = (0.0, 0.0);
-            for &(c, v) in row {
-                d.acc[c] += v;
-                s1 += v.abs();
-            }
-            for &(c, _) in row {
-                s2 += d.acc[c] * d.acc[c];
-                d.acc[c] = 0.0;
-            }
-            d.nrm.push(s2.sqrt());
-            if qp.rhs[k].is_finite() {
-                d.max_nrm1 = d.max_nrm1.max(s1);
-            }
+        d.ent.clear();
+        if !d.unit {
+            d.ent.extend(qp.rows.cols.iter().zip(&qp.rows.vals).map(|(&c, v)| v * d.inv_sw[c]));
         }
+        let vals = if d.unit { &qp.rows.vals[..] } else { &d.ent[..] };
+        d.nrm.resize(m, 0.0);
+        d.acc.resize(n, 0.0);
+        d.mark.resize(n, 0);
+        // Locals, so that the stores into `mark` need not be assumed to move the other arrays.
+        let (acc, mark) = (&mut d.acc[..], &mut d.mark[..]);
+        let (offsets, mut stamp) = (&qp.rows.offsets, d.stamp);
+        for (k, nrm) in d.nrm.iter_mut().enumerate() {
+            let r = offsets[k]..offsets[k + 1];
+            let (cols, vals) = (&qp.rows.cols[r.clone()], &vals[r]);
+            stamp += 1;
+            let (mut s2, mut repeated) = (0.0, false);
+            for (&c, &v) in cols.iter().zip(vals) {
+                s2 += v * v;
+                repeated |= mark[c] == stamp;
+                mark[c] = stamp;
+            }
+            if repeated {
+                // ‖n_k‖₂ must be exact (the scan's skipping relies on it) also when a row names a
+                // column twice: sum such entries in `acc` (all zero between uses) before squaring.
+                s2 = 0.0;
+                for (&c, &v) in cols.iter().zip(vals) {
+                    acc[c] += v;
+                }
+                for &c in cols {
+                    s2 += acc[c] * acc[c];
+                    acc[c] = 0.0;
+                }
+            }
+            *nrm = s2.sqrt();
+        }
+        d.stamp = stamp;
         d.bounded.clear();
+        d.finite_bounds = 0;
         for i in 0..n {
-            if qp.lower[i].is_finite() || qp.upper[i].is_finite() {
+            let (lo, hi) = (qp.lower[i].is_finite(), qp.upper[i].is_finite());
+            if lo || hi {
                 d.bounded.push(i);
-                d.max_nrm1 = d.max_nrm1.max(d.inv_sw[i]);
+                d.finite_bounds += usize::from(lo) + usize::from(hi);
             }
         }
     }
@@ -690,20 +747,19 @@ fn validate(qp: &FilterQp) -> Result<(), QpStatus> {
     }
     // One pass over each array, without branches in the loops (`&`/`|` on bools).
     let (mut ok, mut infeasible) = (true, false);
-    for i in 0..n {
-        let (w, t, lo, hi) = (qp.weights[i], qp.target[i], qp.lower[i], qp.upper[i]);
+    for (((&w, &t), &lo), &hi) in qp.weights.iter().zip(&qp.target).zip(&qp.lower).zip(&qp.upper) {
         ok &= (w > 0.0) & w.is_finite() & t.is_finite() & !lo.is_nan() & !hi.is_nan();
         // Bounds that contradict each other.
         infeasible |= (lo > hi) | (lo == f64::INFINITY) | (hi == f64::NEG_INFINITY);
     }
-    for k in 0..m {
-        ok &= (r.offsets[k] <= r.offsets[k + 1]) & !qp.rhs[k].is_nan();
+    for (o, &h) in r.offsets.windows(2).zip(&qp.rhs) {
+        ok &= (o[0] <= o[1]) & !h.is_nan();
         // A row no point satisfies.
-        infeasible |= qp.rhs[k] == f64::NEG_INFINITY;
+        infeasible |= h == f64::NEG_INFINITY;
     }
-    for (&c, &v) in r.cols.iter().zip(&r.vals) {
-        ok &= (c < n) & v.is_finite();
-    }
+    // Separate folds over the columns and the values, which the compiler can vectorise.
+    ok &= r.cols.iter().fold(true, |ok, &c| ok & (c < n));
+    ok &= r.vals.iter().fold(true, |ok, v| ok & v.is_finite());
     if !ok {
         Err(QpStatus::Failed)
     } else if infeasible {
@@ -761,9 +817,9 @@ impl QpSolver for DualActiveSetSolver {
         }
 
         self.prepare(qp);
-        let finite_bounds = qp.lower.iter().chain(&qp.upper).filter(|v| v.is_finite()).count();
-        let cap = self.max_iterations.unwrap_or(100 + 10 * (m + finite_bounds));
-        let p = Prob { qp, rows: &qp.rows, d: &self.data };
+        let cap = self.max_iterations.unwrap_or(100 + 10 * (m + self.data.finite_bounds));
+        let vals = if self.data.unit { &qp.rows.vals[..] } else { &self.data.ent[..] };
+        let p = Prob { qp, rows: &qp.rows, vals, d: &self.data };
         let work = &mut self.work;
         work.iters = 0;
         let mut status = None;
