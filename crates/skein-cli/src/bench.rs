@@ -14,7 +14,9 @@
 //!   real-time factor, cost per agent-step and safety outcome; `sphere-swap/10000` also reports
 //!   its cost per agent-step relative to `sphere-swap/1000` when both ran.
 //! - `run/paper…`: `skein run paper` as a separate process (this very binary), all outputs
-//!   written; variants without trajectory.csv and with Clarabel instead of the default solver.
+//!   written; variants without trajectory.csv, with summary.json alone (`--no-trajectory
+//!   --no-figures`: like the Python peer, numbers only) and with Clarabel instead of the
+//!   default solver.
 //! - `peer/python-paper` (with `--peers`): the Python reference of bench/peers/ (numpy + a
 //!   cvxopt QP each step), as a process, with its ratio to `skein run paper`. Skipped, with a
 //!   note, when python3 cannot import numpy and cvxopt.
@@ -68,8 +70,14 @@ pub fn case_names() -> Vec<String> {
     v.extend([10, 100, 1000, 10000].iter().map(|n| format!("filter-step/{n}")));
     v.extend(["sphere-swap/1000".to_string(), "sphere-swap/10000".to_string()]);
     v.extend(
-        ["run/paper", "run/paper/no-trajectory", "run/paper/clarabel", "run/paper/clarabel/no-trajectory"]
-            .map(String::from),
+        [
+            "run/paper",
+            "run/paper/no-trajectory",
+            "run/paper/summary-only",
+            "run/paper/clarabel",
+            "run/paper/clarabel/no-trajectory",
+        ]
+        .map(String::from),
     );
     v.push("peer/python-paper".into());
     v
@@ -192,11 +200,12 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
     let exe = std::env::current_exe().context("cannot find the skein binary")?;
     let reps = if opts.quick { 2 } else { 7 };
     let mut clarabel_file = None;
-    for (name, oracle, trajectory) in [
-        ("run/paper", false, true),
-        ("run/paper/no-trajectory", false, false),
-        ("run/paper/clarabel", true, true),
-        ("run/paper/clarabel/no-trajectory", true, false),
+    for (name, oracle, trajectory, figures) in [
+        ("run/paper", false, true, true),
+        ("run/paper/no-trajectory", false, false, true),
+        ("run/paper/summary-only", false, false, false),
+        ("run/paper/clarabel", true, true, true),
+        ("run/paper/clarabel/no-trajectory", true, false, true),
     ] {
         if !wanted(name) {
             continue;
@@ -215,6 +224,9 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
         args.push(out_dir.display().to_string());
         if !trajectory {
             args.push("--no-trajectory".into());
+        }
+        if !figures {
+            args.push("--no-figures".into());
         }
         let mut times = Vec::new();
         for _ in 0..reps {
@@ -268,6 +280,7 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
                 for (key, base) in [
                     ("ratio_vs_run_paper", "run/paper"),
                     ("ratio_vs_run_paper_no_trajectory", "run/paper/no-trajectory"),
+                    ("ratio_vs_run_paper_summary_only", "run/paper/summary-only"),
                     ("ratio_vs_run_paper_clarabel", "run/paper/clarabel"),
                     ("ratio_vs_run_paper_clarabel_no_trajectory", "run/paper/clarabel/no-trajectory"),
                 ] {
@@ -541,6 +554,7 @@ fn table(cases: &[Case]) -> String {
                 for (k, what) in [
                     ("ratio_vs_run_paper", "skein run paper"),
                     ("ratio_vs_run_paper_no_trajectory", "… --no-trajectory"),
+                    ("ratio_vs_run_paper_summary_only", "… --no-trajectory --no-figures"),
                     ("ratio_vs_run_paper_clarabel", "skein run paper with Clarabel"),
                 ] {
                     if let Some(r) = g(k) {

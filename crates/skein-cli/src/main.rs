@@ -51,6 +51,9 @@ enum Command {
         /// Do not write trajectory.csv (large swarms).
         #[arg(long)]
         no_trajectory: bool,
+        /// Do not draw the figures (Monte Carlo campaigns: summary.json holds every metric).
+        #[arg(long)]
+        no_figures: bool,
         /// Number of agents of a generated built-in (sphere-swap; default 1000).
         #[arg(long)]
         agents: Option<usize>,
@@ -172,10 +175,11 @@ fn main() -> ExitCode {
 
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory, agents } => {
+        Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory, no_figures, agents } => {
             let (name, sc) = load::load_sized(&scenario, agents, load::Overrides { duration_s: duration })?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(&name));
-            let summary = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), !no_trajectory)?;
+            let outputs = Outputs { trajectory: !no_trajectory, figures: !no_figures };
+            let summary = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), outputs)?;
             if !quiet {
                 print!("{}", report::summary_text(&summary, &sc, Some(&dir)));
             }
@@ -216,8 +220,8 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Compare { scenario, out, duration } => {
             let (name, sc) = load_with(&scenario, duration)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(format!("{name}-compare")));
-            let with = run_to(&sc, &dir.join("cbf"), true, false, true)?;
-            let without = run_to(&sc, &dir.join("no-cbf"), false, false, true)?;
+            let with = run_to(&sc, &dir.join("cbf"), true, false, Outputs::ALL)?;
+            let without = run_to(&sc, &dir.join("no-cbf"), false, false, Outputs::ALL)?;
             print!("{}", report::compare_text(&with, &without, &dir));
             Ok(())
         }
@@ -231,11 +235,26 @@ fn load_with(spec: &str, duration: Option<f64>) -> Result<(String, Scenario)> {
 }
 
 /// Builds, runs and writes every output of one run into `dir`.
-pub fn run_to(sc: &Scenario, dir: &Path, cbf: bool, progress: bool, trajectory: bool) -> Result<RunSummary> {
+/// Which optional outputs a run writes (summary.json is always written).
+#[derive(Debug, Clone, Copy)]
+pub struct Outputs {
+    /// trajectory.csv.
+    pub trajectory: bool,
+    /// The SVG figures.
+    pub figures: bool,
+}
+
+impl Outputs {
+    /// Everything.
+    pub const ALL: Outputs = Outputs { trajectory: true, figures: true };
+}
+
+pub fn run_to(sc: &Scenario, dir: &Path, cbf: bool, progress: bool, outputs: Outputs) -> Result<RunSummary> {
     let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
-    let csv = trajectory.then(|| dir.join("trajectory.csv"));
+    let csv = outputs.trajectory.then(|| dir.join("trajectory.csv"));
     let mut rec = record::Recorder::new(system.agents(), system.steps(), csv.as_deref(), progress)?;
+    rec.keep_plot_data(outputs.figures);
     let summary = system.run(cbf, &mut rec);
     // The figures and summary are made while the writer thread finishes trajectory.csv.
     let (plot, csv) = rec.finish();
@@ -243,7 +262,10 @@ pub fn run_to(sc: &Scenario, dir: &Path, cbf: bool, progress: bool, trajectory: 
     let written = std::fs::write(dir.join("summary.json"), json + "\n")
         .with_context(|| format!("cannot write {}/summary.json", dir.display()));
     let names: Vec<String> = system.topologies().iter().map(|t| t.name().to_string()).collect();
-    let drawn = written.and_then(|()| plots::draw_all(dir, &plot, &names, system.safety().safety_distance_m));
+    let drawn = written.and_then(|()| match outputs.figures {
+        true => plots::draw_all(dir, &plot, &names, system.safety().safety_distance_m).map(drop),
+        false => Ok(()),
+    });
     if let Some(csv) = csv {
         csv.wait()?;
     }

@@ -234,6 +234,7 @@ fn push_f64(out: &mut Vec<u8>, num: &mut ryu::Buffer, x: f64) {
 pub struct Recorder {
     csv: Option<Csv>,
     plot_every: u64,
+    plot_on: bool,
     keep_agents: bool,
     /// What the figures draw.
     pub plot: PlotData,
@@ -242,6 +243,11 @@ pub struct Recorder {
 
 impl Recorder {
     /// A recorder for `agents` agents over `steps` steps; writes `csv_path` when given.
+    /// Whether to keep the decimated samples the figures draw (default: yes).
+    pub fn keep_plot_data(&mut self, keep: bool) {
+        self.plot_on = keep;
+    }
+
     pub fn new(agents: usize, steps: u64, csv_path: Option<&Path>, progress: bool) -> Result<Self> {
         let csv = csv_path.map(|p| Csv::start(p, agents)).transpose()?;
         let bar = progress.then(|| {
@@ -255,6 +261,7 @@ impl Recorder {
         Ok(Self {
             csv,
             plot_every: (steps / PLOT_SAMPLES).max(1),
+            plot_on: true,
             keep_agents: agents <= PLOT_MAX_AGENTS,
             plot: PlotData::default(),
             bar,
@@ -276,7 +283,7 @@ impl Observer for Recorder {
         if let Some(csv) = &mut self.csv {
             csv.push(f);
         }
-        if f.step % self.plot_every == 0 {
+        if self.plot_on && f.step % self.plot_every == 0 {
             self.plot.t.push(f.t);
             self.plot.mode.push(f.mode);
             if self.keep_agents {

@@ -183,3 +183,28 @@ fn dual_active_set_solver_matches_clarabel_on_the_paper_run() {
         assert!(f(wa, "max_error_m") <= 0.15 && f(wb, "max_error_m") <= 0.15);
     }
 }
+
+/// `--no-figures --no-trajectory` writes summary.json alone, with the same numbers as a full run.
+#[test]
+fn summary_only_run_writes_the_same_summary() {
+    let tmp = tempfile::tempdir().unwrap();
+    let full = skein(tmp.path(), &["run", "head-on", "--out", "full", "--quiet"]);
+    let lean = skein(tmp.path(), &["run", "head-on", "--out", "lean", "--quiet", "--no-figures", "--no-trajectory"]);
+    assert!(full.status.success() && lean.status.success(), "{}", String::from_utf8_lossy(&lean.stderr));
+    let files = |d: &str| {
+        let mut v: Vec<String> = std::fs::read_dir(tmp.path().join(d))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(files("lean"), ["summary.json"]);
+    assert!(files("full").iter().any(|f| f.ends_with(".svg")) && files("full").contains(&"trajectory.csv".to_string()));
+    let (mut a, mut b) = (summary(&tmp.path().join("full")), summary(&tmp.path().join("lean")));
+    for s in [&mut a, &mut b] {
+        s.as_object_mut().unwrap().remove("wall_time_s");
+        s["qp"].as_object_mut().unwrap().retain(|k, _| !k.contains("_us"));
+    }
+    assert_eq!(a, b);
+}

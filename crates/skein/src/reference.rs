@@ -532,6 +532,17 @@ pub fn blend(tau: f64) -> [f64; 3] {
     [t3 * (10.0 - 15.0 * tau + 6.0 * t2), 30.0 * t2 * (1.0 - 2.0 * tau + t2), 60.0 * tau * (1.0 - 3.0 * tau + 2.0 * t2)]
 }
 
+/// The per-time part of every agent's reference ([`FormationPlan::at`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefsAt {
+    /// Active phase k.
+    pub phase: usize,
+    /// Phase k's centre state.
+    pub centre: RefState,
+    /// During a smooth transition: phase k−1's centre state and the blend b, ḃ, b̈ (1, 1/s, 1/s²).
+    pub blend_from: Option<(RefState, [f64; 3])>,
+}
+
 /// A formation plan: phases k = 0, 1, … starting at t_k (SPEC §3).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FormationPlan {
@@ -598,14 +609,35 @@ impl FormationPlan {
     /// Reference r_i(t) of agent `i` (0-based) at `t` (s), blended during smooth transitions:
     /// r = (1−b)·r^{k−1} + b·r^k, with velocity and acceleration by the product rule.
     pub fn reference(&self, i: usize, t: f64) -> RefState {
+        self.reference_from(&self.at(t), i)
+    }
+
+    /// What every agent's reference at `t` (s) is built from: the active phase's centre and,
+    /// during a smooth transition, the previous phase's and the blend — evaluated once for all
+    /// agents (the centre is the expensive part).
+    pub fn at(&self, t: f64) -> RefsAt {
         let k = self.phase_at(t);
         let ph = &self.phases[k];
-        let now = self.phase_reference(k, i, t);
-        match ph.transition {
+        let blend_from = match ph.transition {
             Transition::Smooth { duration_s } if k > 0 && t < ph.start_s + duration_s => {
-                let prev = self.phase_reference(k - 1, i, t);
                 let [b, db, ddb] = blend((t - ph.start_s) / duration_s);
                 let (db, ddb) = (db / duration_s, ddb / (duration_s * duration_s));
+                Some((self.phases[k - 1].centre.eval(t), [b, db, ddb]))
+            }
+            _ => None,
+        };
+        RefsAt { phase: k, centre: ph.centre.eval(t), blend_from }
+    }
+
+    /// Agent `i`'s reference from [`Self::at`]: exactly [`Self::reference`].
+    pub fn reference_from(&self, at: &RefsAt, i: usize) -> RefState {
+        let k = at.phase;
+        let mut now = at.centre;
+        now.p += self.phases[k].offsets[i];
+        match at.blend_from {
+            Some((centre, [b, db, ddb])) => {
+                let mut prev = centre;
+                prev.p += self.phases[k - 1].offsets[i];
                 let dp = now.p - prev.p;
                 let dv = now.v - prev.v;
                 RefState {
@@ -614,7 +646,7 @@ impl FormationPlan {
                     a: prev.a + (now.a - prev.a) * b + dv * (2.0 * db) + dp * ddb,
                 }
             }
-            _ => now,
+            None => now,
         }
     }
 

@@ -297,12 +297,12 @@ impl System {
             let k = st.step;
             let t = k as f64 * dt;
             let mode = self.schedule.mode_at_step(k);
-            // Evaluating the references is most of the per-agent serial work: spread it on the
-            // pool for large swarms (each entry depends on i and t only).
+            // The centres once per step, then each agent's offset and blend.
+            let at = self.plan.at(t);
             if n >= PAR_MIN_AGENTS {
-                refs.par_iter_mut().enumerate().for_each(|(i, r)| *r = self.plan.reference(i, t));
+                refs.par_iter_mut().enumerate().for_each(|(i, r)| *r = self.plan.reference_from(&at, i));
             } else {
-                refs.iter_mut().enumerate().for_each(|(i, r)| *r = self.plan.reference(i, t));
+                refs.iter_mut().enumerate().for_each(|(i, r)| *r = self.plan.reference_from(&at, i));
             }
             for i in 0..n {
                 ep[i] = st.p[i] - refs[i].p;
