@@ -176,7 +176,16 @@ fn main() -> ExitCode {
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory, no_figures, agents } => {
-            let (name, sc) = load::load_sized(&scenario, agents, load::Overrides { duration_s: duration })?;
+            let checked = load::check_sized(&scenario, agents, load::Overrides { duration_s: duration })
+                .map_err(load::BadScenario::from)?;
+            // A warning about trajectory.csv's size means nothing when it is not written.
+            let warnings: Vec<_> = checked
+                .warnings
+                .into_iter()
+                .filter(|w| !(no_trajectory && w.to_string().contains("trajectory.csv will be very large")))
+                .collect();
+            load::print_warnings(&warnings);
+            let (name, sc) = (checked.scenario.name.clone(), checked.scenario);
             let dir = out.unwrap_or_else(|| Path::new("out").join(&name));
             let outputs = Outputs { trajectory: !no_trajectory, figures: !no_figures };
             let summary = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), outputs)?;

@@ -694,20 +694,22 @@ impl SafetyFilter {
             a.report = FilterStep::default();
             a.fell_back = false;
             match (lists, grid) {
-                (Some(l), _) => l.neighbours(p, i, &mut a.neighbours),
+                // Filtered inside `solve_agent`, with the rows.
+                (Some(_), _) => a.neighbours.clear(),
                 (None, Some(g)) => g.neighbours_within(p, i, radius, &mut a.neighbours),
                 (None, None) => {
                     a.neighbours.clear();
                     a.neighbours.extend((0..n).filter(|&j| j != i && (p[i] - p[j]).norm() <= range));
                 }
             }
-            *o = self.solve_agent(i, p, v, u_hat, dt, a, capture);
+            let listed = lists.map(|l| (l.candidates(i), radius));
+            *o = self.solve_agent(i, p, v, u_hat, dt, a, capture, listed);
             if check_far && grid.is_some() && !self.far_field_clear(radius, o.norm(), v[i].norm() + vmax, dt) {
                 a.fell_back = true;
                 let first = a.report;
                 a.neighbours.clear();
                 a.neighbours.extend((0..n).filter(|&j| j != i));
-                *o = self.solve_agent(i, p, v, u_hat, dt, a, capture);
+                *o = self.solve_agent(i, p, v, u_hat, dt, a, capture, None);
                 a.report.solves += first.solves;
                 a.report.solve_time_s += first.solve_time_s;
                 a.report.max_solve_s = a.report.max_solve_s.max(first.max_solve_s);
@@ -740,6 +742,7 @@ impl SafetyFilter {
         dt: f64,
         a: &mut AgentQp,
         capture: bool,
+        listed: Option<(&[u32], f64)>,
     ) -> Vec3 {
         let s = &self.settings;
         a.rows.clear();
@@ -765,8 +768,9 @@ impl SafetyFilter {
                 }
             }
         };
-        for &j in &a.neighbours {
-            let rel = Relative { dp: p[i] - p[j], dv: v[i] - v[j] };
+        let (rows, row_j) = (&mut a.rows, &mut a.row_j);
+        let mut pair = |j: usize, dp: Vec3| {
+            let rel = Relative { dp, dv: v[i] - v[j] };
             // u_i^f − u_j^f = −2γ·Δv.
             let dfall = rel.dv * brake;
             match s.cbf {
@@ -777,24 +781,45 @@ impl SafetyFilter {
                     let (r0, r1) = second_order_pair(s.gamma, s.safety_distance_m, &rel, dt);
                     let r0 = share(r0, dfall, false);
                     worst = worst.max(r0.coeff.dot(&ui) - r0.bound);
-                    a.rows.push(r0);
-                    a.row_j.push(j as u32);
+                    rows.push(r0);
+                    row_j.push(j as u32);
                     if let Some(r1) = r1 {
                         let r1 = share(r1, dfall, true);
                         worst = worst.max(r1.coeff.dot(&ui) - r1.bound);
-                        a.rows.push(r1);
-                        a.row_j.push(j as u32);
+                        rows.push(r1);
+                        row_j.push(j as u32);
                     }
                 }
                 CbfKind::Braking => {
-                    let before = a.rows.len();
-                    self.barrier.rows(&rel, s.safety_distance_m, self.braking_accel(), dt, &mut a.rows);
-                    for k in before..a.rows.len() {
-                        let r = share(a.rows[k], dfall, k > before);
+                    let before = rows.len();
+                    self.barrier.rows(&rel, s.safety_distance_m, self.braking_accel(), dt, rows);
+                    for k in before..rows.len() {
+                        let r = share(rows[k], dfall, k > before);
                         worst = worst.max(r.coeff.dot(&ui) - r.bound);
-                        a.rows[k] = r;
-                        a.row_j.push(j as u32);
+                        rows[k] = r;
+                        row_j.push(j as u32);
                     }
+                }
+            }
+        };
+        let pi = p[i];
+        match listed {
+            // Verlet candidates: the brute-force test, `‖p_i − p_j‖ ≤ R`, fused with the rows.
+            Some((candidates, range)) => {
+                // Squared-distance pre-tests with a relative margin decide almost every
+                // candidate without a square root; the rest take the exact test itself.
+                let (r2_lo, r2_hi) = (range * range * (1.0 - 1e-12), range * range * (1.0 + 1e-12));
+                for &j in candidates {
+                    let dp = pi - p[j as usize];
+                    let d2 = dp.norm_squared();
+                    if d2 <= r2_lo || (d2 <= r2_hi && dp.norm() <= range) {
+                        pair(j as usize, dp);
+                    }
+                }
+            }
+            None => {
+                for &j in &a.neighbours {
+                    pair(j, pi - p[j]);
                 }
             }
         }
@@ -964,7 +989,7 @@ impl SafetyFilter {
 /// bits — a unit test holds it to that), with the quantities both rows share computed once
 /// and the τ = 0 row's vanishing terms left out: the row at the sample and, when dt > 0, the
 /// end-of-hold row.
-#[inline]
+#[inline(always)]
 fn second_order_pair(g: f64, dist: f64, rel: &Relative, dt: f64) -> (CbfRow, Option<CbfRow>) {
     let (dp, dv) = (rel.dp, rel.dv);
     let (pv, vv) = (dp.dot(&dv), dv.norm_squared());

@@ -139,6 +139,19 @@ impl NeighbourLists {
         }
     }
 
+    /// Agent i's candidates: a superset of its neighbours within the radius (every agent within
+    /// radius + skin at the last rebuild), increasing index. Callers keep those j with
+    /// `‖p_i − p_j‖ ≤ R` — exactly what [`Self::neighbours`] returns.
+    pub fn candidates(&self, i: usize) -> &[u32] {
+        debug_assert!(self.valid);
+        &self.lists[i]
+    }
+
+    /// The radius R of the last refresh (m).
+    pub fn radius(&self) -> f64 {
+        self.radius
+    }
+
     /// The closest pair (d, i, j), i < j, at positions `p` (as refreshed for) when it is within
     /// the radius — then it is exactly what [`crate::sim::min_pair_distance`] reports, ties
     /// towards the smallest (i, j) included. `None` when no pair is within the radius.
