@@ -243,7 +243,6 @@ fn load_with(spec: &str, duration: Option<f64>) -> Result<(String, Scenario)> {
     Ok(load::load_with(spec, load::Overrides { duration_s: duration })?)
 }
 
-/// Builds, runs and writes every output of one run into `dir`.
 /// Which optional outputs a run writes (summary.json is always written).
 #[derive(Debug, Clone, Copy)]
 pub struct Outputs {
@@ -258,6 +257,7 @@ impl Outputs {
     pub const ALL: Outputs = Outputs { trajectory: true, figures: true };
 }
 
+/// Builds and runs one scenario, writing summary.json and the chosen `outputs` into `dir`.
 pub fn run_to(sc: &Scenario, dir: &Path, cbf: bool, progress: bool, outputs: Outputs) -> Result<RunSummary> {
     let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
