@@ -6,7 +6,7 @@
 //! before a scenario has passed.
 
 use crate::diagnostics::{Located, SourceMap};
-use skein::scenario::{Diagnostic, KeyPath, Scenario, Severity};
+use skein::scenario::{Diagnostic, KeyPath, Limits, Scenario, Severity};
 use std::io::Read;
 use std::path::Path;
 
@@ -47,6 +47,19 @@ impl std::error::Error for BadScenario {}
 pub struct Overrides {
     /// `--duration` (s).
     pub duration_s: Option<f64>,
+    /// `--no-trajectory`: trajectory.csv is not written, so its size is no concern.
+    pub no_trajectory: bool,
+}
+
+impl Overrides {
+    /// The validation limits under these overrides.
+    fn limits(&self) -> Limits {
+        let mut limits = Limits::default();
+        if self.no_trajectory {
+            limits.warn_trajectory_bytes = f64::INFINITY;
+        }
+        limits
+    }
 }
 
 /// A scenario that passed validation.
@@ -190,7 +203,7 @@ pub fn check_source(origin: &str, text: &str, overrides: Overrides) -> Result<Ch
         },
         None => map.place(origin, d),
     };
-    match sc.check() {
+    match sc.check_with(&overrides.limits()) {
         Ok((system, v)) => {
             let warnings = v.warnings().map(place).collect();
             Ok(Checked {
@@ -250,7 +263,7 @@ pub fn check_sized(spec: &str, agents: Option<usize>, overrides: Overrides) -> R
         detail: d.detail(),
         snippet: None,
     };
-    match sc.check() {
+    match sc.check_with(&overrides.limits()) {
         Ok((system, v)) => Ok(Checked {
             origin: origin.clone(),
             steps: system.steps(),
@@ -294,4 +307,21 @@ pub fn load_sized(spec: &str, agents: Option<usize>, overrides: Overrides) -> Re
 /// Loads and validates `spec` (a built-in name or a file), printing any warnings to stderr.
 pub fn load(spec: &str) -> anyhow::Result<(String, Scenario)> {
     Ok(load_with(spec, Overrides::default())?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The size warning of trajectory.csv is given unless the run does not write it.
+    #[test]
+    fn trajectory_size_warning_only_when_it_is_written() {
+        let size = |no_trajectory| {
+            let o = Overrides { no_trajectory, ..Default::default() };
+            let c = check_sized("sphere-swap", Some(10_000), o).unwrap();
+            c.warnings.iter().filter(|w| w.to_string().contains("trajectory.csv will be very large")).count()
+        };
+        assert_eq!(size(false), 1);
+        assert_eq!(size(true), 0);
+    }
 }

@@ -176,16 +176,8 @@ fn main() -> ExitCode {
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory, no_figures, agents } => {
-            let checked = load::check_sized(&scenario, agents, load::Overrides { duration_s: duration })
-                .map_err(load::BadScenario::from)?;
-            // A warning about trajectory.csv's size means nothing when it is not written.
-            let warnings: Vec<_> = checked
-                .warnings
-                .into_iter()
-                .filter(|w| !(no_trajectory && w.to_string().contains("trajectory.csv will be very large")))
-                .collect();
-            load::print_warnings(&warnings);
-            let (name, sc) = (checked.scenario.name.clone(), checked.scenario);
+            let overrides = load::Overrides { duration_s: duration, no_trajectory };
+            let (name, sc) = load::load_sized(&scenario, agents, overrides)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(&name));
             let outputs = Outputs { trajectory: !no_trajectory, figures: !no_figures };
             let summary = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), outputs)?;
@@ -240,7 +232,7 @@ fn dispatch(cli: Cli) -> Result<()> {
 /// Loads a scenario, applies a duration override and validates the result (warnings go to
 /// stderr; any error is a [`BadScenario`], exit status 2).
 fn load_with(spec: &str, duration: Option<f64>) -> Result<(String, Scenario)> {
-    Ok(load::load_with(spec, load::Overrides { duration_s: duration })?)
+    Ok(load::load_with(spec, load::Overrides { duration_s: duration, ..Default::default() })?)
 }
 
 /// Which optional outputs a run writes (summary.json is always written).

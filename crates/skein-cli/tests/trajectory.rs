@@ -32,7 +32,8 @@ fn check_against_library(args: &[&str], scenario: &str, duration: f64, cbf: bool
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 
-    let (_, sc) = load::load_with(scenario, load::Overrides { duration_s: Some(duration) }).unwrap();
+    let (_, sc) =
+        load::load_with(scenario, load::Overrides { duration_s: Some(duration), ..Default::default() }).unwrap();
     let system = sc.build().unwrap();
     let mut want = Rows::default();
     system.run(cbf, &mut want);
