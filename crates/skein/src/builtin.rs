@@ -171,7 +171,7 @@ pub fn sphere_swap(n: usize) -> Scenario {
 /// A swarm state for filter benchmarks: `n` agents on a cubic lattice of `spacing` (m),
 /// jittered by up to ±15 % of it (so no two start closer than 0.7·spacing), with random
 /// velocities up to 1 m/s and random nominal inputs up to 3 m/s², seeded. At spacing 3 m and
-/// the sphere-swap filter (D_s = 2 m, R_sense = 6 m) each agent senses a few dozen others and
+/// the sphere-swap filter (D_s = 2 m, R_sense = 4 m) each agent senses about a dozen others and
 /// some rows bind — the density of a crowded crossing, fixed for every N.
 pub fn jittered_swarm(n: usize, spacing: f64, seed: u64) -> (Vec<Vec3>, Vec<Vec3>, Vec<Vec3>) {
     use rand::{Rng, SeedableRng};

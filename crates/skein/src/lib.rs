@@ -33,3 +33,7 @@ pub mod switching;
 
 /// A 3-D vector (m, m/s or m/s² depending on context).
 pub type Vec3 = nalgebra::Vector3<f64>;
+
+/// Below this many agents per-agent loops (references, neighbour lists, closest pairs) run on one
+/// thread: the rayon pool's overhead would exceed the work.
+pub(crate) const PAR_MIN_AGENTS: usize = 256;

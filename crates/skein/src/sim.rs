@@ -22,7 +22,7 @@ use crate::reference::{FormationPlan, RefState};
 use crate::safety::verlet::NeighbourLists;
 use crate::safety::{DeadlockState, FilterState, SafetyError, SafetyFilter, SafetySettings, SpatialGrid};
 use crate::switching::{Schedule, SwitchingError, SwitchingSignal};
-use crate::Vec3;
+use crate::{Vec3, PAR_MIN_AGENTS};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -539,10 +539,6 @@ pub fn min_pair_distance(p: &[Vec3]) -> Option<(f64, usize, usize)> {
     }
     best.map(|(_, i, j)| (best_sq.sqrt(), i, j))
 }
-
-/// Below this many agents per-agent loops of a step run on one thread (the pool's overhead
-/// would exceed the work).
-const PAR_MIN_AGENTS: usize = 256;
 
 /// Largest swarm whose run metrics scan every pair; above it they use a [`SpatialGrid`].
 pub const EXACT_METRICS_MAX_AGENTS: usize = 64;

@@ -18,7 +18,7 @@
 //! brute-force scan `for j in 0..N` produces — and the closest-pair search breaks ties towards
 //! the smallest (i, j) and reduces in a fixed order, whatever the thread count.
 
-use crate::Vec3;
+use crate::{Vec3, PAR_MIN_AGENTS};
 use rayon::prelude::*;
 
 /// Dense cell numbering is used while the box holds at most this many cells per agent (the
@@ -30,8 +30,6 @@ const DENSE_ROWS_PER_AGENT: usize = 32;
 /// axis of the packed key and the key 0 is free to mark empty slots.
 const BITS: u32 = 21;
 const AXIS_MAX: i64 = (1 << BITS) - 2;
-/// Below this many agents the closest-pair search runs on one thread.
-const PAR_MIN_AGENTS: usize = 256;
 
 /// How runs of the sorted order are found.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -79,9 +77,6 @@ pub struct SpatialGrid {
     cxs: Vec<u32>,
     scratch: Vec<u32>,
     built: bool,
-    /// Positions and requested cell of the last build (building again from them is free).
-    input: Vec<Vec3>,
-    requested: f64,
 }
 
 #[inline]
@@ -114,12 +109,8 @@ impl SpatialGrid {
 
     /// Bins `p` into cubes of side at least `cell` (m). Returns false (and the grid is unusable)
     /// when a position is not finite or `cell` is not positive and finite; callers then fall
-    /// back to a brute-force scan. Building again from the same positions and cell does
-    /// nothing (the run metrics and the filter share one grid within a step).
+    /// back to a brute-force scan.
     pub fn build(&mut self, p: &[Vec3], cell: f64) -> bool {
-        if self.built && cell == self.requested && p == &self.input[..] {
-            return true;
-        }
         self.built = false;
         let n = p.len();
         if !(cell.is_finite() && cell > 0.0) || n >= u32::MAX as usize / 2 {
@@ -255,9 +246,6 @@ impl SpatialGrid {
         self.xs.extend(self.sorted_p.iter().map(|q| q.x));
         self.ys.extend(self.sorted_p.iter().map(|q| q.y));
         self.zs.extend(self.sorted_p.iter().map(|q| q.z));
-        self.input.clear();
-        self.input.extend_from_slice(p);
-        self.requested = cell;
         self.built = true;
         true
     }

@@ -806,13 +806,10 @@ impl SafetyFilter {
         match listed {
             // Verlet candidates: the brute-force test, `‖p_i − p_j‖ ≤ R`, fused with the rows.
             Some((candidates, range)) => {
-                // Squared-distance pre-tests with a relative margin decide almost every
-                // candidate without a square root; the rest take the exact test itself.
-                let (r2_lo, r2_hi) = (range * range * (1.0 - 1e-12), range * range * (1.0 + 1e-12));
+                let within = verlet::Within::new(range);
                 for &j in candidates {
                     let dp = pi - p[j as usize];
-                    let d2 = dp.norm_squared();
-                    if d2 <= r2_lo || (d2 <= r2_hi && dp.norm() <= range) {
+                    if within.test(dp) {
                         pair(j as usize, dp);
                     }
                 }
@@ -835,21 +832,13 @@ impl SafetyFilter {
         if worst <= 0.0 {
             return ui;
         }
-        if capture || !self.kernel {
-            let qp = &mut a.qp;
-            qp.target.clear();
-            qp.target.extend([ui.x, ui.y, ui.z]);
-            reset_vars(qp, 3, |_| box_bound);
-            qp.rows.clear();
-            qp.rhs.clear();
-            for row in &a.rows {
-                qp.rows.cols.extend_from_slice(&[0, 1, 2]);
-                qp.rows.vals.extend_from_slice(&[row.coeff.x, row.coeff.y, row.coeff.z]);
-                qp.rows.offsets.push(qp.rows.cols.len());
-                qp.rhs.push(row.bound);
-            }
+        // The general solvers' form of the QP: needed to record it, without the kernel, or
+        // when the kernel does not finish.
+        let built = capture || !self.kernel;
+        if built {
+            agent_qp(&mut a.qp, ui, &a.rows, box_bound);
             if capture {
-                a.captured.push(qp.clone());
+                a.captured.push(a.qp.clone());
             }
         }
         let mut report = FilterStep::default();
@@ -867,19 +856,8 @@ impl SafetyFilter {
                 o = Some(a.projector.u);
                 a.sol.row_mult.clear();
                 a.sol.row_mult.extend_from_slice(&a.projector.mult);
-            } else {
-                let qp = &mut a.qp;
-                qp.target.clear();
-                qp.target.extend([ui.x, ui.y, ui.z]);
-                reset_vars(qp, 3, |_| box_bound);
-                qp.rows.clear();
-                qp.rhs.clear();
-                for row in &a.rows {
-                    qp.rows.cols.extend_from_slice(&[0, 1, 2]);
-                    qp.rows.vals.extend_from_slice(&[row.coeff.x, row.coeff.y, row.coeff.z]);
-                    qp.rows.offsets.push(qp.rows.cols.len());
-                    qp.rhs.push(row.bound);
-                }
+            } else if !built {
+                agent_qp(&mut a.qp, ui, &a.rows, box_bound);
             }
         }
         let o = match o {
@@ -1015,6 +993,19 @@ fn second_order_rows(g: f64, dist: f64, rel: &Relative, dt: f64, out: &mut Vec<C
     let (r0, r1) = second_order_pair(g, dist, rel, dt);
     out.push(r0);
     out.extend(r1);
+}
+
+/// Fills `qp` with one agent's QP: target û_i, the box |u|∞ ≤ `box_bound`, one row per `rows`.
+fn agent_qp(qp: &mut FilterQp, ui: Vec3, rows: &[CbfRow], box_bound: f64) {
+    qp.target.clear();
+    qp.target.extend([ui.x, ui.y, ui.z]);
+    reset_vars(qp, 3, |_| box_bound);
+    qp.rows.clear();
+    qp.rhs.clear();
+    for row in rows {
+        qp.rows.push_row([(0, row.coeff.x), (1, row.coeff.y), (2, row.coeff.z)]);
+        qp.rhs.push(row.bound);
+    }
 }
 
 /// Resets a QP's variables to `n` unit-weight inputs with the box |x_k| ≤ `bound(k)`.

@@ -15,13 +15,34 @@
 //! pair overall whenever it is within R (every such pair is listed).
 
 use super::grid::SpatialGrid;
-use crate::Vec3;
+use crate::{Vec3, PAR_MIN_AGENTS};
 use rayon::prelude::*;
 
 /// Default skin as a fraction of the radius.
 pub const DEFAULT_SKIN_FRACTION: f64 = 0.15;
-/// Below this many agents the lists are built and scanned on one thread.
-const PAR_MIN_AGENTS: usize = 256;
+
+/// The sensing test of a brute-force scan, `‖Δp‖ ≤ R`, decided by squared-distance pre-tests
+/// with a relative margin wherever the margin allows (no square root), exactly otherwise.
+#[derive(Debug, Clone, Copy)]
+pub struct Within {
+    r: f64,
+    r2_lo: f64,
+    r2_hi: f64,
+}
+
+impl Within {
+    /// The test for radius `r` (m).
+    pub fn new(r: f64) -> Self {
+        Self { r, r2_lo: r * r * (1.0 - 1e-12), r2_hi: r * r * (1.0 + 1e-12) }
+    }
+
+    /// Whether `‖dp‖ ≤ R`, exactly as `dp.norm() <= R` decides it.
+    #[inline(always)]
+    pub fn test(&self, dp: Vec3) -> bool {
+        let d2 = dp.norm_squared();
+        d2 <= self.r2_lo || (d2 <= self.r2_hi && dp.norm() <= self.r)
+    }
+}
 
 /// Verlet lists at one radius (see the module docs). Allocations are reused.
 #[derive(Debug, Clone)]
@@ -130,18 +151,13 @@ impl NeighbourLists {
         debug_assert!(self.valid);
         out.clear();
         let pi = p[i];
-        let r = self.radius;
-        for &j in &self.lists[i] {
-            let j = j as usize;
-            if (pi - p[j]).norm() <= r {
-                out.push(j);
-            }
-        }
+        let within = Within::new(self.radius);
+        out.extend(self.lists[i].iter().map(|&j| j as usize).filter(|&j| within.test(pi - p[j])));
     }
 
     /// Agent i's candidates: a superset of its neighbours within the radius (every agent within
-    /// radius + skin at the last rebuild), increasing index. Callers keep those j with
-    /// `‖p_i − p_j‖ ≤ R` — exactly what [`Self::neighbours`] returns.
+    /// radius + skin at the last rebuild), increasing index. Callers keep those j that pass
+    /// [`Within`] at the radius — exactly what [`Self::neighbours`] returns.
     pub fn candidates(&self, i: usize) -> &[u32] {
         debug_assert!(self.valid);
         &self.lists[i]
