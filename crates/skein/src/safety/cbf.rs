@@ -59,16 +59,48 @@ pub struct SecondOrderCbf {
 impl SecondOrderCbf {
     /// ℓ(τ) ≥ 0 as a row: −c(τ)ᵀΔa ≤ k(τ), where ψ₂(τ) ≥ ℓ(τ) = k(τ) + c(τ)ᵀΔa.
     pub fn row_at(&self, rel: &Relative, dist: f64, tau: f64) -> CbfRow {
-        let g = self.gamma;
         let (dp, dv) = (rel.dp, rel.dv);
-        let (pv, vv) = (dp.dot(&dv), dv.norm_squared());
+        let terms = SecondOrderTerms::new(self.gamma, tau);
         let h = dp.norm_squared() - dist * dist;
-        let k = 2.0 * vv + 4.0 * g * pv + g * g * h + tau * (4.0 * g * vv + 2.0 * g * g * pv) + tau * tau * g * g * vv;
-        let c = dp * 2.0
-            + (dv * 6.0 + dp * (4.0 * g)) * tau
-            + (dv * (6.0 * g) + dp * (g * g)) * (tau * tau)
-            + dv * (g * g * tau * tau * tau);
-        CbfRow { coeff: -c, bound: k }
+        terms.row(dp, dv, dp.dot(&dv), dv.norm_squared(), h)
+    }
+}
+
+/// The parts of the second-order row ℓ(τ) ≥ 0 that depend on γ and τ only, so that a filter
+/// computes them once per step rather than once per pair. Collecting the powers of τ,
+///
+/// ```text
+///   c(τ) = α Δp + β Δv,         α = 2 + 4γτ + γ²τ²,  β = 6τ + 6γτ² + γ²τ³,
+///   k(τ) = α ‖Δv‖² + ε ΔpᵀΔv + γ² h,                 ε = 4γ + 2γ²τ,
+/// ```
+///
+/// and the row is −c(τ)ᵀΔa ≤ k(τ). At τ = 0 it is the paper's row, −2Δpᵀ(u_i − u_j) ≤
+/// 2‖Δv‖² + 4γΔpᵀΔv + γ²h (β = 0, whose Δv term is then left out).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SecondOrderTerms {
+    alpha: f64,
+    beta: f64,
+    eps: f64,
+    g2: f64,
+}
+
+impl SecondOrderTerms {
+    /// The terms for decay rate `gamma` (1/s) at `tau` (s) into the hold.
+    pub fn new(gamma: f64, tau: f64) -> Self {
+        let (g, g2) = (gamma, gamma * gamma);
+        Self {
+            alpha: 2.0 + 4.0 * g * tau + g2 * tau * tau,
+            beta: 6.0 * tau + 6.0 * g * tau * tau + g2 * tau * tau * tau,
+            eps: 4.0 * g + 2.0 * g2 * tau,
+            g2,
+        }
+    }
+
+    /// The row for Δp (m), Δv (m/s), ΔpᵀΔv, ‖Δv‖² and h = ‖Δp‖² − D² (m²).
+    #[inline(always)]
+    pub fn row(&self, dp: Vec3, dv: Vec3, pv: f64, vv: f64, h: f64) -> CbfRow {
+        let c = if self.beta == 0.0 { dp * self.alpha } else { dp * self.alpha + dv * self.beta };
+        CbfRow { coeff: -c, bound: self.alpha * vv + self.eps * pv + self.g2 * h }
     }
 }
 

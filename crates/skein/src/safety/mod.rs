@@ -14,7 +14,7 @@ pub mod verlet;
 
 use crate::qp::{ClarabelSolver, DualActiveSetSolver, FilterQp, QpSolution, QpSolver, QpStatus};
 use crate::Vec3;
-pub use cbf::{Barrier, BrakingCbf, CbfRow, Relative, SecondOrderCbf};
+pub use cbf::{Barrier, BrakingCbf, CbfRow, Relative, SecondOrderCbf, SecondOrderTerms};
 pub use deadlock::{DeadlockSettings, DeadlockState};
 pub use grid::SpatialGrid;
 use rayon::prelude::*;
@@ -293,9 +293,25 @@ struct RowOwner {
     towards: Vec3,
 }
 
-/// Per-agent QP workspace (decentralized mode).
-struct AgentQp {
-    solver: Box<dyn QpSolver>,
+/// What one agent keeps across steps (decentralized mode): kept small, because a swarm has
+/// thousands of them and each step touches every one.
+#[derive(Default)]
+struct AgentSlot {
+    /// The general solver, made at the agent's first QP the kernel does not finish (or its
+    /// first QP, without the kernel); its warm start is this agent's own.
+    solver: Option<Box<dyn QpSolver>>,
+    report: FilterStep,
+    blocker: Option<Vec3>,
+    /// Whether the far-field check failed and the agent was re-solved against every agent.
+    fell_back: bool,
+    /// QPs recorded while capture is on.
+    captured: Vec<FilterQp>,
+}
+
+/// A worker's buffers for one agent's QP at a time. Everything is overwritten for each agent,
+/// so nothing depends on which worker solved which agent; sharing them keeps them in cache.
+#[derive(Default)]
+struct AgentScratch {
     qp: FilterQp,
     sol: QpSolution,
     owners: Vec<RowOwner>,
@@ -304,12 +320,6 @@ struct AgentQp {
     neighbours: Vec<usize>,
     /// The neighbour behind each pair row.
     row_j: Vec<u32>,
-    report: FilterStep,
-    blocker: Option<Vec3>,
-    /// Whether the far-field check failed and the agent was re-solved against every agent.
-    fell_back: bool,
-    /// QPs recorded while capture is on.
-    captured: Vec<FilterQp>,
     /// The three-variable dual active-set kernel.
     projector: project3::Projector,
 }
@@ -337,7 +347,7 @@ pub struct FilterState {
     sol: QpSolution,
     owners: Vec<RowOwner>,
     rows: Vec<CbfRow>,
-    agents: Vec<AgentQp>,
+    agents: Vec<AgentSlot>,
     grid: SpatialGrid,
     lists: verlet::NeighbourLists,
     capture: Option<Vec<FilterQp>>,
@@ -354,22 +364,7 @@ impl FilterState {
     /// A workspace for `n` agents.
     pub fn new(settings: &SafetySettings, n: usize) -> Self {
         let agents = if settings.mode == FilterMode::Decentralized {
-            (0..n)
-                .map(|_| AgentQp {
-                    solver: settings.solver.make_for(settings.mode),
-                    qp: FilterQp::new(vec![0.0; 3]),
-                    sol: QpSolution::default(),
-                    owners: Vec::new(),
-                    rows: Vec::new(),
-                    neighbours: Vec::new(),
-                    row_j: Vec::new(),
-                    report: FilterStep::default(),
-                    blocker: None,
-                    fell_back: false,
-                    captured: Vec::new(),
-                    projector: project3::Projector::default(),
-                })
-                .collect()
+            (0..n).map(|_| AgentSlot::default()).collect()
         } else {
             Vec::new()
         };
@@ -526,6 +521,7 @@ impl SafetyFilter {
         // Largest violation of any row or bound at û, summed as `FilterQp::max_violation` sums
         // it (so the early exit below decides exactly as `solve_with_relaxation` would).
         let mut worst: f64 = 0.0;
+        let terms = PairTerms::new(s.gamma, s.safety_distance_m, dt);
         // Pair rows on Δa = u_i − u_j, i < j.
         for i in 0..n {
             for j in (i + 1)..n {
@@ -538,7 +534,7 @@ impl SafetyFilter {
                 match s.cbf {
                     // The barrier's own rows, with the τ = 0 row's vanishing terms left out.
                     CbfKind::SecondOrder => {
-                        let (r0, r1) = second_order_pair(s.gamma, s.safety_distance_m, &rel, dt);
+                        let (r0, r1) = second_order_pair(&terms, rel.dp, rel.dv);
                         st.rows.push(r0);
                         st.rows.extend(r1);
                     }
@@ -690,31 +686,32 @@ impl SafetyFilter {
         let grid = if use_grid && lists.is_none() && st.grid.build(p, radius) { Some(&st.grid) } else { None };
         let range = s.sensing_range_m.unwrap_or(f64::INFINITY);
         let capture = st.capture.is_some();
-        st.agents.par_iter_mut().zip(out.par_iter_mut()).enumerate().for_each(|(i, (a, o))| {
+        let each = |w: &mut AgentScratch, (i, (a, o)): (usize, (&mut AgentSlot, &mut Vec3))| {
             a.report = FilterStep::default();
             a.fell_back = false;
             match (lists, grid) {
                 // Filtered inside `solve_agent`, with the rows.
-                (Some(_), _) => a.neighbours.clear(),
-                (None, Some(g)) => g.neighbours_within(p, i, radius, &mut a.neighbours),
+                (Some(_), _) => w.neighbours.clear(),
+                (None, Some(g)) => g.neighbours_within(p, i, radius, &mut w.neighbours),
                 (None, None) => {
-                    a.neighbours.clear();
-                    a.neighbours.extend((0..n).filter(|&j| j != i && (p[i] - p[j]).norm() <= range));
+                    w.neighbours.clear();
+                    w.neighbours.extend((0..n).filter(|&j| j != i && (p[i] - p[j]).norm() <= range));
                 }
             }
             let listed = lists.map(|l| (l.candidates(i), radius));
-            *o = self.solve_agent(i, p, v, u_hat, dt, a, capture, listed);
+            *o = self.solve_agent(i, p, v, u_hat, dt, a, w, capture, listed);
             if check_far && grid.is_some() && !self.far_field_clear(radius, o.norm(), v[i].norm() + vmax, dt) {
                 a.fell_back = true;
                 let first = a.report;
-                a.neighbours.clear();
-                a.neighbours.extend((0..n).filter(|&j| j != i));
-                *o = self.solve_agent(i, p, v, u_hat, dt, a, capture, None);
+                w.neighbours.clear();
+                w.neighbours.extend((0..n).filter(|&j| j != i));
+                *o = self.solve_agent(i, p, v, u_hat, dt, a, w, capture, None);
                 a.report.solves += first.solves;
                 a.report.solve_time_s += first.solve_time_s;
                 a.report.max_solve_s = a.report.max_solve_s.max(first.max_solve_s);
             }
-        });
+        };
+        st.agents.par_iter_mut().zip(out.par_iter_mut()).enumerate().for_each_init(AgentScratch::default, each);
         let mut report = FilterStep::default();
         for (i, a) in st.agents.iter().enumerate() {
             report.solves += a.report.solves;
@@ -730,8 +727,66 @@ impl SafetyFilter {
         report
     }
 
-    /// Builds and solves agent i's QP against `a.neighbours`; returns u*_i. When û_i already
-    /// satisfies every row and the box, no QP is built at all.
+    /// Appends agent i's share of the rows of every sensed pair `(j, Δp = p_i − p_j)` to
+    /// `rows` (with j in `row_j`); returns the largest violation of those rows at û_i.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn pair_rows(
+        &self,
+        sensed: impl Iterator<Item = (usize, Vec3)>,
+        v: &[Vec3],
+        vi: Vec3,
+        ui: Vec3,
+        dt: f64,
+        share: AgentShare,
+        rows: &mut Vec<CbfRow>,
+        row_j: &mut Vec<u32>,
+    ) -> f64 {
+        let s = &self.settings;
+        let brake = -2.0 * s.gamma;
+        let mut worst: f64 = 0.0;
+        match s.cbf {
+            // The same rows as `SecondOrderCbf::rows`, with the per-step terms computed once.
+            CbfKind::SecondOrder => {
+                let terms = PairTerms::new(s.gamma, s.safety_distance_m, dt);
+                for (j, dp) in sensed {
+                    let dv = vi - v[j];
+                    // u_i^f − u_j^f = −2γ·Δv.
+                    let dfall = dv * brake;
+                    let (r0, r1) = second_order_pair(&terms, dp, dv);
+                    let r0 = share.take(r0, dfall, false);
+                    worst = worst.max(r0.coeff.dot(&ui) - r0.bound);
+                    rows.push(r0);
+                    row_j.push(j as u32);
+                    if let Some(r1) = r1 {
+                        let r1 = share.take(r1, dfall, true);
+                        worst = worst.max(r1.coeff.dot(&ui) - r1.bound);
+                        rows.push(r1);
+                        row_j.push(j as u32);
+                    }
+                }
+            }
+            CbfKind::Braking => {
+                for (j, dp) in sensed {
+                    let dv = vi - v[j];
+                    let dfall = dv * brake;
+                    let before = rows.len();
+                    self.barrier.rows(&Relative { dp, dv }, s.safety_distance_m, self.braking_accel(), dt, rows);
+                    for k in before..rows.len() {
+                        let r = share.take(rows[k], dfall, k > before);
+                        worst = worst.max(r.coeff.dot(&ui) - r.bound);
+                        rows[k] = r;
+                        row_j.push(j as u32);
+                    }
+                }
+            }
+        }
+        worst
+    }
+
+    /// Builds and solves agent i's QP in the scratch `w`, against the Verlet candidates
+    /// `listed` (the candidate list and the sensing radius) or else `w.neighbours`; returns u*_i.
+    /// When û_i already satisfies every row and the box, no QP is built at all.
     #[allow(clippy::too_many_arguments)]
     fn solve_agent(
         &self,
@@ -740,89 +795,38 @@ impl SafetyFilter {
         v: &[Vec3],
         u_hat: &[Vec3],
         dt: f64,
-        a: &mut AgentQp,
+        a: &mut AgentSlot,
+        w: &mut AgentScratch,
         capture: bool,
         listed: Option<(&[u32], f64)>,
     ) -> Vec3 {
         let s = &self.settings;
-        a.rows.clear();
-        a.owners.clear();
-        a.row_j.clear();
+        w.rows.clear();
+        w.owners.clear();
+        w.row_j.clear();
         a.report = FilterStep::default();
         a.blocker = None;
-        let ui = u_hat[i];
+        let (pi, vi, ui) = (p[i], v[i], u_hat[i]);
+        let share = AgentShare { rule: s.share_rule, share: s.share, fi: vi * (-2.0 * s.gamma) };
         // Largest violation of any row at û_i, as `FilterQp::max_violation` measures it.
-        let mut worst: f64 = 0.0;
-        let brake = -2.0 * s.gamma;
-        let fi = v[i] * brake;
-        // Agent i's part of a pair row: its share of the bound (`end_of_hold`: a row after the
-        // pair's first, which the brake split may relax; see [`ShareRule::Brake`]).
-        let share = |r: CbfRow, dfall: Vec3, end_of_hold: bool| -> CbfRow {
-            match s.share_rule {
-                ShareRule::Fixed => CbfRow { coeff: r.coeff, bound: r.bound * s.share },
-                ShareRule::Brake => {
-                    let slack = r.bound - r.coeff.dot(&dfall);
-                    // End-of-hold rows the fallback itself misses are relaxed by that miss.
-                    let slack = if end_of_hold { slack.max(0.0) } else { slack };
-                    CbfRow { coeff: r.coeff, bound: r.coeff.dot(&fi) + 0.5 * slack }
-                }
-            }
-        };
-        let (rows, row_j) = (&mut a.rows, &mut a.row_j);
-        let mut pair = |j: usize, dp: Vec3| {
-            let rel = Relative { dp, dv: v[i] - v[j] };
-            // u_i^f − u_j^f = −2γ·Δv.
-            let dfall = rel.dv * brake;
-            match s.cbf {
-                // The same rows as `SecondOrderCbf::rows`, without the dynamic call, built and
-                // split in registers and stored once (re-reading rows just written in pieces
-                // stalls on store forwarding).
-                CbfKind::SecondOrder => {
-                    let (r0, r1) = second_order_pair(s.gamma, s.safety_distance_m, &rel, dt);
-                    let r0 = share(r0, dfall, false);
-                    worst = worst.max(r0.coeff.dot(&ui) - r0.bound);
-                    rows.push(r0);
-                    row_j.push(j as u32);
-                    if let Some(r1) = r1 {
-                        let r1 = share(r1, dfall, true);
-                        worst = worst.max(r1.coeff.dot(&ui) - r1.bound);
-                        rows.push(r1);
-                        row_j.push(j as u32);
-                    }
-                }
-                CbfKind::Braking => {
-                    let before = rows.len();
-                    self.barrier.rows(&rel, s.safety_distance_m, self.braking_accel(), dt, rows);
-                    for k in before..rows.len() {
-                        let r = share(rows[k], dfall, k > before);
-                        worst = worst.max(r.coeff.dot(&ui) - r.bound);
-                        rows[k] = r;
-                        row_j.push(j as u32);
-                    }
-                }
-            }
-        };
-        let pi = p[i];
-        match listed {
+        let mut worst = match listed {
             // Verlet candidates: the brute-force test, `‖p_i − p_j‖ ≤ R`, fused with the rows.
             Some((candidates, range)) => {
                 let within = verlet::Within::new(range);
-                for &j in candidates {
+                let sensed = candidates.iter().filter_map(|&j| {
                     let dp = pi - p[j as usize];
-                    if within.test(dp) {
-                        pair(j as usize, dp);
-                    }
-                }
+                    within.test(dp).then_some((j as usize, dp))
+                });
+                self.pair_rows(sensed, v, vi, ui, dt, share, &mut w.rows, &mut w.row_j)
             }
             None => {
-                for &j in &a.neighbours {
-                    pair(j, pi - p[j]);
-                }
+                let sensed = w.neighbours.iter().map(|&j| (j, pi - p[j]));
+                self.pair_rows(sensed, v, vi, ui, dt, share, &mut w.rows, &mut w.row_j)
             }
-        }
-        let pairs = a.rows.len();
-        self.environment_rows(i, p[i], v[i], dt, &mut a.rows, &mut a.owners);
-        for r in &a.rows[pairs..] {
+        };
+        let pairs = w.rows.len();
+        self.environment_rows(i, p[i], v[i], dt, &mut w.rows, &mut w.owners);
+        for r in &w.rows[pairs..] {
             worst = worst.max(r.coeff.dot(&ui) - r.bound);
         }
         let box_bound = s.accel_bound(i);
@@ -836,9 +840,9 @@ impl SafetyFilter {
         // when the kernel does not finish.
         let built = capture || !self.kernel;
         if built {
-            agent_qp(&mut a.qp, ui, &a.rows, box_bound);
+            agent_qp(&mut w.qp, ui, &w.rows, box_bound);
             if capture {
-                a.captured.push(a.qp.clone());
+                a.captured.push(w.qp.clone());
             }
         }
         let mut report = FilterStep::default();
@@ -847,39 +851,40 @@ impl SafetyFilter {
             // The common case: the exact three-variable kernel. What it cannot finish
             // (infeasible rows, the step cap) goes to the general solver, which relaxes.
             let t0 = Instant::now();
-            let outcome = a.projector.solve(ui, &a.rows, box_bound);
+            let outcome = w.projector.solve(ui, &w.rows, box_bound);
             let el = t0.elapsed().as_secs_f64();
             report.solves += 1;
             report.solve_time_s += el;
             report.max_solve_s = el;
             if outcome == project3::Outcome::Solved {
-                o = Some(a.projector.u);
-                a.sol.row_mult.clear();
-                a.sol.row_mult.extend_from_slice(&a.projector.mult);
+                o = Some(w.projector.u);
+                w.sol.row_mult.clear();
+                w.sol.row_mult.extend_from_slice(&w.projector.mult);
             } else if !built {
-                agent_qp(&mut a.qp, ui, &a.rows, box_bound);
+                agent_qp(&mut w.qp, ui, &w.rows, box_bound);
             }
         }
         let o = match o {
             Some(o) => o,
             None => {
-                solve_with_relaxation(a.solver.as_mut(), &mut a.qp, &mut a.sol, s.slack_weight, &mut report);
-                Vec3::new(a.sol.x[0], a.sol.x[1], a.sol.x[2])
+                let solver = a.solver.get_or_insert_with(|| s.solver.make_for(s.mode));
+                solve_with_relaxation(solver.as_mut(), &mut w.qp, &mut w.sol, s.slack_weight, &mut report);
+                Vec3::new(w.sol.x[0], w.sol.x[1], w.sol.x[2])
             }
         };
         report.active = (o - ui).norm() > 1e-9;
         a.report = report;
         let mut best = (0.0, usize::MAX);
-        for (k, &m) in a.sol.row_mult.iter().enumerate() {
+        for (k, &m) in w.sol.row_mult.iter().enumerate() {
             if m > best.0 {
                 best = (m, k);
             }
         }
         if best.1 < pairs {
-            let j = a.row_j[best.1] as usize;
+            let j = w.row_j[best.1] as usize;
             a.blocker = Some((p[j] - p[i]).try_normalize(1e-12).unwrap_or(Vec3::x()));
         } else if best.1 != usize::MAX {
-            a.blocker = Some(a.owners[best.1 - pairs].towards);
+            a.blocker = Some(w.owners[best.1 - pairs].towards);
         }
         o
     }
@@ -963,34 +968,65 @@ impl SafetyFilter {
     }
 }
 
-/// Exactly the rows of [`SecondOrderCbf::rows`] (same operations in the same order, so the same
-/// bits — a unit test holds it to that), with the quantities both rows share computed once
-/// and the τ = 0 row's vanishing terms left out: the row at the sample and, when dt > 0, the
-/// end-of-hold row.
+/// The per-step constants of the second-order rows: the terms at the sample and at the end
+/// of the hold (when dt > 0), and D² (m²).
+#[derive(Debug, Clone, Copy)]
+struct PairTerms {
+    sample: SecondOrderTerms,
+    hold: Option<SecondOrderTerms>,
+    dist2: f64,
+}
+
+impl PairTerms {
+    fn new(gamma: f64, dist: f64, dt: f64) -> Self {
+        Self {
+            sample: SecondOrderTerms::new(gamma, 0.0),
+            hold: (dt > 0.0).then(|| SecondOrderTerms::new(gamma, dt)),
+            dist2: dist * dist,
+        }
+    }
+}
+
+/// Exactly the rows of [`SecondOrderCbf::rows`] for Δp, Δv (same operations in the same order,
+/// so the same bits — a unit test holds it to that), with the quantities both rows share
+/// computed once: the row at the sample and, when dt > 0, the end-of-hold row.
 #[inline(always)]
-fn second_order_pair(g: f64, dist: f64, rel: &Relative, dt: f64) -> (CbfRow, Option<CbfRow>) {
-    let (dp, dv) = (rel.dp, rel.dv);
+fn second_order_pair(t: &PairTerms, dp: Vec3, dv: Vec3) -> (CbfRow, Option<CbfRow>) {
     let (pv, vv) = (dp.dot(&dv), dv.norm_squared());
-    let h = dp.norm_squared() - dist * dist;
-    let k0 = 2.0 * vv + 4.0 * g * pv + g * g * h;
-    let r0 = CbfRow { coeff: -(dp * 2.0), bound: k0 };
-    if dt > 0.0 {
-        let tau = dt;
-        let k = k0 + tau * (4.0 * g * vv + 2.0 * g * g * pv) + tau * tau * g * g * vv;
-        let c = dp * 2.0
-            + (dv * 6.0 + dp * (4.0 * g)) * tau
-            + (dv * (6.0 * g) + dp * (g * g)) * (tau * tau)
-            + dv * (g * g * tau * tau * tau);
-        (r0, Some(CbfRow { coeff: -c, bound: k }))
-    } else {
-        (r0, None)
+    let h = dp.norm_squared() - t.dist2;
+    (t.sample.row(dp, dv, pv, vv, h), t.hold.map(|k| k.row(dp, dv, pv, vv, h)))
+}
+
+/// How agent i takes its part of a pair row (SPEC §6): a fixed share ρ of the bound, or the
+/// brake split around the common fallback u^f = −2γv (`fi` = u_i^f, m/s²).
+#[derive(Debug, Clone, Copy)]
+struct AgentShare {
+    rule: ShareRule,
+    share: f64,
+    fi: Vec3,
+}
+
+impl AgentShare {
+    /// Agent i's part of pair row `r`, where `dfall` = u_i^f − u_j^f and `end_of_hold` marks a
+    /// row after the pair's first, which the brake split may relax (see [`ShareRule::Brake`]).
+    #[inline(always)]
+    fn take(&self, r: CbfRow, dfall: Vec3, end_of_hold: bool) -> CbfRow {
+        match self.rule {
+            ShareRule::Fixed => CbfRow { coeff: r.coeff, bound: r.bound * self.share },
+            ShareRule::Brake => {
+                let slack = r.bound - r.coeff.dot(&dfall);
+                // End-of-hold rows the fallback itself misses are relaxed by that miss.
+                let slack = if end_of_hold { slack.max(0.0) } else { slack };
+                CbfRow { coeff: r.coeff, bound: r.coeff.dot(&self.fi) + 0.5 * slack }
+            }
+        }
     }
 }
 
 /// [`second_order_pair`] appended to a vector.
 #[cfg(test)]
 fn second_order_rows(g: f64, dist: f64, rel: &Relative, dt: f64, out: &mut Vec<CbfRow>) {
-    let (r0, r1) = second_order_pair(g, dist, rel, dt);
+    let (r0, r1) = second_order_pair(&PairTerms::new(g, dist, dt), rel.dp, rel.dv);
     out.push(r0);
     out.extend(r1);
 }
