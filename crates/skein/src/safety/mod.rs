@@ -306,6 +306,55 @@ struct AgentSlot {
     fell_back: bool,
     /// QPs recorded while capture is on.
     captured: Vec<FilterQp>,
+    /// The constraints active at the agent's last kernel solve, the next one's warm start.
+    warm: [RowId; 3],
+    warm_len: u8,
+}
+
+/// A constraint of an agent's QP by identity, so that the next step can find it again: the
+/// `k`-th row of the pair with neighbour `j`, the `e`-th environment row, or box row `b`
+/// (+x, −x, +y, −y, +z, −z).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+enum RowId {
+    #[default]
+    None,
+    Pair {
+        /// The neighbour.
+        j: u32,
+        /// Which of the pair's rows.
+        k: u8,
+    },
+    Env(u16),
+    Box(u8),
+}
+
+impl RowId {
+    /// The identity of constraint `c` of the kernel's numbering (rows, then the box), for rows
+    /// whose first `pairs` belong to the neighbours `row_j` (grouped, increasing j).
+    fn of(c: usize, row_j: &[u32], pairs: usize, m: usize) -> Self {
+        if c < pairs {
+            let j = row_j[c];
+            let first = row_j[..c].iter().rev().take_while(|&&x| x == j).count();
+            RowId::Pair { j, k: first as u8 }
+        } else if c < m {
+            RowId::Env((c - pairs) as u16)
+        } else {
+            RowId::Box((c - m) as u8)
+        }
+    }
+
+    /// Where this constraint is in the kernel's numbering now, if it still exists.
+    fn find(self, row_j: &[u32], pairs: usize, m: usize) -> Option<usize> {
+        match self {
+            RowId::None => None,
+            RowId::Pair { j, k } => {
+                let c = row_j[..pairs].partition_point(|&x| x < j) + k as usize;
+                (c < pairs && row_j[c] == j).then_some(c)
+            }
+            RowId::Env(e) => (pairs + (e as usize) < m).then_some(pairs + e as usize),
+            RowId::Box(b) => Some(m + b as usize),
+        }
+    }
 }
 
 /// A worker's buffers for one agent's QP at a time. Everything is overwritten for each agent,
@@ -850,9 +899,26 @@ impl SafetyFilter {
         if self.kernel {
             // The common case: the exact three-variable kernel. What it cannot finish
             // (infeasible rows, the step cap) goes to the general solver, which relaxes.
+            // Warm start: the constraints active at this agent's last kernel solve.
+            let m = w.rows.len();
+            let mut warm = [0usize; 3];
+            let mut nw = 0;
+            for id in &a.warm[..a.warm_len as usize] {
+                if let Some(c) = id.find(&w.row_j, pairs, m) {
+                    warm[nw] = c;
+                    nw += 1;
+                }
+            }
             let t0 = Instant::now();
-            let outcome = w.projector.solve(ui, &w.rows, box_bound);
+            let outcome = w.projector.solve_warm(ui, &w.rows, box_bound, &warm[..nw]);
             let el = t0.elapsed().as_secs_f64();
+            a.warm_len = 0;
+            if outcome == project3::Outcome::Solved {
+                for &c in &w.projector.active {
+                    a.warm[a.warm_len as usize] = RowId::of(c, &w.row_j, pairs, m);
+                    a.warm_len += 1;
+                }
+            }
             report.solves += 1;
             report.solve_time_s += el;
             report.max_solve_s = el;
@@ -1235,6 +1301,34 @@ mod tests {
                 all.push(out.clone());
             }
             all
+        }
+
+        /// The kernel, warm-started step to step from each agent's last active set, against
+        /// Clarabel on every agent's QP along a crowded trajectory: the same inputs to the
+        /// interior-point method's accuracy, and the warm starts really taken.
+        #[test]
+        fn warm_started_kernel_matches_clarabel_along_a_trajectory() {
+            let settings = SphereSwap::new(60).safety;
+            let oracle_settings = SafetySettings { solver: SolverChoice::Clarabel, ..settings.clone() };
+            let (f, g) =
+                (SafetyFilter::new(settings.clone()).unwrap(), SafetyFilter::new(oracle_settings.clone()).unwrap());
+            let n = 60;
+            let (mut sf, mut sg) = (FilterState::new(&settings, n), FilterState::new(&oracle_settings, n));
+            let (mut p, mut v, u_hat) = jittered_swarm(n, 2.3, 11);
+            let (mut a, mut b) = (vec![Vec3::zeros(); n], vec![Vec3::zeros(); n]);
+            let mut modified = 0;
+            for _ in 0..40 {
+                f.apply(&p, &v, &u_hat, 0.01, &mut sf, &mut a);
+                g.apply(&p, &v, &u_hat, 0.01, &mut sg, &mut b);
+                for i in 0..n {
+                    let scale = 1.0 + b[i].norm();
+                    assert!((a[i] - b[i]).norm() <= 1e-6 * scale, "agent {i}: {} vs {}", a[i], b[i]);
+                    modified += ((a[i] - u_hat[i]).norm() > 1e-6) as usize;
+                    DoubleIntegrator.step(&mut p[i], &mut v[i], a[i], 0.01);
+                }
+            }
+            let warm = sf.agents.iter().filter(|x| x.warm_len > 0).count();
+            assert!(modified > 200 && warm > 5, "{modified} modified inputs, {warm} agents with a warm start");
         }
 
         #[test]

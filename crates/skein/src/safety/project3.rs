@@ -13,6 +13,13 @@
 //! constraints are infeasible (a nonnegative combination of them says 0 ≤ negative). The
 //! linear algebra is explicit 1 × 1, 2 × 2 and 3 × 3 work, and there is nothing to allocate.
 //!
+//! **Warm start.** [`Projector::solve_warm`] first takes a guessed active set — in the filter,
+//! the constraints active at the agent's previous step — as equalities: the same full steps,
+//! without the checks, give the projection onto their planes and its multipliers. If those
+//! are all ≥ 0 the point is dual feasible and the method carries on from it (usually to find
+//! nothing violated: one scan instead of one per constraint); otherwise it starts cold. The
+//! optimum is the same either way; its last bits may differ with the path.
+//!
 //! The answer is the unique optimum of the strictly convex QP; the filter's tests hold it to
 //! Clarabel's KKT conditions. Anything this kernel does not finish (infeasible rows, the
 //! iteration cap) goes to the general solvers, which relax and report (SPEC §6).
@@ -47,6 +54,11 @@ pub struct Projector {
     pub mult: Vec<f64>,
     /// Major and minor steps of the last solve.
     pub steps: usize,
+    /// The constraints active at the optimum (rows by index, then the box rows +x, −x, +y, −y,
+    /// +z, −z as `rows.len()` + 0…5), for warm starts.
+    pub active: Vec<usize>,
+    /// Whether the last solve's warm start was taken (dual feasible).
+    pub warm_taken: bool,
 }
 
 /// Constraint k: rows first, then the box rows +x, −x, +y, −y, +z, −z.
@@ -65,10 +77,18 @@ fn constraint(rows: &[CbfRow], box_bound: f64, k: usize) -> (Vec3, f64) {
 impl Projector {
     /// Projects `target` onto { u : coeffᵀu ≤ bound for every row, |u|∞ ≤ `box_bound` }.
     pub fn solve(&mut self, target: Vec3, rows: &[CbfRow], box_bound: f64) -> Outcome {
+        self.solve_warm(target, rows, box_bound, &[])
+    }
+
+    /// [`Self::solve`] starting from the guessed active set `warm` (numbered as
+    /// [`Self::active`]; unknown or repeated indices are skipped). See the module docs.
+    pub fn solve_warm(&mut self, target: Vec3, rows: &[CbfRow], box_bound: f64, warm: &[usize]) -> Outcome {
         let m = rows.len();
         let total = if box_bound.is_finite() { m + 6 } else { m };
         self.mult.clear();
         self.mult.resize(m, 0.0);
+        self.active.clear();
+        self.warm_taken = false;
         let mut u = target;
         // Active set: constraint indices, their unit normals, scales and multipliers (of the
         // unit-normal constraints).
@@ -78,6 +98,40 @@ impl Projector {
         let mut lam = [0.0f64; 3];
         let mut q = 0usize;
         self.steps = 0;
+        if !warm.is_empty() {
+            // The guessed constraints as equalities, by full steps; kept only if dual feasible.
+            for &p in warm {
+                if q == 3 || p >= total || act[..q].contains(&p) {
+                    continue;
+                }
+                let (ap, bp) = constraint(rows, box_bound, p);
+                let sp = ap.norm();
+                if !(sp > 0.0 && sp.is_finite()) {
+                    continue;
+                }
+                let (np, bp) = (ap / sp, bp / sp);
+                let (z, r) = directions(&nrm[..q], np);
+                let zn = z.norm();
+                if zn.is_nan() || zn <= DEP_TOL {
+                    continue;
+                }
+                let t = (np.dot(&u) - bp) / z.dot(&np);
+                u -= z * t;
+                for j in 0..q {
+                    lam[j] -= t * r[j];
+                }
+                act[q] = p;
+                nrm[q] = np;
+                scl[q] = sp;
+                lam[q] = t;
+                q += 1;
+            }
+            self.warm_taken = q > 0 && lam[..q].iter().all(|&l| l >= 0.0) && u.iter().all(|x| x.is_finite());
+            if !self.warm_taken {
+                u = target;
+                q = 0;
+            }
+        }
         loop {
             // The most violated constraint (any violated one would do; the optimum is unique).
             let mut p = usize::MAX;
@@ -167,6 +221,7 @@ impl Projector {
                 self.mult[act[j]] = lam[j].max(0.0) / scl[j];
             }
         }
+        self.active.extend_from_slice(&act[..q]);
         Outcome::Solved
     }
 }
@@ -224,6 +279,67 @@ mod tests {
         qp
     }
 
+    /// A random instance shaped like the filter's (pairs of nearly parallel rows, some binding,
+    /// a box in every third case): target, rows, box bound.
+    fn instance(rng: &mut impl Rng, case: usize) -> (Vec3, Vec<CbfRow>, f64) {
+        let m = rng.random_range(1..30);
+        let mut rows = Vec::new();
+        let target = Vec3::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0));
+        while rows.len() < m {
+            let dir = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            let scale = rng.random_range(0.1..20.0);
+            let bound = rng.random_range(-3.0..6.0) * scale;
+            rows.push(CbfRow { coeff: dir * scale, bound });
+            if rng.random_bool(0.5) {
+                // The end-of-hold companion: nearly parallel, nearly the same bound.
+                let tilt = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), 0.0) * 0.03;
+                rows.push(CbfRow { coeff: (dir + tilt) * scale * 1.02, bound: bound * 1.01 + 0.01 });
+            }
+        }
+        let box_bound = if case % 3 == 0 { rng.random_range(0.5..6.0) } else { f64::INFINITY };
+        (target, rows, box_bound)
+    }
+
+    /// Warm starts — from the previous solve's active set on a slightly moved instance (what
+    /// the filter sees step to step), and from arbitrary guesses — end where a cold start
+    /// does: the same status, and the same point and multipliers to rounding.
+    #[test]
+    fn warm_starts_end_where_cold_starts_do() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let (mut cold, mut warm) = (Projector::default(), Projector::default());
+        let (mut taken, mut solved) = (0, 0);
+        for case in 0..3000 {
+            let (target, rows, box_bound) = instance(&mut rng, case);
+            if cold.solve(target, &rows, box_bound) != Outcome::Solved {
+                continue;
+            }
+            let guess: Vec<usize> = if case % 4 == 3 {
+                (0..rng.random_range(1..5)).map(|_| rng.random_range(0..rows.len() + 8)).collect()
+            } else {
+                cold.active.clone()
+            };
+            // The next step: every bound and the target moved a little.
+            let moved: Vec<CbfRow> = rows
+                .iter()
+                .map(|r| CbfRow { coeff: r.coeff, bound: r.bound + rng.random_range(-0.05..0.05) })
+                .collect();
+            let target = target + Vec3::new(rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05), 0.0);
+            let want = cold.solve(target, &moved, box_bound);
+            let got = warm.solve_warm(target, &moved, box_bound, &guess);
+            assert_eq!(got, want, "case {case}");
+            taken += warm.warm_taken as usize;
+            if want == Outcome::Solved {
+                solved += 1;
+                let scale = 1.0 + cold.u.norm();
+                assert!((warm.u - cold.u).norm() <= 1e-9 * scale, "case {case}: {} vs {}", warm.u, cold.u);
+                for (a, b) in warm.mult.iter().zip(&cold.mult) {
+                    assert!((a - b).abs() <= 1e-7 * (1.0 + b.abs()), "case {case}: multiplier {a} vs {b}");
+                }
+            }
+        }
+        assert!(solved > 1000 && taken > 500, "{solved} solved, {taken} warm starts taken");
+    }
+
     /// Random instances shaped like the filter's (pairs of nearly parallel rows, some binding,
     /// sometimes a box), against Clarabel: same status, KKT residuals ≤ 1e-8 and the same point.
     #[test]
@@ -234,23 +350,7 @@ mod tests {
         let mut sol = QpSolution::default();
         let (mut solved, mut infeasible) = (0, 0);
         for case in 0..3000 {
-            let m = rng.random_range(1..30);
-            let mut rows = Vec::new();
-            let target =
-                Vec3::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0));
-            while rows.len() < m {
-                let dir =
-                    Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
-                let scale = rng.random_range(0.1..20.0);
-                let bound = rng.random_range(-3.0..6.0) * scale;
-                rows.push(CbfRow { coeff: dir * scale, bound });
-                if rng.random_bool(0.5) {
-                    // The end-of-hold companion: nearly parallel, nearly the same bound.
-                    let tilt = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), 0.0) * 0.03;
-                    rows.push(CbfRow { coeff: (dir + tilt) * scale * 1.02, bound: bound * 1.01 + 0.01 });
-                }
-            }
-            let box_bound = if case % 3 == 0 { rng.random_range(0.5..6.0) } else { f64::INFINITY };
+            let (target, rows, box_bound) = instance(&mut rng, case);
             let qp = qp_of(target, &rows, box_bound);
             let want = clarabel.solve(&qp, &mut sol);
             let got = proj.solve(target, &rows, box_bound);

@@ -176,7 +176,9 @@ impl NeighbourLists {
         let best_of = |i: usize, list: &Vec<u32>| {
             let mut best: Option<(f64, u32, u32)> = None;
             let pi = p[i];
-            for &j in list.iter().filter(|&&j| j as usize > i) {
+            // Lists are increasing: the j > i are a suffix.
+            let after = list.partition_point(|&j| j as usize <= i);
+            for &j in &list[after..] {
                 let d2 = (pi - p[j as usize]).norm_squared();
                 if best.is_none_or(|(bd, _, _)| d2 < bd) {
                     best = Some((d2, i as u32, j));
