@@ -51,11 +51,11 @@ use crate::Vec3;
 pub struct SphereSwap {
     /// Number of agents N.
     pub agents: usize,
-    /// Shell area per agent A (m²) [16].
+    /// Shell area per agent A (m²) \[default: 16\].
     pub area_per_agent_m2: f64,
-    /// Peak reference speed v_peak of the swap (m/s) [2].
+    /// Peak reference speed v_peak of the swap (m/s) \[default: 2\].
     pub peak_speed_mps: f64,
-    /// Hold after the swap (s) [30].
+    /// Hold after the swap (s) \[default: 30\].
     pub settle_s: f64,
     /// Protocol gains [the paper's: k1 = 1, k2 = 2, k3 = 0.5, k4 = 1].
     pub gains: Gains,
@@ -63,7 +63,7 @@ pub struct SphereSwap {
     /// active-set, D_s = 2 m, deadlock rule on with its defaults; the speed limit, when unset,
     /// becomes [`SafetySettings::sensing_speed_limit`]].
     pub safety: SafetySettings,
-    /// Control step (s) [0.01].
+    /// Control step (s) \[default: 0.01\].
     pub dt_s: f64,
 }
 

@@ -7,7 +7,7 @@
 //! - [`graph`]: directed topologies, Laplacians, spanning trees (SPEC §2, Lemma 1);
 //! - [`protocol`]: the formation protocol, paper eq. 3 (SPEC §4);
 //! - [`switching`]: switching signals σ(t) and their schedules (SPEC §2);
-//! - [`reference`]: switched references, shapes and smooth phase changes (SPEC §3);
+//! - [`reference`](mod@reference): switched references, shapes and smooth phase changes (SPEC §3);
 //! - [`dynamics`]: the exact sample-and-hold double integrator (SPEC §1);
 //! - [`safety`]: barrier kinds, the CBF-QP filter and deadlock resolution (SPEC §6);
 //! - [`qp`]: the safety filter's QPs and solvers behind the [`qp::QpSolver`] trait (SPEC §6);
