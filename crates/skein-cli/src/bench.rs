@@ -28,7 +28,7 @@ use serde::Serialize;
 use serde_json::{json, Map, Value};
 use skein::builtin::{jittered_swarm, SphereSwap};
 use skein::qp::{FilterQp, QpSolution, QpStatus};
-use skein::safety::{FilterMode, FilterState, SafetyFilter, SolverChoice};
+use skein::safety::{FilterState, SafetyFilter, SolverChoice};
 use skein::sim::{Frame, NoObserver, Observer};
 use skein::Vec3;
 use skein_cli::load;
@@ -312,7 +312,7 @@ fn paper_instances() -> Result<Vec<FilterQp>> {
 /// Solves every instance in order `rounds` times with a fresh solver of `choice`; returns every
 /// solve time and the last round's solutions.
 fn replay(qps: &[FilterQp], choice: SolverChoice, rounds: usize) -> Result<(Vec<f64>, Vec<QpSolution>)> {
-    let mut solver = choice.make_for(FilterMode::Centralized);
+    let mut solver = choice.make();
     let mut sols = vec![QpSolution::default(); qps.len()];
     // One untimed round: first-touch allocations and caches.
     for (qp, sol) in qps.iter().zip(&mut sols) {

@@ -56,17 +56,12 @@ pub enum SolverChoice {
 }
 
 impl SolverChoice {
-    /// A fresh solver of this kind for a filter in `mode` (the same kind for either mode).
-    pub fn make_for(self, _mode: FilterMode) -> Box<dyn QpSolver> {
+    /// A fresh solver of this kind (the same kind serves either filter mode).
+    pub fn make(self) -> Box<dyn QpSolver> {
         match self {
             SolverChoice::DualActiveSet => Box::new(DualActiveSetSolver::default()),
             SolverChoice::Clarabel => Box::new(ClarabelSolver::default()),
         }
-    }
-
-    /// A fresh solver of this kind.
-    pub fn make(self) -> Box<dyn QpSolver> {
-        self.make_for(FilterMode::Centralized)
     }
 }
 
@@ -418,7 +413,7 @@ impl FilterState {
             Vec::new()
         };
         Self {
-            solver: settings.solver.make_for(settings.mode),
+            solver: settings.solver.make(),
             qp: FilterQp::new(vec![0.0; 3 * n]),
             sol: QpSolution::default(),
             owners: Vec::new(),
@@ -874,7 +869,7 @@ impl SafetyFilter {
             }
         };
         let pairs = w.rows.len();
-        self.environment_rows(i, p[i], v[i], dt, &mut w.rows, &mut w.owners);
+        self.environment_rows(i, pi, vi, dt, &mut w.rows, &mut w.owners);
         for r in &w.rows[pairs..] {
             worst = worst.max(r.coeff.dot(&ui) - r.bound);
         }
@@ -912,17 +907,15 @@ impl SafetyFilter {
             let t0 = Instant::now();
             let outcome = w.projector.solve_warm(ui, &w.rows, box_bound, &warm[..nw]);
             let el = t0.elapsed().as_secs_f64();
+            report.solves += 1;
+            report.solve_time_s += el;
+            report.max_solve_s = el;
             a.warm_len = 0;
             if outcome == project3::Outcome::Solved {
                 for &c in &w.projector.active {
                     a.warm[a.warm_len as usize] = RowId::of(c, &w.row_j, pairs, m);
                     a.warm_len += 1;
                 }
-            }
-            report.solves += 1;
-            report.solve_time_s += el;
-            report.max_solve_s = el;
-            if outcome == project3::Outcome::Solved {
                 o = Some(w.projector.u);
                 w.sol.row_mult.clear();
                 w.sol.row_mult.extend_from_slice(&w.projector.mult);
@@ -933,7 +926,7 @@ impl SafetyFilter {
         let o = match o {
             Some(o) => o,
             None => {
-                let solver = a.solver.get_or_insert_with(|| s.solver.make_for(s.mode));
+                let solver = a.solver.get_or_insert_with(|| s.solver.make());
                 solve_with_relaxation(solver.as_mut(), &mut w.qp, &mut w.sol, s.slack_weight, &mut report);
                 Vec3::new(w.sol.x[0], w.sol.x[1], w.sol.x[2])
             }
