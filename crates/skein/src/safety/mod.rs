@@ -364,6 +364,8 @@ struct AgentScratch {
     neighbours: Vec<usize>,
     /// The neighbour behind each pair row.
     row_j: Vec<u32>,
+    /// Sensed Verlet candidates j with p_i − p_j (the first entries in use).
+    sensed: Vec<(usize, Vec3)>,
     /// The three-variable dual active-set kernel.
     projector: project3::Projector,
 }
@@ -856,11 +858,17 @@ impl SafetyFilter {
         let mut worst = match listed {
             // Verlet candidates: the brute-force test, `‖p_i − p_j‖ ≤ R`, fused with the rows.
             Some((candidates, range)) => {
+                // Sensed candidates first, without a branch per candidate (a third fail the
+                // test, unpredictably).
                 let within = verlet::Within::new(range);
-                let sensed = candidates.iter().filter_map(|&j| {
+                w.sensed.resize(candidates.len(), (0, Vec3::zeros()));
+                let mut k = 0;
+                for &j in candidates {
                     let dp = pi - p[j as usize];
-                    within.test(dp).then_some((j as usize, dp))
-                });
+                    w.sensed[k] = (j as usize, dp);
+                    k += within.test_branchless(dp) as usize;
+                }
+                let sensed = w.sensed[..k].iter().copied();
                 self.pair_rows(sensed, v, vi, ui, dt, share, &mut w.rows, &mut w.row_j)
             }
             None => {
@@ -917,28 +925,33 @@ impl SafetyFilter {
                     a.warm_len += 1;
                 }
                 o = Some(w.projector.u);
-                w.sol.row_mult.clear();
-                w.sol.row_mult.extend_from_slice(&w.projector.mult);
             } else if !built {
                 agent_qp(&mut w.qp, ui, &w.rows, box_bound);
             }
         }
+        // The blocker: the row with the largest multiplier (the first on ties), if positive.
+        let mut best = (0.0, usize::MAX);
+        let mut consider = |k: usize, m: f64| {
+            if m > best.0 || (m == best.0 && m > 0.0 && k < best.1) {
+                best = (m, k);
+            }
+        };
         let o = match o {
-            Some(o) => o,
+            Some(o) => {
+                // Only active rows have multipliers.
+                let mult = &w.projector.mult;
+                w.projector.active.iter().filter(|&&c| c < mult.len()).for_each(|&c| consider(c, mult[c]));
+                o
+            }
             None => {
                 let solver = a.solver.get_or_insert_with(|| s.solver.make());
                 solve_with_relaxation(solver.as_mut(), &mut w.qp, &mut w.sol, s.slack_weight, &mut report);
+                w.sol.row_mult.iter().enumerate().for_each(|(k, &m)| consider(k, m));
                 Vec3::new(w.sol.x[0], w.sol.x[1], w.sol.x[2])
             }
         };
         report.active = (o - ui).norm() > 1e-9;
         a.report = report;
-        let mut best = (0.0, usize::MAX);
-        for (k, &m) in w.sol.row_mult.iter().enumerate() {
-            if m > best.0 {
-                best = (m, k);
-            }
-        }
         if best.1 < pairs {
             let j = w.row_j[best.1] as usize;
             a.blocker = Some((p[j] - p[i]).try_normalize(1e-12).unwrap_or(Vec3::x()));

@@ -42,6 +42,18 @@ impl Within {
         let d2 = dp.norm_squared();
         d2 <= self.r2_lo || (d2 <= self.r2_hi && dp.norm() <= self.r)
     }
+
+    /// [`Self::test`] with a branch only for the rare distances within the margin: for loops
+    /// where the outcome is unpredictable.
+    #[inline(always)]
+    pub fn test_branchless(&self, dp: Vec3) -> bool {
+        let d2 = dp.norm_squared();
+        let (sure, near) = (d2 <= self.r2_lo, d2 <= self.r2_hi);
+        if near & !sure {
+            return dp.norm() <= self.r;
+        }
+        sure
+    }
 }
 
 /// Verlet lists at one radius (see the module docs). Allocations are reused.
@@ -248,6 +260,25 @@ mod tests {
                 assert_eq!(lists.closest_pair(&p), want, "case {case} step {step}");
             }
             assert!(lists.rebuilds >= 2 && lists.rebuilds < 60, "{} rebuilds", lists.rebuilds);
+        }
+    }
+
+    /// The branch-free form decides like the plain one, near the radius included.
+    #[test]
+    fn branchless_within_test_agrees() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let within = Within::new(4.0);
+        for k in 0..20000 {
+            let dir = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            // Half the points within a few ulps of the radius, the rest anywhere in 0..8 m.
+            let len =
+                if k % 2 == 0 { 4.0 * (1.0 + rng.random_range(-4e-16..4e-16)) } else { rng.random_range(0.0..8.0) };
+            let dp = dir.try_normalize(1e-9).unwrap_or(Vec3::x()) * len;
+            assert_eq!(within.test_branchless(dp), within.test(dp), "{dp:?}");
+            assert_eq!(within.test(dp), dp.norm() <= 4.0, "{dp:?}");
+        }
+        for bad in [Vec3::new(f64::NAN, 0.0, 0.0), Vec3::new(f64::INFINITY, 0.0, 0.0)] {
+            assert!(!within.test_branchless(bad) && !within.test(bad));
         }
     }
 
