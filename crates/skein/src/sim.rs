@@ -310,7 +310,6 @@ impl System {
                 errors[i] = TrackingError { ep: ep[i], ev: ev[i] };
                 ref_acc[i] = refs[i].a;
             }
-            m.measure(t, &st.p, &ep, ds, st.filter.lists_mut(), self.filter.settings().sensing_range_m);
             protocol_inputs(&self.gains, &self.topologies[mode], &errors, &ref_acc, &mut u_hat);
             if cbf {
                 let s = self.filter.settings();
@@ -323,6 +322,9 @@ impl System {
             } else {
                 u.copy_from_slice(&u_hat);
             }
+            // After the filter, which may have found the closest pair on its way.
+            let closest = if cbf { st.filter.closest_listed() } else { None };
+            m.measure(t, &st.p, &ep, ds, closest, st.filter.lists_mut(), self.filter.settings().sensing_range_m);
             if k % self.sim.record_every as u64 == 0 || k == self.steps {
                 observer.frame(&Frame { step: k, t, mode, p: &st.p, v: &st.v, u: &u, u_hat: &u_hat, r: &refs });
             }
@@ -595,16 +597,27 @@ impl Metrics {
 
     /// Records one sample. The minimum distance is exact at every size: a scan of every pair up
     /// to [`EXACT_METRICS_MAX_AGENTS`] agents; above, with a finite sensing range R, the closest
-    /// pair within R from the filter's Verlet lists at R (refreshed here for the positions the
-    /// filter then sees), else [`min_pair_distance_with_grid`] on the metrics' own grid, starting from
+    /// pair within R from the filter's Verlet lists at R — `listed`, when the filter found it
+    /// while reading them at this step, or read off the lists (refreshed here) — else [`min_pair_distance_with_grid`] on the metrics' own grid, starting from
     /// cells 1.25× the last sample's minimum (distances change little in one step, so the first
     /// round usually succeeds with few agents per cell).
-    fn measure(&mut self, t: f64, p: &[Vec3], ep: &[Vec3], ds: f64, lists: &mut NeighbourLists, range: Option<f64>) {
+    #[allow(clippy::too_many_arguments)]
+    fn measure(
+        &mut self,
+        t: f64,
+        p: &[Vec3],
+        ep: &[Vec3],
+        ds: f64,
+        listed: Option<Option<(f64, usize, usize)>>,
+        lists: &mut NeighbourLists,
+        range: Option<f64>,
+    ) {
         let closest = if p.len() <= EXACT_METRICS_MAX_AGENTS {
             min_pair_distance(p)
         } else {
-            let near = match range {
-                Some(r) if lists.refresh(p, r) => lists.closest_pair(p),
+            let near = match (listed, range) {
+                (Some(found), _) => found,
+                (None, Some(r)) if lists.refresh(p, r) => lists.closest_pair(p),
                 _ => None,
             };
             near.or_else(|| {

@@ -304,6 +304,8 @@ struct AgentSlot {
     /// The constraints active at the agent's last kernel solve, the next one's warm start.
     warm: [RowId; 3],
     warm_len: u8,
+    /// With the Verlet lists: the smallest ‖p_i − p_j‖² over the candidates j > i (m²).
+    nearest2: f64,
 }
 
 /// A constraint of an agent's QP by identity, so that the next step can find it again: the
@@ -401,6 +403,9 @@ pub struct FilterState {
     pub blockers: Vec<Option<Vec3>>,
     /// How the decentralized filter finds neighbours (default: [`NeighbourSearch::Auto`]).
     pub neighbour_search: NeighbourSearch,
+    /// The closest listed pair of the last step, when the filter used the Verlet lists (see
+    /// [`FilterState::closest_listed`]).
+    closest: Option<Option<(f64, usize, usize)>>,
     /// Decentralized, unlimited sensing range: agent-steps at which the far-field check failed
     /// and the agent's QP was re-solved with every other agent (see [`SafetyFilter::apply`]).
     pub far_field_fallbacks: u64,
@@ -426,6 +431,7 @@ impl FilterState {
             capture: None,
             blockers: vec![None; n],
             neighbour_search: NeighbourSearch::Auto,
+            closest: None,
             far_field_fallbacks: 0,
         }
     }
@@ -434,6 +440,13 @@ impl FilterState {
     /// metrics refresh them from the same positions first and read the closest pair off them.
     pub fn lists_mut(&mut self) -> &mut verlet::NeighbourLists {
         &mut self.lists
+    }
+
+    /// What [`verlet::NeighbourLists::closest_pair`] would return at the positions of the last
+    /// [`SafetyFilter::apply`], if that step used the Verlet lists (found while reading the
+    /// candidates, at no extra pass); `None` if it did not. Taken: a second call gives `None`.
+    pub fn closest_listed(&mut self) -> Option<Option<(f64, usize, usize)>> {
+        self.closest.take()
     }
 
     /// Name of the solver in use.
@@ -758,6 +771,7 @@ impl SafetyFilter {
             }
         };
         st.agents.par_iter_mut().zip(out.par_iter_mut()).enumerate().for_each_init(AgentScratch::default, each);
+        st.closest = lists.map(|l| closest_listed(l, p, &st.agents));
         let mut report = FilterStep::default();
         for (i, a) in st.agents.iter().enumerate() {
             report.solves += a.report.solves;
@@ -860,14 +874,22 @@ impl SafetyFilter {
             Some((candidates, range)) => {
                 // Sensed candidates first, without a branch per candidate (a third fail the
                 // test, unpredictably).
+                // The candidates above i also give the closest-pair metric its minimum.
                 let within = verlet::Within::new(range);
                 w.sensed.resize(candidates.len(), (0, Vec3::zeros()));
+                let above = candidates.partition_point(|&j| j as usize <= i);
                 let mut k = 0;
-                for &j in candidates {
+                let mut nearest2 = f64::INFINITY;
+                for (c, &j) in candidates.iter().enumerate() {
                     let dp = pi - p[j as usize];
+                    let d2 = dp.norm_squared();
+                    if c >= above {
+                        nearest2 = nearest2.min(d2);
+                    }
                     w.sensed[k] = (j as usize, dp);
-                    k += within.test_branchless(dp) as usize;
+                    k += within.test_branchless(dp, d2) as usize;
                 }
+                a.nearest2 = nearest2;
                 let sensed = w.sensed[..k].iter().copied();
                 self.pair_rows(sensed, v, vi, ui, dt, share, &mut w.rows, &mut w.row_j)
             }
@@ -1038,6 +1060,23 @@ impl SafetyFilter {
         }
         hi
     }
+}
+
+/// The closest listed pair (d, i, j), i < j, from each agent's smallest distance² to its
+/// candidates above it: the same answer as [`verlet::NeighbourLists::closest_pair`] (the
+/// lexicographic minimum of (d², i, j), and `None` beyond the lists' radius), with one agent's
+/// candidates read again to name j.
+fn closest_listed(lists: &verlet::NeighbourLists, p: &[Vec3], agents: &[AgentSlot]) -> Option<(f64, usize, usize)> {
+    let mut best: Option<(f64, usize)> = None;
+    for (i, a) in agents.iter().enumerate() {
+        if a.nearest2.is_finite() && best.is_none_or(|(d2, _)| a.nearest2 < d2) {
+            best = Some((a.nearest2, i));
+        }
+    }
+    let (d2, i) = best?;
+    let j = lists.candidates(i).iter().map(|&j| j as usize).find(|&j| j > i && (p[i] - p[j]).norm_squared() == d2)?;
+    let d = d2.sqrt();
+    (d <= lists.radius()).then_some((d, i, j))
 }
 
 /// The per-step constants of the second-order rows: the terms at the sample and at the end
@@ -1335,6 +1374,37 @@ mod tests {
             }
             let warm = sf.agents.iter().filter(|x| x.warm_len > 0).count();
             assert!(modified > 200 && warm > 5, "{modified} modified inputs, {warm} agents with a warm start");
+        }
+
+        /// The closest pair found while reading the candidates is the lists' own, which is the
+        /// brute-force one: along a jittered swarm's trajectory, and on an exact lattice where
+        /// every nearest pair ties.
+        #[test]
+        fn closest_listed_pair_is_the_brute_force_one() {
+            let settings = SphereSwap::new(300).safety;
+            let f = SafetyFilter::new(settings.clone()).unwrap();
+            let n = 300;
+            let mut st = FilterState::new(&settings, n);
+            let (mut p, mut v, u_hat) = jittered_swarm(n, 2.4, 7);
+            let mut out = vec![Vec3::zeros(); n];
+            let check = |p: &[Vec3], st: &mut FilterState, what: &str| {
+                let found = st.closest_listed().expect("the filter used the lists");
+                assert_eq!(found, st.lists.closest_pair(p), "{what}");
+                assert_eq!(found, crate::sim::min_pair_distance(p).filter(|c| c.0 <= 4.0), "{what}");
+                assert_eq!(st.closest_listed(), None, "taken once");
+            };
+            for step in 0..30 {
+                f.apply(&p, &v, &u_hat, 0.01, &mut st, &mut out);
+                check(&p, &mut st, &format!("step {step}"));
+                for i in 0..n {
+                    DoubleIntegrator.step(&mut p[i], &mut v[i], out[i], 0.01);
+                }
+            }
+            let lattice: Vec<Vec3> =
+                (0..n).map(|i| Vec3::new((i % 7) as f64, (i / 7 % 7) as f64, (i / 49) as f64) * 2.5).collect();
+            let still = vec![Vec3::zeros(); n];
+            f.apply(&lattice, &still, &u_hat, 0.01, &mut st, &mut out);
+            check(&lattice, &mut st, "lattice");
         }
 
         #[test]

@@ -43,11 +43,10 @@ impl Within {
         d2 <= self.r2_lo || (d2 <= self.r2_hi && dp.norm() <= self.r)
     }
 
-    /// [`Self::test`] with a branch only for the rare distances within the margin: for loops
-    /// where the outcome is unpredictable.
+    /// [`Self::test`] given d² = `dp.norm_squared()`, with a branch only for the rare
+    /// distances within the margin: for loops where the outcome is unpredictable.
     #[inline(always)]
-    pub fn test_branchless(&self, dp: Vec3) -> bool {
-        let d2 = dp.norm_squared();
+    pub fn test_branchless(&self, dp: Vec3, d2: f64) -> bool {
         let (sure, near) = (d2 <= self.r2_lo, d2 <= self.r2_hi);
         if near & !sure {
             return dp.norm() <= self.r;
@@ -274,11 +273,11 @@ mod tests {
             let len =
                 if k % 2 == 0 { 4.0 * (1.0 + rng.random_range(-4e-16..4e-16)) } else { rng.random_range(0.0..8.0) };
             let dp = dir.try_normalize(1e-9).unwrap_or(Vec3::x()) * len;
-            assert_eq!(within.test_branchless(dp), within.test(dp), "{dp:?}");
+            assert_eq!(within.test_branchless(dp, dp.norm_squared()), within.test(dp), "{dp:?}");
             assert_eq!(within.test(dp), dp.norm() <= 4.0, "{dp:?}");
         }
         for bad in [Vec3::new(f64::NAN, 0.0, 0.0), Vec3::new(f64::INFINITY, 0.0, 0.0)] {
-            assert!(!within.test_branchless(bad) && !within.test(bad));
+            assert!(!within.test_branchless(bad, bad.norm_squared()) && !within.test(bad));
         }
     }
 
