@@ -11,8 +11,10 @@
 //!   agents of a jittered lattice at 3 m spacing ([`jittered_swarm`]) — fixed density, so the
 //!   cost per agent should not grow with N.
 //! - `sphere-swap/<N>`: the whole built-in scenario at dt = 0.01 s (every step timed), with its
-//!   real-time factor, cost per agent-step and safety outcome; `sphere-swap/10000` also reports
-//!   its cost per agent-step relative to `sphere-swap/1000` when both ran.
+//!   real-time factor, cost per agent-step and safety outcome, from the median wall time of its
+//!   runs (three for N = 1000, whose few seconds the machine's load swings most; one for
+//!   10000); `sphere-swap/10000` also reports its cost per agent-step relative to
+//!   `sphere-swap/1000` when both ran.
 //! - `run/paper…`: `skein run paper` as a separate process (this very binary), all outputs
 //!   written; variants without trajectory.csv, with summary.json alone (`--no-trajectory
 //!   --no-figures`: like the Python peer, numbers only) and with Clarabel instead of the
@@ -415,6 +417,16 @@ impl Observer for StepTimer {
     }
 }
 
+/// Runs of `sphere-swap/<n>`: three of the short 1000-agent run, whose single wall time the
+/// machine's moment-to-moment load swings most, and one of anything longer.
+fn sphere_swap_runs(n: usize, quick: bool) -> usize {
+    if quick || n > 1000 {
+        1
+    } else {
+        3
+    }
+}
+
 fn sphere_swap_case(name: &str, n: usize, quick: bool) -> Result<Case> {
     let params = SphereSwap::new(n);
     let mut sc = params.scenario();
@@ -423,7 +435,20 @@ fn sphere_swap_case(name: &str, n: usize, quick: bool) -> Result<Case> {
     }
     let sys = sc.build().map_err(|e| anyhow::anyhow!("sphere-swap: {e}"))?;
     let mut timer = StepTimer { last: None, steps: Vec::with_capacity(sys.steps() as usize) };
-    let s = sys.run(true, &mut timer);
+    let mut walls = Vec::new();
+    let mut s = sys.run(true, &mut timer);
+    walls.push(s.wall_time_s);
+    for _ in 1..sphere_swap_runs(n, quick) {
+        timer.last = None;
+        let again = sys.run(true, &mut timer);
+        walls.push(again.wall_time_s);
+        // Runs are deterministic; if one ever differed, report its worse outcome.
+        s.violations = s.violations.max(again.violations);
+        s.qp.infeasible_steps = s.qp.infeasible_steps.max(again.qp.infeasible_steps);
+        s.qp.failed_steps = s.qp.failed_steps.max(again.qp.failed_steps);
+        s.min_distance_m = s.min_distance_m.min(again.min_distance_m);
+    }
+    let wall = median(&mut walls.clone());
     let agent_steps = n as f64 * (s.steps + 1) as f64;
     let med = median(&mut timer.steps);
     let mut extra = Map::new();
@@ -431,9 +456,11 @@ fn sphere_swap_case(name: &str, n: usize, quick: bool) -> Result<Case> {
     extra.insert("radius_m".into(), json!(params.radius_m()));
     extra.insert("dt_s".into(), json!(s.dt_s));
     extra.insert("sim_s".into(), json!(s.duration_s));
-    extra.insert("wall_s".into(), json!(s.wall_time_s));
-    extra.insert("real_time_factor".into(), json!(s.duration_s / s.wall_time_s));
-    extra.insert("per_agent_step_s".into(), json!(s.wall_time_s / agent_steps));
+    extra.insert("runs".into(), json!(walls.len()));
+    extra.insert("wall_s_each".into(), json!(walls));
+    extra.insert("wall_s".into(), json!(wall));
+    extra.insert("real_time_factor".into(), json!(s.duration_s / wall));
+    extra.insert("per_agent_step_s".into(), json!(wall / agent_steps));
     extra.insert("violations".into(), json!(s.violations));
     extra.insert("infeasible_steps".into(), json!(s.qp.infeasible_steps));
     extra.insert("failed_steps".into(), json!(s.qp.failed_steps));
@@ -524,8 +551,10 @@ fn table(cases: &[Case]) -> String {
                 c.extra["qp_solves_per_step"]
             ),
             n if n.starts_with("sphere-swap/") => {
+                let runs = c.extra.get("runs").and_then(Value::as_u64).unwrap_or(1);
+                let of = if runs > 1 { format!(", median of {runs} runs") } else { String::new() };
                 let mut d = format!(
-                    "per step; {:.1}× real time ({} s simulated in {}), {} per agent-step",
+                    "per step; {:.1}× real time ({} s simulated in {}{of}), {} per agent-step",
                     g("real_time_factor").unwrap_or(f64::NAN),
                     g("sim_s").unwrap_or(f64::NAN),
                     fmt_s(g("wall_s").unwrap_or(f64::NAN)),
