@@ -99,8 +99,17 @@ impl SecondOrderTerms {
     /// The row for Δp (m), Δv (m/s), ΔpᵀΔv, ‖Δv‖² and h = ‖Δp‖² − D² (m²).
     #[inline(always)]
     pub fn row(&self, dp: Vec3, dv: Vec3, pv: f64, vv: f64, h: f64) -> CbfRow {
-        let c = if self.beta == 0.0 { dp * self.alpha } else { dp * self.alpha + dv * self.beta };
-        CbfRow { coeff: -c, bound: self.alpha * vv + self.eps * pv + self.g2 * h }
+        if self.beta == 0.0 {
+            return self.row_without_dv(dp, pv, vv, h);
+        }
+        CbfRow { coeff: -(dp * self.alpha + dv * self.beta), bound: self.alpha * vv + self.eps * pv + self.g2 * h }
+    }
+
+    /// [`Self::row`] for terms known to have β = 0 (those at τ = 0), without testing it.
+    #[inline(always)]
+    pub fn row_without_dv(&self, dp: Vec3, pv: f64, vv: f64, h: f64) -> CbfRow {
+        debug_assert!(self.beta == 0.0);
+        CbfRow { coeff: -(dp * self.alpha), bound: self.alpha * vv + self.eps * pv + self.g2 * h }
     }
 }
 

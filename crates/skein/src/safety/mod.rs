@@ -809,20 +809,15 @@ impl SafetyFilter {
             // The same rows as `SecondOrderCbf::rows`, with the per-step terms computed once.
             CbfKind::SecondOrder => {
                 let terms = PairTerms::new(s.gamma, s.safety_distance_m, dt);
-                for (j, dp) in sensed {
-                    let dv = vi - v[j];
-                    // u_i^f − u_j^f = −2γ·Δv.
-                    let dfall = dv * brake;
-                    let (r0, r1) = second_order_pair(&terms, dp, dv);
-                    let r0 = share.take(r0, dfall, false);
-                    worst = worst.max(r0.coeff.dot(&ui) - r0.bound);
-                    rows.push(r0);
-                    row_j.push(j as u32);
-                    if let Some(r1) = r1 {
-                        let r1 = share.take(r1, dfall, true);
-                        worst = worst.max(r1.coeff.dot(&ui) - r1.bound);
-                        rows.push(r1);
-                        row_j.push(j as u32);
+                // One loop per share rule, so that the rule is not tested per row.
+                match share.rule {
+                    ShareRule::Fixed => {
+                        let take = |r, d, e| share.take_fixed(r, d, e);
+                        worst = second_order_sensed(&terms, sensed, v, vi, ui, brake, take, rows, row_j);
+                    }
+                    ShareRule::Brake => {
+                        let take = |r, d, e| share.take_brake(r, d, e);
+                        worst = second_order_sensed(&terms, sensed, v, vi, ui, brake, take, rows, row_j);
                     }
                 }
             }
@@ -1105,7 +1100,7 @@ impl PairTerms {
 fn second_order_pair(t: &PairTerms, dp: Vec3, dv: Vec3) -> (CbfRow, Option<CbfRow>) {
     let (pv, vv) = (dp.dot(&dv), dv.norm_squared());
     let h = dp.norm_squared() - t.dist2;
-    (t.sample.row(dp, dv, pv, vv, h), t.hold.map(|k| k.row(dp, dv, pv, vv, h)))
+    (t.sample.row_without_dv(dp, pv, vv, h), t.hold.map(|k| k.row(dp, dv, pv, vv, h)))
 }
 
 /// How agent i takes its part of a pair row (SPEC §6): a fixed share ρ of the bound, or the
@@ -1123,15 +1118,70 @@ impl AgentShare {
     #[inline(always)]
     fn take(&self, r: CbfRow, dfall: Vec3, end_of_hold: bool) -> CbfRow {
         match self.rule {
-            ShareRule::Fixed => CbfRow { coeff: r.coeff, bound: r.bound * self.share },
-            ShareRule::Brake => {
-                let slack = r.bound - r.coeff.dot(&dfall);
-                // End-of-hold rows the fallback itself misses are relaxed by that miss.
-                let slack = if end_of_hold { slack.max(0.0) } else { slack };
-                CbfRow { coeff: r.coeff, bound: r.coeff.dot(&self.fi) + 0.5 * slack }
-            }
+            ShareRule::Fixed => self.take_fixed(r, dfall, end_of_hold),
+            ShareRule::Brake => self.take_brake(r, dfall, end_of_hold),
         }
     }
+
+    /// [`Self::take`] under [`ShareRule::Fixed`].
+    #[inline(always)]
+    fn take_fixed(&self, r: CbfRow, _dfall: Vec3, _end_of_hold: bool) -> CbfRow {
+        CbfRow { coeff: r.coeff, bound: r.bound * self.share }
+    }
+
+    /// [`Self::take`] under [`ShareRule::Brake`].
+    #[inline(always)]
+    fn take_brake(&self, r: CbfRow, dfall: Vec3, end_of_hold: bool) -> CbfRow {
+        let slack = r.bound - r.coeff.dot(&dfall);
+        // End-of-hold rows the fallback itself misses are relaxed by that miss.
+        let slack = if end_of_hold { slack.max(0.0) } else { slack };
+        CbfRow { coeff: r.coeff, bound: r.coeff.dot(&self.fi) + 0.5 * slack }
+    }
+}
+
+/// `*worst = worst.max(x)` for a `worst` that is never NaN, without `f64::max`'s NaN fix-up
+/// (a NaN `x` leaves `worst` as it is, as `f64::max` would).
+#[inline(always)]
+fn raise(worst: &mut f64, x: f64) {
+    if x > *worst {
+        *worst = x;
+    }
+}
+
+/// Appends agent i's part, by `take` ([`AgentShare`]), of the second-order rows of every sensed
+/// pair `(j, Δp)` to `rows` (with j in `row_j`); returns the largest violation at û_i = `ui`,
+/// at least 0. `brake` = −2γ.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn second_order_sensed(
+    terms: &PairTerms,
+    sensed: impl Iterator<Item = (usize, Vec3)>,
+    v: &[Vec3],
+    vi: Vec3,
+    ui: Vec3,
+    brake: f64,
+    take: impl Fn(CbfRow, Vec3, bool) -> CbfRow,
+    rows: &mut Vec<CbfRow>,
+    row_j: &mut Vec<u32>,
+) -> f64 {
+    let mut worst = 0.0;
+    for (j, dp) in sensed {
+        let dv = vi - v[j];
+        // u_i^f − u_j^f = −2γ·Δv.
+        let dfall = dv * brake;
+        let (r0, r1) = second_order_pair(terms, dp, dv);
+        let r0 = take(r0, dfall, false);
+        raise(&mut worst, r0.coeff.dot(&ui) - r0.bound);
+        rows.push(r0);
+        row_j.push(j as u32);
+        if let Some(r1) = r1 {
+            let r1 = take(r1, dfall, true);
+            raise(&mut worst, r1.coeff.dot(&ui) - r1.bound);
+            rows.push(r1);
+            row_j.push(j as u32);
+        }
+    }
+    worst
 }
 
 /// [`second_order_pair`] appended to a vector.
