@@ -929,7 +929,8 @@ impl SafetyFilter {
                     nw += 1;
                 }
             }
-            let t0 = Instant::now();
+            // The TSC clock: a vDSO clock read costs a few percent of a crowd's step.
+            let t0 = quanta::Instant::now();
             let outcome = w.projector.solve_warm(ui, &w.rows, box_bound, &warm[..nw]);
             let el = t0.elapsed().as_secs_f64();
             report.solves += 1;
