@@ -865,11 +865,10 @@ impl SafetyFilter {
         let share = AgentShare { rule: s.share_rule, share: s.share, fi: vi * (-2.0 * s.gamma) };
         // Largest violation of any row at û_i, as `FilterQp::max_violation` measures it.
         let mut worst = match listed {
-            // Verlet candidates: the brute-force test, `‖p_i − p_j‖ ≤ R`, fused with the rows.
+            // Verlet candidates: the brute-force test, `‖p_i − p_j‖ ≤ R`, first, without a
+            // branch per candidate (a third fail it, unpredictably); the candidates above i
+            // also give the closest-pair metric its minimum.
             Some((candidates, range)) => {
-                // Sensed candidates first, without a branch per candidate (a third fail the
-                // test, unpredictably).
-                // The candidates above i also give the closest-pair metric its minimum.
                 let within = verlet::Within::new(range);
                 w.sensed.resize(candidates.len(), (0, Vec3::zeros()));
                 let above = candidates.partition_point(|&j| j as usize <= i);
