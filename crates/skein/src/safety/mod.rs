@@ -812,7 +812,7 @@ impl SafetyFilter {
                 // One loop per share rule, so that the rule is not tested per row.
                 match share.rule {
                     ShareRule::Fixed => {
-                        let take = |r, d, e| share.take_fixed(r, d, e);
+                        let take = |r, _, _| share.take_fixed(r);
                         worst = second_order_sensed(&terms, sensed, v, vi, ui, brake, take, rows, row_j);
                     }
                     ShareRule::Brake => {
@@ -1118,14 +1118,14 @@ impl AgentShare {
     #[inline(always)]
     fn take(&self, r: CbfRow, dfall: Vec3, end_of_hold: bool) -> CbfRow {
         match self.rule {
-            ShareRule::Fixed => self.take_fixed(r, dfall, end_of_hold),
+            ShareRule::Fixed => self.take_fixed(r),
             ShareRule::Brake => self.take_brake(r, dfall, end_of_hold),
         }
     }
 
     /// [`Self::take`] under [`ShareRule::Fixed`].
     #[inline(always)]
-    fn take_fixed(&self, r: CbfRow, _dfall: Vec3, _end_of_hold: bool) -> CbfRow {
+    fn take_fixed(&self, r: CbfRow) -> CbfRow {
         CbfRow { coeff: r.coeff, bound: r.bound * self.share }
     }
 
