@@ -70,7 +70,9 @@ impl SolverChoice {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ShareRule {
-    /// Every agent takes `share` of every pair (default; ½ splits each pair evenly).
+    /// Fixed shares ρ_ij + ρ_ji = 1: of each pair (i, j) the agent with the lower index takes
+    /// `share` = ρ of the bound and the other takes 1 − ρ, a rule both can compute (default;
+    /// ρ = ½ splits each pair evenly).
     #[default]
     Fixed,
     /// Split each pair's bound around a common braking fallback u_i^f = −2γ·v_i that both
@@ -118,9 +120,10 @@ pub struct SafetySettings {
     pub mode: FilterMode,
     /// QP solver (default: dual-active-set; clarabel is the oracle).
     pub solver: SolverChoice,
-    /// Agent i's share ρ_ij of each pair's bound in decentralized mode (default: 0.5).
+    /// Decentralized, fixed shares: the share ρ of each pair's bound taken by the pair's agent
+    /// with the lower index; the other takes 1 − ρ (default: 0.5).
     pub share: f64,
-    /// How decentralized shares are split (default: fixed, every agent takes `share`).
+    /// How decentralized shares are split (default: fixed, see [`ShareRule::Fixed`]).
     pub share_rule: ShareRule,
     /// Weight of the slack used when a QP is infeasible (default: 1e6).
     pub slack_weight: f64,
@@ -812,11 +815,11 @@ impl SafetyFilter {
                 // One loop per share rule, so that the rule is not tested per row.
                 match share.rule {
                     ShareRule::Fixed => {
-                        let take = |r, _, _| share.take_fixed(r);
+                        let take = |r, j, _, _| share.take_fixed(r, j);
                         worst = second_order_sensed(&terms, sensed, v, vi, ui, brake, take, rows, row_j);
                     }
                     ShareRule::Brake => {
-                        let take = |r, d, e| share.take_brake(r, d, e);
+                        let take = |r, _, d, e| share.take_brake(r, d, e);
                         worst = second_order_sensed(&terms, sensed, v, vi, ui, brake, take, rows, row_j);
                     }
                 }
@@ -828,7 +831,7 @@ impl SafetyFilter {
                     let before = rows.len();
                     self.barrier.rows(&Relative { dp, dv }, s.safety_distance_m, self.braking_accel(), dt, rows);
                     for k in before..rows.len() {
-                        let r = share.take(rows[k], dfall, k > before);
+                        let r = share.take(rows[k], j, dfall, k > before);
                         worst = worst.max(r.coeff.dot(&ui) - r.bound);
                         rows[k] = r;
                         row_j.push(j as u32);
@@ -862,7 +865,7 @@ impl SafetyFilter {
         a.report = FilterStep::default();
         a.blocker = None;
         let (pi, vi, ui) = (p[i], v[i], u_hat[i]);
-        let share = AgentShare { rule: s.share_rule, share: s.share, fi: vi * (-2.0 * s.gamma) };
+        let share = AgentShare { rule: s.share_rule, i, share: s.share, fi: vi * (-2.0 * s.gamma) };
         // Largest violation of any row at û_i, as `FilterQp::max_violation` measures it.
         let mut worst = match listed {
             // Verlet candidates: the brute-force test, `‖p_i − p_j‖ ≤ R`, first, without a
@@ -980,7 +983,8 @@ impl SafetyFilter {
 
     /// Whether, in agent i's decentralized QP, every pair row of an agent j at distance ≥ `d`
     /// (m) with ‖v_i‖ + ‖v_j‖ ≤ `w` (m/s; so ‖Δv‖ ≤ w too) is satisfied by *any* input with
-    /// ‖u_i‖ ≤ `a` (m/s²). Agent i keeps ρ·k of a pair row gᵀΔa ≤ k with fixed shares; with
+    /// ‖u_i‖ ≤ `a` (m/s²). Agent i keeps at least min(ρ, 1 − ρ)·k of a pair row gᵀΔa ≤ k with fixed
+    /// shares (k > 0 here); with
     /// brake-split shares it keeps gᵀu_i^f + ½(k − gᵀ(u_i^f − u_j^f)) ≥ ½k − γ‖g‖w (clipping the
     /// end-of-hold rows only raises it), which is the fixed-share bound with ρ = ½ and a
     /// raised by γw. With that:
@@ -997,7 +1001,8 @@ impl SafetyFilter {
         let s = &self.settings;
         let (g, dd, t) = (s.gamma, s.safety_distance_m, dt);
         let (rho, a) = match s.share_rule {
-            ShareRule::Fixed => (s.share, a),
+            // The smaller of the pair's two shares.
+            ShareRule::Fixed => (s.share.min(1.0 - s.share), a),
             ShareRule::Brake => (0.5, a + g * w),
         };
         if !(d.is_finite() && a.is_finite() && w.is_finite()) {
@@ -1103,30 +1108,45 @@ fn second_order_pair(t: &PairTerms, dp: Vec3, dv: Vec3) -> (CbfRow, Option<CbfRo
     (t.sample.row_without_dv(dp, pv, vv, h), t.hold.map(|k| k.row(dp, dv, pv, vv, h)))
 }
 
-/// How agent i takes its part of a pair row (SPEC §6): a fixed share ρ of the bound, or the
+/// How agent i takes its part of a pair row (SPEC §6): a fixed share of the bound — ρ when i
+/// is the pair's lower index, 1 − ρ otherwise, so the two parts add up to the bound — or the
 /// brake split around the common fallback u^f = −2γv (`fi` = u_i^f, m/s²).
 #[derive(Debug, Clone, Copy)]
 struct AgentShare {
     rule: ShareRule,
+    /// Agent i's index.
+    i: usize,
+    /// ρ, the lower index's share.
     share: f64,
     fi: Vec3,
 }
 
 impl AgentShare {
-    /// Agent i's part of pair row `r`, where `dfall` = u_i^f − u_j^f and `end_of_hold` marks a
-    /// row after the pair's first, which the brake split may relax (see [`ShareRule::Brake`]).
+    /// Agent i's part of the row `r` of its pair with agent `j`, where `dfall` = u_i^f − u_j^f
+    /// and `end_of_hold` marks a row after the pair's first, which the brake split may relax
+    /// (see [`ShareRule::Brake`]).
     #[inline(always)]
-    fn take(&self, r: CbfRow, dfall: Vec3, end_of_hold: bool) -> CbfRow {
+    fn take(&self, r: CbfRow, j: usize, dfall: Vec3, end_of_hold: bool) -> CbfRow {
         match self.rule {
-            ShareRule::Fixed => self.take_fixed(r),
+            ShareRule::Fixed => self.take_fixed(r, j),
             ShareRule::Brake => self.take_brake(r, dfall, end_of_hold),
+        }
+    }
+
+    /// Agent i's fixed share of its pair with `j`: ρ if i < j, else 1 − ρ.
+    #[inline(always)]
+    fn fixed_share(&self, j: usize) -> f64 {
+        if self.i < j {
+            self.share
+        } else {
+            1.0 - self.share
         }
     }
 
     /// [`Self::take`] under [`ShareRule::Fixed`].
     #[inline(always)]
-    fn take_fixed(&self, r: CbfRow) -> CbfRow {
-        CbfRow { coeff: r.coeff, bound: r.bound * self.share }
+    fn take_fixed(&self, r: CbfRow, j: usize) -> CbfRow {
+        CbfRow { coeff: r.coeff, bound: r.bound * self.fixed_share(j) }
     }
 
     /// [`Self::take`] under [`ShareRule::Brake`].
@@ -1160,7 +1180,7 @@ fn second_order_sensed(
     vi: Vec3,
     ui: Vec3,
     brake: f64,
-    take: impl Fn(CbfRow, Vec3, bool) -> CbfRow,
+    take: impl Fn(CbfRow, usize, Vec3, bool) -> CbfRow,
     rows: &mut Vec<CbfRow>,
     row_j: &mut Vec<u32>,
 ) -> f64 {
@@ -1170,12 +1190,12 @@ fn second_order_sensed(
         // u_i^f − u_j^f = −2γ·Δv.
         let dfall = dv * brake;
         let (r0, r1) = second_order_pair(terms, dp, dv);
-        let r0 = take(r0, dfall, false);
+        let r0 = take(r0, j, dfall, false);
         raise(&mut worst, r0.coeff.dot(&ui) - r0.bound);
         rows.push(r0);
         row_j.push(j as u32);
         if let Some(r1) = r1 {
-            let r1 = take(r1, dfall, true);
+            let r1 = take(r1, j, dfall, true);
             raise(&mut worst, r1.coeff.dot(&ui) - r1.bound);
             rows.push(r1);
             row_j.push(j as u32);
@@ -1544,7 +1564,9 @@ mod tests {
         fn far_field_bound_is_sound() {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
             for rule in [ShareRule::Fixed, ShareRule::Brake] {
-                let settings = SafetySettings { sensing_range_m: None, share_rule: rule, ..SafetySettings::default() };
+                // An uneven split: the pair's smaller share is what the bound may count on.
+                let settings =
+                    SafetySettings { sensing_range_m: None, share_rule: rule, share: 0.7, ..SafetySettings::default() };
                 let f = SafetyFilter::new(settings.clone()).unwrap();
                 for _ in 0..300 {
                     let (a, w, dt) = (rng.random_range(0.0..20.0), rng.random_range(0.0..10.0), 0.01);
@@ -1566,7 +1588,7 @@ mod tests {
                     second_order_rows(settings.gamma, settings.safety_distance_m, &rel, dt, &mut rows);
                     for (k, row) in rows.iter().enumerate() {
                         let mine = match rule {
-                            ShareRule::Fixed => settings.share * row.bound,
+                            ShareRule::Fixed => settings.share.min(1.0 - settings.share) * row.bound,
                             ShareRule::Brake => {
                                 let (fi, fj) = (vi * (-2.0 * settings.gamma), vj * (-2.0 * settings.gamma));
                                 let slack = row.bound - row.coeff.dot(&(fi - fj));
@@ -1574,6 +1596,70 @@ mod tests {
                             }
                         };
                         assert!(row.coeff.dot(&u) <= mine, "{rule:?} d={d} r={r} a={a} w={w}");
+                    }
+                }
+            }
+        }
+
+        /// Agent i's and agent j's parts of every row of their pair, as each agent's own QP
+        /// builds them, add up to the pair's whole bound — for fixed shares of any ρ (the lower
+        /// index takes ρ, the other 1 − ρ) and both barrier kinds; for the brake split exactly at
+        /// the sample row and at least the bound at the end-of-hold row, which it may relax.
+        #[test]
+        fn two_agents_shares_of_a_pair_add_up_to_its_bound() {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+            let dt = 0.01;
+            for case in 0..400 {
+                let (cbf, accel_max) =
+                    if case % 2 == 0 { (CbfKind::SecondOrder, None) } else { (CbfKind::Braking, Some(4.0)) };
+                let share_rule = if case % 4 < 2 { ShareRule::Fixed } else { ShareRule::Brake };
+                let settings = SafetySettings {
+                    mode: FilterMode::Decentralized,
+                    cbf,
+                    accel_max,
+                    share_rule,
+                    share: rng.random_range(0.05..0.95),
+                    gamma: rng.random_range(0.5..8.0),
+                    ..SafetySettings::default()
+                };
+                let f = SafetyFilter::new(settings.clone()).unwrap();
+                let mut r3 =
+                    |s: f64| Vec3::new(rng.random_range(-s..s), rng.random_range(-s..s), rng.random_range(-s..s));
+                let (i, j) = (3usize, 8usize);
+                let mut p = vec![Vec3::zeros(); 10];
+                let mut v = vec![Vec3::zeros(); 10];
+                let (dir, vi, vj) = (r3(1.0), r3(3.0), r3(3.0));
+                p[j] = dir.normalize() * rng.random_range(2.5..6.0);
+                v[i] = vi;
+                v[j] = vj;
+                let part = |me: usize, other: usize| {
+                    let share = AgentShare {
+                        rule: share_rule,
+                        i: me,
+                        share: settings.share,
+                        fi: v[me] * (-2.0 * settings.gamma),
+                    };
+                    let (mut rows, mut row_j) = (Vec::new(), Vec::new());
+                    let sensed = std::iter::once((other, p[me] - p[other]));
+                    f.pair_rows(sensed, &v, v[me], Vec3::zeros(), dt, share, &mut rows, &mut row_j);
+                    assert!(row_j.iter().all(|&x| x as usize == other));
+                    rows
+                };
+                let (mine, theirs) = (part(i, j), part(j, i));
+                let mut whole = Vec::new();
+                let rel = Relative { dp: p[i] - p[j], dv: v[i] - v[j] };
+                f.barrier().rows(&rel, settings.safety_distance_m, f.braking_accel(), dt, &mut whole);
+                assert_eq!((mine.len(), theirs.len()), (whole.len(), whole.len()), "case {case}");
+                for (k, w) in whole.iter().enumerate() {
+                    // j's row is on u_j, with the coefficient of −u_j in the pair's row.
+                    assert!((mine[k].coeff - w.coeff).norm() <= 1e-12 * (1.0 + w.coeff.norm()), "case {case}");
+                    assert!((theirs[k].coeff + w.coeff).norm() <= 1e-12 * (1.0 + w.coeff.norm()), "case {case}");
+                    let sum = mine[k].bound + theirs[k].bound;
+                    let tol = 1e-9 * (1.0 + w.bound.abs());
+                    if share_rule == ShareRule::Brake && k > 0 {
+                        assert!(sum >= w.bound - tol, "case {case} row {k}: {sum} < {}", w.bound);
+                    } else {
+                        assert!((sum - w.bound).abs() <= tol, "case {case} row {k}: {sum} vs {}", w.bound);
                     }
                 }
             }
