@@ -184,7 +184,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             if !quiet {
                 print!("{}", report::summary_text(&summary, &sc, Some(&dir)));
             }
-            Ok(())
+            diverged(&summary)
         }
         Command::Validate { scenarios, strict, quiet } => {
             Ok(skein_cli::validate::run(&scenarios, &skein_cli::validate::ValidateOptions { strict, quiet })?)
@@ -224,8 +224,17 @@ fn dispatch(cli: Cli) -> Result<()> {
             let with = run_to(&sc, &dir.join("cbf"), true, false, Outputs::ALL)?;
             let without = run_to(&sc, &dir.join("no-cbf"), false, false, Outputs::ALL)?;
             print!("{}", report::compare_text(&with, &without, &dir));
-            Ok(())
+            diverged(&with).and(diverged(&without))
         }
+    }
+}
+
+/// A run that diverged is a failure while running (exit status 1), after its outputs and
+/// summary are written: the message names the step, time, agent and value.
+fn diverged(summary: &RunSummary) -> Result<()> {
+    match &summary.divergence {
+        Some(d) => Err(anyhow::anyhow!("{}: {d}", summary.scenario)),
+        None => Ok(()),
     }
 }
 

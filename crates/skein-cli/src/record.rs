@@ -365,7 +365,7 @@ mod tests {
                 }
             }
             want.push((mode + 1, row));
-            rec.frame(&Frame { step, t, mode, p: &p, v: &v, u: &u, u_hat: &uh, r: &r });
+            rec.frame(&Frame { step, t, mode, p: &p, v: &v, u: &u, u_hat: &uh, r: &r, metrics: &Default::default() });
         }
         let (_, csv) = rec.finish();
         csv.unwrap().wait().unwrap();
@@ -393,7 +393,18 @@ mod tests {
         let z = [Vec3::zeros()];
         let r = [skein::reference::RefState::default()];
         for step in 0..10_000 {
-            rec.frame(&Frame { step, t: step as f64, mode: 0, p: &z, v: &z, u: &z, u_hat: &z, r: &r });
+            let metrics = Default::default();
+            rec.frame(&Frame {
+                step,
+                t: step as f64,
+                mode: 0,
+                p: &z,
+                v: &z,
+                u: &z,
+                u_hat: &z,
+                r: &r,
+                metrics: &metrics,
+            });
         }
         let (_, csv) = rec.finish();
         let e = format!("{:#}", csv.unwrap().wait().unwrap_err());

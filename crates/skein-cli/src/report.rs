@@ -6,7 +6,16 @@ use std::fmt::Write;
 use std::path::Path;
 
 fn opt(v: Option<f64>) -> String {
-    v.map_or("no samples".into(), |e| format!("{e:.4} m"))
+    v.map_or("no samples".into(), |e| format!("{} m", metres(e)))
+}
+
+/// A length to 0.1 mm, in scientific notation once it is too large to read in full.
+fn metres(v: f64) -> String {
+    if v.is_finite() && v.abs() >= 1e6 {
+        format!("{v:.3e}")
+    } else {
+        format!("{v:.4}")
+    }
 }
 
 /// The short summary printed after `skein run`.
@@ -29,11 +38,42 @@ pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>) -> String
         "  min distance    {:.4} m between UAVs {} and {} at t = {:.2} s ({verdict})",
         s.min_distance_m, s.min_distance_pair[0], s.min_distance_pair[1], s.min_distance_time_s
     );
-    let _ = writeln!(o, "  violations      {} samples closer than D_s", s.violations);
+    let _ = writeln!(
+        o,
+        "  violations      {} samples closer than D_s{}",
+        s.violations,
+        episodes_text(s.violation_episode_count, &s.violation_episodes)
+    );
+    for e in &s.environment {
+        let name = e.constraint.to_string();
+        match e.min_clearance_m {
+            None => {}
+            Some(c) if e.breach_samples == 0 => {
+                let _ = writeln!(o, "  {name:<15} min clearance {c:.4} m (UAV {} at t = {:.2} s)", e.agent, e.time_s);
+            }
+            Some(_) => {
+                let _ = writeln!(
+                    o,
+                    "  {name:<15} BREACHED: {:.4} m inside (UAV {} at t = {:.2} s), {} samples{}",
+                    e.max_depth_m,
+                    e.agent,
+                    e.time_s,
+                    e.breach_samples,
+                    episodes_text(e.episode_count, &e.episodes)
+                );
+            }
+        }
+    }
     for w in &s.tracking_windows {
         let _ = writeln!(o, "  tracking error  [{}, {}) s: max {}", w.start_s, w.end_s, opt(w.max_error_m));
     }
-    let _ = writeln!(o, "  final error     {:.4} m", s.final_tracking_error_m);
+    let _ = writeln!(o, "  final error     {} m", metres(s.final_tracking_error_m));
+    if let Some(end) = s.end.as_ref().filter(|e| e.off_reference > 0) {
+        let _ = writeln!(o, "  at the end      {}", end.reason);
+    }
+    if let Some(d) = &s.divergence {
+        let _ = writeln!(o, "  DIVERGED        {d}; the run stopped there (metrics cover the steps before)");
+    }
     if s.cbf {
         let q = &s.qp;
         let _ = writeln!(
@@ -77,6 +117,31 @@ pub fn compare_text(with: &RunSummary, without: &RunSummary, dir: &Path) -> Stri
     row(&mut o, "infeasible QP steps", with.qp.infeasible_steps.to_string(), "-".into());
     let _ = writeln!(o, "  outputs: {}/cbf/ and {}/no-cbf/", dir.display(), dir.display());
     o
+}
+
+/// ", in N episodes (causes)" for a violation count, or nothing without episodes.
+fn episodes_text(count: usize, listed: &[skein::sim::Episode]) -> String {
+    use skein::sim::ViolationCause as C;
+    if count == 0 {
+        return String::new();
+    }
+    let mut causes: Vec<(C, usize)> = Vec::new();
+    for e in listed {
+        match causes.iter_mut().find(|(c, _)| *c == e.cause) {
+            Some((_, k)) => *k += 1,
+            None => causes.push((e.cause, 1)),
+        }
+    }
+    let name = |c: C| match c {
+        C::FilterOff => "filter off",
+        C::InfeasibleQp => "infeasible QP",
+        C::SensedTooLate => "sensed too late (sensing_speed_limit = false)",
+        C::Diverging => "the run diverged",
+        C::Unexplained => "UNEXPLAINED",
+    };
+    let list: Vec<String> = causes.iter().map(|(c, k)| format!("{} ×{k}", name(*c))).collect();
+    let more = if count > listed.len() { format!(", first {} listed", listed.len()) } else { String::new() };
+    format!(" in {count} episode{} ({}{more})", if count == 1 { "" } else { "s" }, list.join(", "))
 }
 
 fn cbf_name(k: skein::safety::CbfKind) -> &'static str {

@@ -100,7 +100,8 @@ fn head_on_swap_resolves_deadlock() {
 fn head_on_without_deadlock_rule_stalls() {
     let tmp = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string(scenarios_dir().join("head-on.toml")).unwrap();
-    let text = text.replace("[safety]\n", "[safety]\ndeadlock = { enabled = false }\n");
+    assert!(text.contains("deadlock = { enabled = true }"), "head-on switches the rule on");
+    let text = text.replace("deadlock = { enabled = true }", "deadlock = { enabled = false }");
     std::fs::write(tmp.path().join("h.toml"), text).unwrap();
     let out = skein(tmp.path(), &["run", "h.toml", "--out", "o", "--quiet"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

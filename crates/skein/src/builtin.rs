@@ -24,24 +24,25 @@
 //! The safety filter is decentralized (SPEC §6: each agent solves its own 3-variable QP) with
 //! a finite sensing range, R_sense = 4 m = 2·D_s, so that even a crowd packed at D_s = 2 m
 //! leaves each agent a few dozen sensed neighbours. Three choices follow from the crossing:
-//! - **A speed limit from the sensing range.** The CBF only protects a pair from the moment
-//!   it is sensed, and only if ψ₁ = ḣ + γh ≥ 0 then: at distance R closing at w that needs
-//!   w ≤ γ(R² − D²)/(2R). Agents that fell behind their reference in the jam sprint after it
-//!   (the protocol feeds back k1·e), so each agent is held to half of that,
-//!   [`SafetySettings::sensing_speed_limit`] (9 m/s with γ = 12 /s, R = 4 m, D = 2 m).
+//! - **A speed limit from the sensing range**, as in every scenario with a finite range. The
+//!   CBF only protects a pair from the moment it is sensed, and only if ψ₁ = ḣ + γh ≥ 0 then:
+//!   at distance R closing at w that needs w ≤ γ(R² − D²)/(2R). Agents that fell behind their
+//!   reference in the jam sprint after it (the protocol feeds back k1·e), so each agent is
+//!   held to [`SafetySettings::sensing_speed_cap`] (7.4 m/s with γ = 12 /s, R = 4 m, D = 2 m,
+//!   dt = 0.01 s).
 //! - **Brake-split shares** ([`ShareRule::Brake`]): with fixed half shares a dense crowd closing
 //!   from all sides makes agents' own QPs infeasible (each is counted on to get out of the way
 //!   of neighbours on opposite sides); splitting every pair's bound around the common braking
 //!   fallback keeps every agent's QP feasible.
 //! - The dedicated dual active-set solver, and the general deadlock rule of
-//!   [`crate::safety::deadlock`] with its default settings (nothing is tuned to this
-//!   scenario).
+//!   [`crate::safety::deadlock`], switched on with its default parameters (nothing is tuned
+//!   to this scenario).
 //!
 //! The formation protocol uses the paper's gains on a directed ring 1 → 2 → … → N → 1.
 
 use crate::protocol::Gains;
 use crate::reference::{Shape, Transition};
-use crate::safety::{FilterMode, SafetySettings, ShareRule, SolverChoice};
+use crate::safety::{DeadlockSettings, FilterMode, SafetySettings, ShareRule, SolverChoice};
 use crate::scenario::{AgentSpec, CentreSpec, PhaseSpec, Scenario, TopologySpec};
 use crate::sim::SimSettings;
 use crate::Vec3;
@@ -60,8 +61,7 @@ pub struct SphereSwap {
     /// Protocol gains [the paper's: k1 = 1, k2 = 2, k3 = 0.5, k4 = 1].
     pub gains: Gains,
     /// The safety filter [decentralized, R_sense = 4 m, γ = 12, brake-split shares, dual
-    /// active-set, D_s = 2 m, deadlock rule on with its defaults; the speed limit, when unset,
-    /// becomes [`SafetySettings::sensing_speed_limit`]].
+    /// active-set, D_s = 2 m, deadlock rule on with its defaults, the sensing-speed limit]
     pub safety: SafetySettings,
     /// Control step (s) \[default: 0.01\].
     pub dt_s: f64,
@@ -82,6 +82,7 @@ impl SphereSwap {
                 gamma: 12.0,
                 share_rule: ShareRule::Brake,
                 solver: SolverChoice::DualActiveSet,
+                deadlock: DeadlockSettings::on(),
                 ..SafetySettings::default()
             },
             dt_s: 0.01,
@@ -114,10 +115,7 @@ impl SphereSwap {
     pub fn scenario(&self) -> Scenario {
         let n = self.agents;
         let r = self.radius_m();
-        let mut safety = self.safety.clone();
-        if safety.speed_max_mps.is_none() {
-            safety.speed_max_mps = safety.sensing_speed_limit();
-        }
+        let safety = self.safety.clone();
         let shell = Shape::Sphere { radius: r }.offsets(n).unwrap_or_default();
         let centre = CentreSpec::constant([0.0, 0.0, r + 2.0]);
         let start: Vec<[f64; 3]> = shell.iter().map(|o| [o.x, o.y, o.z]).collect();

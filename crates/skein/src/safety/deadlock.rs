@@ -1,4 +1,5 @@
-//! Deadlock detection and resolution for CBF-QP filters (SPEC §6).
+//! Deadlock detection and resolution for CBF-QP filters (SPEC §6). Off by default: it is
+//! skein's addition to the paper's method, which has none.
 //!
 //! A CBF-QP can stall symmetric configurations: each agent's filtered input cancels the
 //! component of û that points into its neighbour, and nothing moves it sideways. The rule here
@@ -8,14 +9,24 @@
 //!   `error_m`, it is not closing on its reference (d‖e_i^p‖/dt > −`progress_mps`) and the
 //!   filter is modifying its input (‖u*_i − û_i‖ > `modification_mps2`). Stalled for `hold_s`
 //!   in a row, it is *deadlocked*.
-//! - **Resolve.** A deadlocked agent adds to its nominal input a lateral acceleration
-//!   `lateral_gain·max(‖û_i‖, 0.5 m/s²)` along ẑ × b̂, b̂ the unit direction towards its most
-//!   binding constraint (largest QP multiplier; x̂ × b̂ when b̂ is vertical). Every agent turns
-//!   the same way about what blocks it — a roundabout rule — so a symmetric pair circulates past
-//!   each other instead of pushing head-on. The filter still sees the perturbed û, so safety is
-//!   never traded for progress.
-//! - **Release.** When the agent has been un-stalled (error below `error_m`, or the filter no
-//!   longer modifying its input) for `hold_s / 2`, the perturbation stops.
+//! - **Resolve.** A deadlocked agent adds to its nominal input a lateral acceleration of
+//!   magnitude a = min(`lateral_gain`·max(‖û_i‖, 0.5 m/s²), `max_accel_mps2`) along ẑ × b̂, b̂
+//!   the unit direction towards its most binding constraint (largest QP multiplier; x̂ × b̂
+//!   when b̂ is vertical). Every agent turns the same way about what blocks it — a roundabout
+//!   rule — so a symmetric pair circulates past each other instead of pushing head-on. The
+//!   filter still sees the perturbed û, so safety is never traded for progress.
+//! - **Release.** The push stops once the agent has been clear for `hold_s / 2` — its error
+//!   below `error_m`, or closing on its reference faster than `progress_mps`, or the filter no
+//!   longer modifying its input — and in any case after `max_s` of pushing. Either way the
+//!   agent must then stall for a full `hold_s` again before it is pushed again.
+//!
+//! **Why it cannot drive agents away.** The push is bounded by `max_accel_mps2` and, per
+//! event, by `max_s`; between events lies at least `hold_s` without it. It therefore acts on
+//! the protocol as a bounded disturbance, and the protocol's error system (exponentially
+//! stable under Theorem 1 / Theorem 3) keeps the tracking error bounded by a multiple of
+//! `max_accel_mps2` divided by its decay rate — it cannot feed itself. An earlier rule scaled
+//! the push with ‖û‖ alone, which grows with the very error the push creates, and drove agents
+//! millions of metres away; the regression tests replay those scenarios.
 
 use crate::Vec3;
 use serde::{Deserialize, Serialize};
@@ -24,7 +35,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DeadlockSettings {
-    /// Whether stalls are detected and resolved (default: true).
+    /// Whether stalls are detected and resolved (default: false, as in the paper).
     pub enabled: bool,
     /// Tracking error above which an agent can be stalled (m) (default: 0.3).
     pub error_m: f64,
@@ -36,32 +47,59 @@ pub struct DeadlockSettings {
     pub hold_s: f64,
     /// Lateral acceleration as a multiple of ‖û‖ (default: 1.0).
     pub lateral_gain: f64,
+    /// Largest lateral acceleration (m/s²) (default: 10.0).
+    pub max_accel_mps2: f64,
+    /// Longest one resolution lasts before the push stops (s) (default: 5.0).
+    pub max_s: f64,
 }
 
 impl Default for DeadlockSettings {
     fn default() -> Self {
         Self {
-            enabled: true,
+            enabled: false,
             error_m: 0.3,
             progress_mps: 0.05,
             modification_mps2: 0.01,
             hold_s: 1.0,
             lateral_gain: 1.0,
+            max_accel_mps2: 10.0,
+            max_s: 5.0,
         }
     }
 }
 
 impl DeadlockSettings {
+    /// The rule with its default parameters, switched on.
+    pub fn on() -> Self {
+        Self { enabled: true, ..Self::default() }
+    }
+
+    /// The parameters by name, as scenario files spell them (`deadlock.<name>`).
+    pub fn parameters(&self) -> [(&'static str, f64); 7] {
+        [
+            ("error_m", self.error_m),
+            ("progress_mps", self.progress_mps),
+            ("modification_mps2", self.modification_mps2),
+            ("hold_s", self.hold_s),
+            ("lateral_gain", self.lateral_gain),
+            ("max_accel_mps2", self.max_accel_mps2),
+            ("max_s", self.max_s),
+        ]
+    }
+
     /// Checks the parameters.
     pub fn validate(&self) -> Result<(), super::SafetyError> {
-        for (name, v) in [
-            ("deadlock.error_m", self.error_m),
-            ("deadlock.progress_mps", self.progress_mps),
-            ("deadlock.modification_mps2", self.modification_mps2),
-            ("deadlock.hold_s", self.hold_s),
-            ("deadlock.lateral_gain", self.lateral_gain),
-        ] {
+        for (name, v) in self.parameters() {
             if !(v.is_finite() && v >= 0.0) {
+                let name = match name {
+                    "error_m" => "deadlock.error_m",
+                    "progress_mps" => "deadlock.progress_mps",
+                    "modification_mps2" => "deadlock.modification_mps2",
+                    "hold_s" => "deadlock.hold_s",
+                    "lateral_gain" => "deadlock.lateral_gain",
+                    "max_accel_mps2" => "deadlock.max_accel_mps2",
+                    _ => "deadlock.max_s",
+                };
                 return Err(super::SafetyError::Bad { name, value: v, why: "must be finite and ≥ 0" });
             }
         }
@@ -72,11 +110,16 @@ impl DeadlockSettings {
 /// Per-agent stall timers and flags.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct DeadlockState {
+    /// Time stalled (inactive) or time clear (active) in a row (s).
     timer: Vec<f64>,
+    /// Time pushed in the current event (s).
+    pushed: Vec<f64>,
     active: Vec<bool>,
     towards: Vec<Option<Vec3>>,
     /// How many times an agent entered deadlock.
     pub events: usize,
+    /// Events that ended because they reached `max_s`.
+    pub expired: usize,
     /// Agent-steps spent resolving deadlocks.
     pub active_steps: usize,
 }
@@ -84,7 +127,15 @@ pub struct DeadlockState {
 impl DeadlockState {
     /// State for `n` agents.
     pub fn new(n: usize) -> Self {
-        Self { timer: vec![0.0; n], active: vec![false; n], towards: vec![None; n], events: 0, active_steps: 0 }
+        Self {
+            timer: vec![0.0; n],
+            pushed: vec![0.0; n],
+            active: vec![false; n],
+            towards: vec![None; n],
+            events: 0,
+            expired: 0,
+            active_steps: 0,
+        }
     }
 
     /// Whether agent `i` is currently being resolved.
@@ -95,14 +146,15 @@ impl DeadlockState {
     /// Updates the timers from the last step and perturbs `u_hat` of deadlocked agents.
     ///
     /// `ep`, `ev`: tracking errors now; `modification[i]` = ‖u*_i − û_i‖ of the last step;
-    /// `blockers[i]`: unit direction towards agent i's most binding constraint last step.
+    /// `blockers[i]`: agent i's most binding constraint last step.
+    #[allow(clippy::too_many_arguments)]
     pub fn resolve(
         &mut self,
         s: &DeadlockSettings,
         ep: &[Vec3],
         ev: &[Vec3],
         modification: &[f64],
-        blockers: &[Option<Vec3>],
+        blockers: &[Option<super::Blocker>],
         dt: f64,
         u_hat: &mut [Vec3],
     ) {
@@ -111,24 +163,28 @@ impl DeadlockState {
         }
         for i in 0..u_hat.len() {
             if let Some(b) = blockers[i] {
-                self.towards[i] = Some(b);
+                self.towards[i] = Some(b.towards);
             }
             let err = ep[i].norm();
             let closing = if err > 0.0 { ep[i].dot(&ev[i]) / err } else { 0.0 };
             let blocked = modification[i] > s.modification_mps2;
-            let stalled = err > s.error_m && closing > -s.progress_mps && blocked;
             if self.active[i] {
-                let clear = err <= s.error_m || !blocked;
+                let clear = err <= s.error_m || !blocked || closing <= -s.progress_mps;
                 self.timer[i] = if clear { self.timer[i] + dt } else { 0.0 };
-                if self.timer[i] >= 0.5 * s.hold_s {
+                self.pushed[i] += dt;
+                let released = self.timer[i] >= 0.5 * s.hold_s;
+                if released || self.pushed[i] >= s.max_s {
                     self.active[i] = false;
                     self.timer[i] = 0.0;
+                    self.expired += !released as usize;
                 }
             } else {
+                let stalled = err > s.error_m && closing > -s.progress_mps && blocked;
                 self.timer[i] = if stalled { self.timer[i] + dt } else { 0.0 };
                 if self.timer[i] >= s.hold_s {
                     self.active[i] = true;
                     self.timer[i] = 0.0;
+                    self.pushed[i] = 0.0;
                     self.events += 1;
                 }
             }
@@ -139,7 +195,11 @@ impl DeadlockState {
                         side = Vec3::x().cross(&b);
                     }
                     let side = side.normalize();
-                    u_hat[i] += side * (s.lateral_gain * u_hat[i].norm().max(0.5));
+                    let push = (s.lateral_gain * u_hat[i].norm().max(0.5)).min(s.max_accel_mps2);
+                    // A non-finite û is left to the simulator to report, not turned into a push.
+                    if push.is_finite() {
+                        u_hat[i] += side * push;
+                    }
                     self.active_steps += 1;
                 }
             }
@@ -150,15 +210,20 @@ impl DeadlockState {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::safety::{Blocker, Constraint};
+
+    fn blocker(towards: Vec3) -> Option<Blocker> {
+        Some(Blocker { what: Constraint::Agent { index: 0 }, towards })
+    }
 
     #[test]
     fn stall_triggers_after_hold_and_turns_the_same_way_about_the_blocker() {
-        let s = DeadlockSettings::default();
+        let s = DeadlockSettings::on();
         let mut st = DeadlockState::new(2);
         // Two agents facing each other along x, each 2 m from its goal, not moving, blocked.
         let ep = [Vec3::new(-2.0, 0.0, 0.0), Vec3::new(2.0, 0.0, 0.0)];
         let ev = [Vec3::zeros(); 2];
-        let blockers = [Some(Vec3::x()), Some(-Vec3::x())];
+        let blockers = [blocker(Vec3::x()), blocker(-Vec3::x())];
         let mut steps = 0;
         loop {
             let mut u = [Vec3::new(1.0, 0.0, 0.0), Vec3::new(-1.0, 0.0, 0.0)];
@@ -177,8 +242,20 @@ mod tests {
     }
 
     #[test]
+    fn off_by_default() {
+        let mut st = DeadlockState::new(1);
+        for _ in 0..500 {
+            let mut u = [Vec3::x()];
+            let (ep, ev) = ([Vec3::new(-2.0, 0.0, 0.0)], [Vec3::zeros()]);
+            st.resolve(&DeadlockSettings::default(), &ep, &ev, &[1.0], &[blocker(Vec3::x())], 0.01, &mut u);
+            assert_eq!(u[0], Vec3::x());
+        }
+        assert_eq!(st.events, 0);
+    }
+
+    #[test]
     fn progress_or_free_input_is_no_stall() {
-        let s = DeadlockSettings::default();
+        let s = DeadlockSettings::on();
         let mut st = DeadlockState::new(1);
         for _ in 0..500 {
             let mut u = [Vec3::x()];
@@ -188,7 +265,7 @@ mod tests {
                 &[Vec3::new(-2.0, 0.0, 0.0)],
                 &[Vec3::new(0.5, 0.0, 0.0)],
                 &[1.0],
-                &[Some(Vec3::x())],
+                &[blocker(Vec3::x())],
                 0.01,
                 &mut u,
             );
@@ -196,5 +273,62 @@ mod tests {
             st.resolve(&s, &[Vec3::new(-2.0, 0.0, 0.0)], &[Vec3::zeros()], &[0.0], &[None], 0.01, &mut u);
         }
         assert_eq!(st.events, 0);
+    }
+
+    /// However large the nominal input (it grows with the error the push itself causes), the
+    /// push never exceeds `max_accel_mps2`; it lasts at most `max_s`, and the agent must stall
+    /// a whole `hold_s` again before the next push.
+    #[test]
+    fn the_push_is_bounded_in_size_and_time() {
+        let s = DeadlockSettings::on();
+        let dt = 0.01;
+        let mut st = DeadlockState::new(1);
+        let (mut pushing, mut longest, mut run, mut gap, mut shortest_gap) =
+            (0usize, 0usize, 0usize, 0usize, usize::MAX);
+        for k in 0..5000 {
+            // A stall that never resolves, with a nominal input growing without bound.
+            let big = 10f64.powi(k / 500);
+            let mut u = [Vec3::x() * big];
+            st.resolve(&s, &[Vec3::new(-big, 0.0, 0.0)], &[Vec3::zeros()], &[1.0], &[blocker(Vec3::x())], dt, &mut u);
+            let push = (u[0] - Vec3::x() * big).norm();
+            assert!(push <= s.max_accel_mps2 * (1.0 + 1e-12) + 1e-9 * big, "step {k}: push {push}");
+            if st.is_active(0) {
+                pushing += 1;
+                run += 1;
+                longest = longest.max(run);
+                if gap > 0 {
+                    shortest_gap = shortest_gap.min(gap);
+                }
+                gap = 0;
+            } else {
+                run = 0;
+                gap += 1;
+            }
+        }
+        let steps = |t: f64| (t / dt).round() as usize;
+        assert!(longest <= steps(s.max_s) + 1, "pushed {longest} steps in a row");
+        assert!(shortest_gap + 1 >= steps(s.hold_s), "only {shortest_gap} steps between pushes");
+        assert!(pushing > 0 && st.expired > 1, "the stall never resolves, so events expire: {}", st.expired);
+    }
+
+    /// Once the agent closes on its reference again, the push stops after `hold_s / 2`.
+    #[test]
+    fn the_push_stops_when_progress_resumes() {
+        let s = DeadlockSettings::on();
+        let mut st = DeadlockState::new(1);
+        let stalled = |st: &mut DeadlockState, ev: Vec3| {
+            let mut u = [Vec3::x()];
+            st.resolve(&s, &[Vec3::new(-2.0, 0.0, 0.0)], &[ev], &[1.0], &[blocker(Vec3::x())], 0.01, &mut u);
+        };
+        while !st.is_active(0) {
+            stalled(&mut st, Vec3::zeros());
+        }
+        let mut steps = 0;
+        while st.is_active(0) {
+            stalled(&mut st, Vec3::new(0.5, 0.0, 0.0));
+            steps += 1;
+        }
+        assert!((49..=51).contains(&steps), "{steps}");
+        assert_eq!(st.expired, 0);
     }
 }

@@ -86,7 +86,12 @@ pub enum ShareRule {
     /// row of a pair after its first; see [`cbf`]) are split the same way, but the fallback
     /// meets them only up to terms of order γ²·dt; where it misses one by m, that row's pair
     /// bound is relaxed by m (each agent's half is clipped at the fallback) so that u_i^f stays
-    /// feasible. The sample-instant rows — the paper's condition — are never relaxed.
+    /// feasible. The sample-instant rows — the paper's condition — are relaxed only for a pair
+    /// that sample-and-hold has left inside D_s by less than the violation tolerance
+    /// ([`crate::sim::metrics::VIOLATION_TOL_M`]), to what the fallback achieves there: a long
+    /// jam at d = D_s drifts by ~1e-7 m, which would otherwise make the QP infeasible by a
+    /// rounding error. A pair inside by more is a violation the run reports, and its QP is
+    /// relaxed and counted as infeasible as usual.
     Brake,
 }
 
@@ -134,10 +139,14 @@ pub struct SafetySettings {
     /// Ceiling: keep z ≤ this (m) (default: none).
     pub altitude_max_m: Option<f64>,
     /// Speed limit ‖v_i‖ ≤ v_max (m/s), enforced as a first-order CBF on each agent's own input,
-    /// 2v_iᵀu_i ≤ γ(v_max² − ‖v_i‖²) (default: none). With a finite sensing range,
-    /// [`SafetySettings::sensing_speed_limit`] is the speed at which no pair can be first
-    /// sensed already too fast for its barrier.
+    /// 2v_iᵀu_i ≤ γ(v_max² − ‖v_i‖²) (default: none). See also `sensing_speed_limit`.
     pub speed_max_mps: Option<f64>,
+    /// With a finite sensing range, hold every agent to [`SafetySettings::sensing_speed_cap`],
+    /// the speed below which no pair can be first sensed already closing too fast for its
+    /// barrier — the condition under which a finite range keeps the CBF's guarantee (default:
+    /// true; false turns it off, and then pairs sensed too late can collide with every QP
+    /// feasible).
+    pub sensing_speed_limit: bool,
     /// Deadlock detection and resolution.
     pub deadlock: DeadlockSettings,
     /// Per-agent per-axis acceleration bounds (m/s²); agent i's box is the smaller of its entry
@@ -166,6 +175,7 @@ impl Default for SafetySettings {
             altitude_min_m: None,
             altitude_max_m: None,
             speed_max_mps: None,
+            sensing_speed_limit: true,
             deadlock: DeadlockSettings::default(),
             agent_accel_max: Vec::new(),
         }
@@ -243,14 +253,50 @@ impl SafetySettings {
         own.min(self.accel_max.unwrap_or(f64::INFINITY))
     }
 
-    /// The speed up to which a finite sensing range R is enough for the second-order barrier:
-    /// a pair first sensed at distance R closing at w keeps ψ₁ = ḣ + γh ≥ 0 — the condition
-    /// under which the CBF keeps h ≥ 0 — iff w ≤ γ(R² − D_s²)/(2R); two agents each no faster
-    /// than half of that close at most at that rate. `None` for an unlimited range (or R ≤ D_s).
-    pub fn sensing_speed_limit(&self) -> Option<f64> {
+    /// The sensing-speed cap (m/s) for a finite sensing range R at step `dt` (s); `None` for
+    /// an unlimited range (or R ≤ D_s).
+    ///
+    /// The CBF keeps h ≥ 0 for a pair only from a state with ψ₁ = ḣ + γh ≥ 0 (second-order:
+    /// h = ‖Δp‖² − D_s²). A pair is first sensed at a sample at distance d ∈ (R − w·dt·2, R],
+    /// w its closing speed (the factor 2 leaves room for the acceleration term of one step),
+    /// where ψ₁ ≥ −2dw + γ(d² − D_s²). So the guarantee holds if every pair closes no faster
+    /// than the largest w with w ≤ γ(R'² − D_s²)/(2R'), R' = R − 2w·dt; two agents each no
+    /// faster than w/2 close at most at w. The cap is 0.95·w/2: the speed row is itself a
+    /// first-order barrier under sample-and-hold, whose speed can exceed its limit by
+    /// O(dt²·‖u‖²/v), which the 5 % absorbs. Obstacles need less: an agent first sensing one
+    /// at clearance R closes on it at most at w/2 ≤ γR/4, below what its barrier allows.
+    pub fn sensing_speed_cap(&self, dt: f64) -> Option<f64> {
         let r = self.sensing_range_m?;
         let d = self.safety_distance_m;
-        (r > d).then(|| self.gamma * (r * r - d * d) / (4.0 * r))
+        let g = self.gamma;
+        let ok = |w: f64| {
+            let re = r - 2.0 * w * dt;
+            re > d && w <= g * (re * re - d * d) / (2.0 * re)
+        };
+        if !ok(0.0) {
+            return None;
+        }
+        // The condition holds on an interval [0, w*]: bisect for w*.
+        let (mut lo, mut hi) = (0.0, g * r);
+        for _ in 0..100 {
+            let mid = 0.5 * (lo + hi);
+            if ok(mid) {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        Some(0.95 * 0.5 * lo)
+    }
+
+    /// The speed limit the filter enforces at step `dt` (s): the smaller of `speed_max_mps`
+    /// and, with `sensing_speed_limit` and a finite range, [`Self::sensing_speed_cap`].
+    pub fn speed_limit(&self, dt: f64) -> Option<f64> {
+        let cap = if self.sensing_speed_limit { self.sensing_speed_cap(dt) } else { None };
+        match (self.speed_max_mps, cap) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
     }
 
     /// The barrier this configuration enforces.
@@ -281,11 +327,55 @@ pub struct FilterStep {
     pub max_slack: f64,
 }
 
-/// Who a QP row belongs to: agent `i`, and the other agent `j` (`None` for obstacles/altitude).
+/// What a constraint of the filter is about, as seen from the agent it holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum Constraint {
+    /// The pair with another agent (`index` 0-based).
+    Agent {
+        /// The other agent (0-based).
+        index: usize,
+    },
+    /// Static obstacle `index` of `safety.obstacles` (0-based).
+    Obstacle {
+        /// Its position in `safety.obstacles`.
+        index: usize,
+    },
+    /// The floor `safety.altitude_min_m`.
+    Floor,
+    /// The ceiling `safety.altitude_max_m`.
+    Ceiling,
+    /// The speed limit (`speed_max_mps` or the sensing-speed limit).
+    SpeedLimit,
+}
+
+impl std::fmt::Display for Constraint {
+    /// Agents and obstacles 1-based, as scenario files and reports number agents.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Constraint::Agent { index } => write!(f, "agent {}", index + 1),
+            Constraint::Obstacle { index } => write!(f, "obstacle {} (safety.obstacles[{index}])", index + 1),
+            Constraint::Floor => f.write_str("the floor"),
+            Constraint::Ceiling => f.write_str("the ceiling"),
+            Constraint::SpeedLimit => f.write_str("the speed limit"),
+        }
+    }
+}
+
+/// An agent's most binding constraint at the last filter step (the largest QP multiplier).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Blocker {
+    /// What it is.
+    pub what: Constraint,
+    /// Unit direction from the agent towards it (for the speed limit: along the velocity).
+    pub towards: Vec3,
+}
+
+/// Who a QP row belongs to: agent `i`, held by `what`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct RowOwner {
     i: usize,
-    j: Option<usize>,
+    what: Constraint,
     /// Direction from agent i towards what blocks it: a unit vector for environment rows,
     /// p_j − p_i (normalised only when used) for pair rows.
     towards: Vec3,
@@ -299,7 +389,7 @@ struct AgentSlot {
     /// first QP, without the kernel); its warm start is this agent's own.
     solver: Option<Box<dyn QpSolver>>,
     report: FilterStep,
-    blocker: Option<Vec3>,
+    blocker: Option<Blocker>,
     /// Whether the far-field check failed and the agent was re-solved against every agent.
     fell_back: bool,
     /// QPs recorded while capture is on.
@@ -402,8 +492,8 @@ pub struct FilterState {
     grid: SpatialGrid,
     lists: verlet::NeighbourLists,
     capture: Option<Vec<FilterQp>>,
-    /// Per agent: direction (unit) towards its most binding constraint in the last step.
-    pub blockers: Vec<Option<Vec3>>,
+    /// Per agent: its most binding constraint in the last step, if the filter held it.
+    pub blockers: Vec<Option<Blocker>>,
     /// How the decentralized filter finds neighbours (default: [`NeighbourSearch::Auto`]).
     pub neighbour_search: NeighbourSearch,
     /// The closest listed pair of the last step, when the filter used the Verlet lists (see
@@ -412,6 +502,8 @@ pub struct FilterState {
     /// Decentralized, unlimited sensing range: agent-steps at which the far-field check failed
     /// and the agent's QP was re-solved with every other agent (see [`SafetyFilter::apply`]).
     pub far_field_fallbacks: u64,
+    /// Centralized: whether the last step's joint QP was relaxed or failed.
+    joint_relaxed: bool,
 }
 
 impl FilterState {
@@ -436,6 +528,7 @@ impl FilterState {
             neighbour_search: NeighbourSearch::Auto,
             closest: None,
             far_field_fallbacks: 0,
+            joint_relaxed: false,
         }
     }
 
@@ -450,6 +543,22 @@ impl FilterState {
     /// candidates, at no extra pass); `None` if it did not. Taken: a second call gives `None`.
     pub fn closest_listed(&mut self) -> Option<Option<(f64, usize, usize)>> {
         self.closest.take()
+    }
+
+    /// Calls `f` with every agent whose QP was relaxed (infeasible) or failed at the last
+    /// [`SafetyFilter::apply`]: every agent when the centralized QP was, since it is joint.
+    pub fn for_each_relaxed(&self, mut f: impl FnMut(usize)) {
+        if self.agents.is_empty() {
+            if self.joint_relaxed {
+                (0..self.blockers.len()).for_each(f);
+            }
+        } else {
+            for (i, a) in self.agents.iter().enumerate() {
+                if a.report.infeasible || a.report.failed {
+                    f(i);
+                }
+            }
+        }
     }
 
     /// Name of the solver in use.
@@ -506,18 +615,21 @@ impl SafetyFilter {
         self.settings.accel_max.map_or(0.0, |a| 2.0 * a)
     }
 
-    /// Appends agent i's environment rows (obstacles, floor, ceiling) on its own input.
+    /// Appends agent i's environment rows (obstacles, floor, ceiling, the speed limit
+    /// `speed_limit`) on its own input.
+    #[allow(clippy::too_many_arguments)]
     fn environment_rows(
         &self,
         i: usize,
         p: Vec3,
         v: Vec3,
         dt: f64,
+        speed_limit: Option<f64>,
         rows: &mut Vec<CbfRow>,
         owners: &mut Vec<RowOwner>,
     ) {
         let s = &self.settings;
-        for o in &s.obstacles {
+        for (k, o) in s.obstacles.iter().enumerate() {
             let c = Vec3::from(o.centre);
             let rel = Relative { dp: p - c, dv: v };
             if s.sensing_range_m.is_some_and(|r| rel.dp.norm() - o.radius > r) {
@@ -526,26 +638,27 @@ impl SafetyFilter {
             let before = rows.len();
             self.barrier.rows(&rel, o.radius, self.braking_accel() * 0.5, dt, rows);
             let towards = (c - p).try_normalize(1e-12).unwrap_or(Vec3::x());
-            owners.extend((before..rows.len()).map(|_| RowOwner { i, j: None, towards }));
+            let what = Constraint::Obstacle { index: k };
+            owners.extend((before..rows.len()).map(|_| RowOwner { i, what, towards }));
         }
         let up = Vec3::z();
         if let Some(zmin) = s.altitude_min_m {
             let before = rows.len();
             cbf::halfspace_rows(s.gamma, up, zmin, p, v, dt, rows);
-            owners.extend((before..rows.len()).map(|_| RowOwner { i, j: None, towards: -up }));
+            owners.extend((before..rows.len()).map(|_| RowOwner { i, what: Constraint::Floor, towards: -up }));
         }
         if let Some(zmax) = s.altitude_max_m {
             let before = rows.len();
             cbf::halfspace_rows(s.gamma, -up, -zmax, p, v, dt, rows);
-            owners.extend((before..rows.len()).map(|_| RowOwner { i, j: None, towards: up }));
+            owners.extend((before..rows.len()).map(|_| RowOwner { i, what: Constraint::Ceiling, towards: up }));
         }
-        if let Some(vm) = s.speed_max_mps {
+        if let Some(vm) = speed_limit {
             // h = v_max² − ‖v‖², ḣ + γh ≥ 0 at the sample: −2vᵀu + γ(v_max² − ‖v‖²) ≥ 0. The
             // brake-split fallback −2γv meets it (−4γ‖v‖² ≤ γ(v_max² − ‖v‖²)), so it never
             // costs feasibility there.
             rows.push(CbfRow { coeff: v * 2.0, bound: s.gamma * (vm * vm - v.norm_squared()) });
             let towards = v.try_normalize(1e-12).unwrap_or(Vec3::x());
-            owners.push(RowOwner { i, j: None, towards });
+            owners.push(RowOwner { i, what: Constraint::SpeedLimit, towards });
         }
     }
 
@@ -578,6 +691,7 @@ impl SafetyFilter {
         let n = p.len();
         let s = &self.settings;
         let range = s.sensing_range_m.unwrap_or(f64::INFINITY);
+        let speed_limit = s.speed_limit(dt);
         st.rows.clear();
         st.owners.clear();
         // Largest violation of any row or bound at û, summed as `FilterQp::max_violation` sums
@@ -610,14 +724,14 @@ impl SafetyFilter {
                     let c = r.coeff;
                     let terms = [c.x * ui.x, c.y * ui.y, c.z * ui.z, -c.x * uj.x, -c.y * uj.y, -c.z * uj.z];
                     worst = worst.max(terms.iter().sum::<f64>() - r.bound);
-                    st.owners.push(RowOwner { i, j: Some(j), towards });
+                    st.owners.push(RowOwner { i, what: Constraint::Agent { index: j }, towards });
                 }
             }
         }
         let pair_count = st.rows.len();
         for i in 0..n {
             let before = st.rows.len();
-            self.environment_rows(i, p[i], v[i], dt, &mut st.rows, &mut st.owners);
+            self.environment_rows(i, p[i], v[i], dt, speed_limit, &mut st.rows, &mut st.owners);
             let ui = u_hat[i];
             for r in &st.rows[before..] {
                 let c = r.coeff;
@@ -628,6 +742,7 @@ impl SafetyFilter {
                 worst = worst.max(-b - x).max(x - b);
             }
         }
+        st.joint_relaxed = false;
         if worst <= 0.0 {
             // û satisfies everything: nothing to solve, no multipliers, no blockers.
             out.copy_from_slice(u_hat);
@@ -644,7 +759,7 @@ impl SafetyFilter {
         for (k, row) in st.rows.iter().enumerate() {
             let owner = st.owners[k];
             let (i, c) = (owner.i, row.coeff);
-            if let (true, Some(j)) = (k < pair_count, owner.j) {
+            if let (true, Constraint::Agent { index: j }) = (k < pair_count, owner.what) {
                 qp.rows.push_row([
                     (3 * i, c.x),
                     (3 * i + 1, c.y),
@@ -666,6 +781,7 @@ impl SafetyFilter {
             }
         }
         solve_with_relaxation(st.solver.as_mut(), qp, &mut st.sol, s.slack_weight, &mut report);
+        st.joint_relaxed = report.infeasible || report.failed;
         for (i, o) in out.iter_mut().enumerate() {
             *o = Vec3::new(st.sol.x[3 * i], st.sol.x[3 * i + 1], st.sol.x[3 * i + 2]);
         }
@@ -675,18 +791,22 @@ impl SafetyFilter {
         st.blockers.iter_mut().for_each(|b| *b = None);
         for (k, owner) in st.owners.iter().enumerate() {
             let m = st.sol.row_mult.get(k).copied().unwrap_or(0.0);
-            let towards = match owner.j {
+            let pair = match owner.what {
+                Constraint::Agent { index } => Some(index),
+                _ => None,
+            };
+            let towards = match pair {
                 Some(_) => owner.towards.try_normalize(1e-12).unwrap_or(Vec3::x()),
                 None => owner.towards,
             };
             if m > best[owner.i] {
                 best[owner.i] = m;
-                st.blockers[owner.i] = Some(towards);
+                st.blockers[owner.i] = Some(Blocker { what: owner.what, towards });
             }
-            if let Some(j) = owner.j {
+            if let Some(j) = pair {
                 if m > best[j] {
                     best[j] = m;
-                    st.blockers[j] = Some(-towards);
+                    st.blockers[j] = Some(Blocker { what: Constraint::Agent { index: owner.i }, towards: -towards });
                 }
             }
         }
@@ -747,6 +867,7 @@ impl SafetyFilter {
         let lists = if use_grid && !check_far && st.lists.refresh(p, radius) { Some(&st.lists) } else { None };
         let grid = if use_grid && lists.is_none() && st.grid.build(p, radius) { Some(&st.grid) } else { None };
         let range = s.sensing_range_m.unwrap_or(f64::INFINITY);
+        let speed_limit = s.speed_limit(dt);
         let capture = st.capture.is_some();
         let each = |w: &mut AgentScratch, (i, (a, o)): (usize, (&mut AgentSlot, &mut Vec3))| {
             a.report = FilterStep::default();
@@ -761,13 +882,13 @@ impl SafetyFilter {
                 }
             }
             let listed = lists.map(|l| (l.candidates(i), radius));
-            *o = self.solve_agent(i, p, v, u_hat, dt, a, w, capture, listed);
+            *o = self.solve_agent(i, p, v, u_hat, dt, a, w, capture, listed, speed_limit);
             if check_far && grid.is_some() && !self.far_field_clear(radius, o.norm(), v[i].norm() + vmax, dt) {
                 a.fell_back = true;
                 let first = a.report;
                 w.neighbours.clear();
                 w.neighbours.extend((0..n).filter(|&j| j != i));
-                *o = self.solve_agent(i, p, v, u_hat, dt, a, w, capture, None);
+                *o = self.solve_agent(i, p, v, u_hat, dt, a, w, capture, None, speed_limit);
                 a.report.solves += first.solves;
                 a.report.solve_time_s += first.solve_time_s;
                 a.report.max_solve_s = a.report.max_solve_s.max(first.max_solve_s);
@@ -857,6 +978,7 @@ impl SafetyFilter {
         w: &mut AgentScratch,
         capture: bool,
         listed: Option<(&[u32], f64)>,
+        speed_limit: Option<f64>,
     ) -> Vec3 {
         let s = &self.settings;
         w.rows.clear();
@@ -865,7 +987,8 @@ impl SafetyFilter {
         a.report = FilterStep::default();
         a.blocker = None;
         let (pi, vi, ui) = (p[i], v[i], u_hat[i]);
-        let share = AgentShare { rule: s.share_rule, i, share: s.share, fi: vi * (-2.0 * s.gamma) };
+        let drift = 2.0 * s.gamma * s.gamma * s.safety_distance_m * crate::sim::metrics::VIOLATION_TOL_M;
+        let share = AgentShare { rule: s.share_rule, i, share: s.share, fi: vi * (-2.0 * s.gamma), drift };
         // Largest violation of any row at û_i, as `FilterQp::max_violation` measures it.
         let mut worst = match listed {
             // Verlet candidates: the brute-force test, `‖p_i − p_j‖ ≤ R`, first, without a
@@ -896,7 +1019,7 @@ impl SafetyFilter {
             }
         };
         let pairs = w.rows.len();
-        self.environment_rows(i, pi, vi, dt, &mut w.rows, &mut w.owners);
+        self.environment_rows(i, pi, vi, dt, speed_limit, &mut w.rows, &mut w.owners);
         for r in &w.rows[pairs..] {
             worst = worst.max(r.coeff.dot(&ui) - r.bound);
         }
@@ -974,9 +1097,11 @@ impl SafetyFilter {
         a.report = report;
         if best.1 < pairs {
             let j = w.row_j[best.1] as usize;
-            a.blocker = Some((p[j] - p[i]).try_normalize(1e-12).unwrap_or(Vec3::x()));
+            let towards = (p[j] - p[i]).try_normalize(1e-12).unwrap_or(Vec3::x());
+            a.blocker = Some(Blocker { what: Constraint::Agent { index: j }, towards });
         } else if best.1 != usize::MAX {
-            a.blocker = Some(w.owners[best.1 - pairs].towards);
+            let owner = w.owners[best.1 - pairs];
+            a.blocker = Some(Blocker { what: owner.what, towards: owner.towards });
         }
         o
     }
@@ -1119,6 +1244,9 @@ struct AgentShare {
     /// ρ, the lower index's share.
     share: f64,
     fi: Vec3,
+    /// The brake split's largest miss of a sample row tolerated as sample-and-hold drift:
+    /// 2γ²D_s·[`crate::sim::metrics::VIOLATION_TOL_M`] (m²/s², the row's γ²h at that depth).
+    drift: f64,
 }
 
 impl AgentShare {
@@ -1153,8 +1281,9 @@ impl AgentShare {
     #[inline(always)]
     fn take_brake(&self, r: CbfRow, dfall: Vec3, end_of_hold: bool) -> CbfRow {
         let slack = r.bound - r.coeff.dot(&dfall);
-        // End-of-hold rows the fallback itself misses are relaxed by that miss.
-        let slack = if end_of_hold { slack.max(0.0) } else { slack };
+        // End-of-hold rows the fallback itself misses are relaxed by that miss, sample rows
+        // only by a drift below the violation tolerance.
+        let slack = if end_of_hold || slack >= -self.drift { slack.max(0.0) } else { slack };
         CbfRow { coeff: r.coeff, bound: r.coeff.dot(&self.fi) + 0.5 * slack }
     }
 }
@@ -1637,6 +1766,7 @@ mod tests {
                         rule: share_rule,
                         i: me,
                         share: settings.share,
+                        drift: 0.0,
                         fi: v[me] * (-2.0 * settings.gamma),
                     };
                     let (mut rows, mut row_j) = (Vec::new(), Vec::new());

@@ -851,15 +851,8 @@ impl Checker<'_> {
                 );
             }
         }
-        let d = s.deadlock;
         let dp = p.key("deadlock");
-        for (k, v) in [
-            ("error_m", d.error_m),
-            ("progress_mps", d.progress_mps),
-            ("modification_mps2", d.modification_mps2),
-            ("hold_s", d.hold_s),
-            ("lateral_gain", d.lateral_gain),
-        ] {
+        for (k, v) in s.deadlock.parameters() {
             self.non_negative(dp.key(k), v, &format!("deadlock.{k}"), MAX_RATE);
         }
         // Anything the filter itself still rejects (e.g. settings added later).

@@ -15,14 +15,19 @@
 //! (p, v) ← exact sample-and-hold step under u*   // SPEC §1 (not at the last sample)
 //! ```
 
+pub mod metrics;
+
 use crate::dynamics::{DoubleIntegrator, Dynamics};
 use crate::graph::Topology;
 use crate::protocol::{protocol_inputs, Gains, TrackingError};
 use crate::reference::{FormationPlan, RefState};
-use crate::safety::verlet::NeighbourLists;
-use crate::safety::{DeadlockState, FilterState, SafetyError, SafetyFilter, SafetySettings, SpatialGrid};
+use crate::safety::{
+    Blocker, Constraint, DeadlockState, FilterState, FilterStep, SafetyError, SafetyFilter, SafetySettings, SpatialGrid,
+};
 use crate::switching::{Schedule, SwitchingError, SwitchingSignal};
 use crate::{Vec3, PAR_MIN_AGENTS};
+use metrics::Metrics;
+pub use metrics::{EnvironmentReport, Episode, SampleMetrics, TrackingWindow, ViolationCause};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -275,13 +280,16 @@ impl System {
         self.run_from(&mut state, cbf, observer)
     }
 
-    /// Runs from `state` to the end of the horizon.
+    /// Runs from `state` to the end of the horizon, or until the state or an input is no longer
+    /// finite: then the run stops at that step and the summary says `diverged`, with every
+    /// metric measured up to then.
     pub fn run_from(&self, st: &mut SimState, cbf: bool, observer: &mut dyn Observer) -> RunSummary {
         let wall = Instant::now();
         let n = self.agents();
         let dt = self.sim.dt_s;
         let cbf = cbf && self.filter.settings().enabled;
-        let ds = self.filter.settings().safety_distance_m;
+        let safety = self.filter.settings();
+        let ds = safety.safety_distance_m;
         let mut refs = vec![RefState::default(); n];
         let mut errors = vec![TrackingError::default(); n];
         let mut ref_acc = vec![Vec3::zeros(); n];
@@ -289,13 +297,19 @@ impl System {
         let mut u = vec![Vec3::zeros(); n];
         let mut ep = vec![Vec3::zeros(); n];
         let mut ev = vec![Vec3::zeros(); n];
-        let mut m = Metrics::new(&self.sim.windows);
+        let mut m = Metrics::new(&self.sim.windows, safety, cbf, n);
         let mut qp = QpStats::default();
         qp.solver = if cbf { st.filter.solver_name().to_string() } else { "none".into() };
+        let mut divergence = None;
 
         while st.step <= self.steps {
             let k = st.step;
             let t = k as f64 * dt;
+            // The state a step left behind must be finite before anything is measured on it.
+            if let Some(d) = Divergence::find(k, t, &[(Quantity::Position, &st.p), (Quantity::Velocity, &st.v)]) {
+                divergence = Some(d);
+                break;
+            }
             let mode = self.schedule.mode_at_step(k);
             // The centres once per step, then each agent's offset and blend.
             let at = self.plan.at(t);
@@ -311,25 +325,43 @@ impl System {
                 ref_acc[i] = refs[i].a;
             }
             protocol_inputs(&self.gains, &self.topologies[mode], &errors, &ref_acc, &mut u_hat);
-            if cbf {
-                let s = self.filter.settings();
-                st.deadlock.resolve(&s.deadlock, &ep, &ev, &st.modification, &st.filter.blockers, dt, &mut u_hat);
-                let rep = self.filter.apply(&st.p, &st.v, &u_hat, dt, &mut st.filter, &mut u);
-                qp.add(&rep);
+            let mut bad = Divergence::find(k, t, &[(Quantity::ProtocolInput, &u_hat)]);
+            let mut report = FilterStep::default();
+            if bad.is_none() && cbf {
+                st.deadlock.resolve(&safety.deadlock, &ep, &ev, &st.modification, &st.filter.blockers, dt, &mut u_hat);
+                report = self.filter.apply(&st.p, &st.v, &u_hat, dt, &mut st.filter, &mut u);
+                qp.add(&report);
                 for i in 0..n {
                     st.modification[i] = (u[i] - u_hat[i]).norm();
                 }
+                if report.infeasible || report.failed {
+                    st.filter.for_each_relaxed(|i| m.relaxed(i, t));
+                }
+                bad = Divergence::find(k, t, &[(Quantity::FilteredInput, &u)]);
             } else {
                 u.copy_from_slice(&u_hat);
             }
             // After the filter, which may have found the closest pair on its way.
             let closest = if cbf { st.filter.closest_listed() } else { None };
-            m.measure(t, &st.p, &ep, ds, closest, st.filter.lists_mut(), self.filter.settings().sensing_range_m);
-            if k % self.sim.record_every as u64 == 0 || k == self.steps {
-                observer.frame(&Frame { step: k, t, mode, p: &st.p, v: &st.v, u: &u, u_hat: &u_hat, r: &refs });
+            m.measure(t, &st.p, &ep, closest, st.filter.lists_mut(), safety.sensing_range_m, report);
+            if k % self.sim.record_every as u64 == 0 || k == self.steps || bad.is_some() {
+                observer.frame(&Frame {
+                    step: k,
+                    t,
+                    mode,
+                    p: &st.p,
+                    v: &st.v,
+                    u: &u,
+                    u_hat: &u_hat,
+                    r: &refs,
+                    metrics: &m.sample,
+                });
+            }
+            if bad.is_some() {
+                divergence = bad;
+                break;
             }
             if k == self.steps {
-                m.final_error = ep.iter().map(|e| e.norm()).fold(0.0, f64::max);
                 break;
             }
             for i in 0..n {
@@ -341,23 +373,38 @@ impl System {
                 observer.progress(k, self.steps);
             }
         }
-        observer.progress(self.steps, self.steps);
+        observer.progress(st.step, self.steps);
 
         let horizon = self.steps as f64 * dt;
+        let final_error = m.sample.max_error_m;
+        let end = if divergence.is_none() && m.measured() {
+            Some(EndState::assess(&ep, &ev, &u_hat, &u, cbf.then_some(&st.filter.blockers[..]), ds, &st.deadlock))
+        } else {
+            None
+        };
+        let (min_d, min_pair, min_t) = (m.min_d, m.min_pair, m.min_t);
+        let (violations, violation_episodes, violation_episode_count, environment, tracking_windows) =
+            m.finish(divergence.is_some());
         RunSummary {
             scenario: self.name.clone(),
             agents: n,
             dt_s: dt,
             duration_s: horizon,
             steps: self.steps,
+            status: if divergence.is_some() { RunStatus::Diverged } else { RunStatus::Completed },
+            divergence,
             cbf,
             safety_distance_m: ds,
-            min_distance_m: m.min_d,
-            min_distance_pair: [m.min_pair.0 + 1, m.min_pair.1 + 1],
-            min_distance_time_s: m.min_t,
-            violations: m.violations,
-            tracking_windows: m.windows,
-            final_tracking_error_m: m.final_error,
+            min_distance_m: min_d,
+            min_distance_pair: [min_pair.0 + 1, min_pair.1 + 1],
+            min_distance_time_s: min_t,
+            violations,
+            violation_episodes,
+            violation_episode_count,
+            environment,
+            tracking_windows,
+            final_tracking_error_m: final_error,
+            end,
             qp: qp.finish(),
             topology_switches: self.schedule.switch_times().iter().filter(|&&t| t < horizon).count(),
             formation_switches: self.plan.phases().iter().skip(1).filter(|p| p.start_s < horizon).count(),
@@ -402,6 +449,8 @@ pub struct Frame<'a> {
     pub u_hat: &'a [Vec3],
     /// References.
     pub r: &'a [RefState],
+    /// What the metrics measured at this step.
+    pub metrics: &'a SampleMetrics,
 }
 
 /// Receives frames and progress from a run. Both methods default to doing nothing.
@@ -415,17 +464,6 @@ pub trait Observer {
 /// An observer that ignores everything.
 pub struct NoObserver;
 impl Observer for NoObserver {}
-
-/// The largest tracking error inside one steady-state window.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TrackingWindow {
-    /// Window start (s).
-    pub start_s: f64,
-    /// Window end (s), exclusive.
-    pub end_s: f64,
-    /// max over agents and samples in the window of ‖p_i − r_ip‖ (m); `null` if no sample fell in it.
-    pub max_error_m: Option<f64>,
-}
 
 /// QP statistics of a run.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -495,8 +533,12 @@ pub struct RunSummary {
     pub dt_s: f64,
     /// Horizon simulated (s).
     pub duration_s: f64,
-    /// Steps simulated.
+    /// Steps of the horizon.
     pub steps: u64,
+    /// How the run ended.
+    pub status: RunStatus,
+    /// Where it diverged, if it did: the first value that was not finite.
+    pub divergence: Option<Divergence>,
     /// Whether the safety filter ran.
     pub cbf: bool,
     /// D_s (m).
@@ -509,10 +551,21 @@ pub struct RunSummary {
     pub min_distance_time_s: f64,
     /// Samples at which some pair is closer than D_s − 1e-6 m.
     pub violations: u64,
+    /// Episodes of violation (consecutive samples with some pair closer than D_s), the first
+    /// [`metrics::MAX_LISTED_EPISODES`], each with its likely cause.
+    pub violation_episodes: Vec<Episode>,
+    /// How many episodes of violation there were.
+    pub violation_episode_count: usize,
+    /// Per obstacle, floor and ceiling: the smallest clearance and the breaches.
+    pub environment: Vec<EnvironmentReport>,
     /// Largest tracking error per steady-state window.
     pub tracking_windows: Vec<TrackingWindow>,
-    /// Largest ‖p_i − r_ip‖ at the last sample (m).
+    /// Largest ‖p_i − r_ip‖ at the last sample measured (m): the end of the horizon, or the
+    /// last step before the run diverged.
     pub final_tracking_error_m: f64,
+    /// Which agents are off their references at the end, and why; `null` for a run that
+    /// diverged.
+    pub end: Option<EndState>,
     /// QP statistics.
     pub qp: QpReport,
     /// Topology switches inside the horizon.
@@ -523,6 +576,189 @@ pub struct RunSummary {
     pub deadlock_events: usize,
     /// Wall-clock time of the run (s).
     pub wall_time_s: f64,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RunStatus {
+    /// Every step of the horizon ran.
+    Completed,
+    /// A state or input stopped being finite; the run stopped there.
+    Diverged,
+}
+
+/// Which value stopped being finite.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Quantity {
+    /// An agent's position p_i.
+    Position,
+    /// An agent's velocity v_i.
+    Velocity,
+    /// The protocol's input û_i (paper eq. 3).
+    ProtocolInput,
+    /// The filtered input u*_i.
+    FilteredInput,
+}
+
+impl std::fmt::Display for Quantity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Quantity::Position => "position",
+            Quantity::Velocity => "velocity",
+            Quantity::ProtocolInput => "protocol input û",
+            Quantity::FilteredInput => "filtered input u*",
+        })
+    }
+}
+
+/// The first non-finite value of a run: where the run stopped.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Divergence {
+    /// Step k.
+    pub step: u64,
+    /// Time t = k·dt (s).
+    pub time_s: f64,
+    /// The agent (1-based).
+    pub agent: usize,
+    /// What.
+    pub quantity: Quantity,
+    /// The value, as text (`NaN`, `inf`, or the vector).
+    pub value: String,
+}
+
+impl Divergence {
+    /// The first agent, in the order of `checks`, with a vector that is not finite — or whose
+    /// squared norm overflows (beyond ~1e154), past which distances and errors are no longer
+    /// numbers.
+    fn find(step: u64, t: f64, checks: &[(Quantity, &[Vec3])]) -> Option<Self> {
+        for (q, values) in checks {
+            if let Some(i) = values.iter().position(|x| !x.norm_squared().is_finite()) {
+                let x = values[i];
+                return Some(Self {
+                    step,
+                    time_s: t,
+                    agent: i + 1,
+                    quantity: *q,
+                    value: format!("[{:.3e}, {:.3e}, {:.3e}]", x.x, x.y, x.z),
+                });
+            }
+        }
+        None
+    }
+}
+
+impl std::fmt::Display for Divergence {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the run diverged at step {} (t = {} s): agent {}'s {} is not finite ({})",
+            self.step, self.time_s, self.agent, self.quantity, self.value
+        )
+    }
+}
+
+/// An agent off its reference at the end of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OffReference {
+    /// The agent (1-based).
+    pub agent: usize,
+    /// ‖p_i − r_ip‖ (m).
+    pub error_m: f64,
+    /// d‖p_i − r_ip‖/dt (m/s): negative while it closes on its reference.
+    pub error_rate_mps: f64,
+    /// What the filter held it by at the last step, if it held it.
+    pub held_by: Option<Constraint>,
+    /// ‖u*_i − û_i‖ / ‖û_i‖ at the last step: how much of its nominal input the filter removed.
+    pub removed: f64,
+    /// Whether the deadlock rule was pushing it.
+    pub deadlock_active: bool,
+}
+
+/// Why a run ended where it did (the last sample).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EndState {
+    /// Agents within this of their references count as on them: 0.1·D_s (m).
+    pub tolerance_m: f64,
+    /// How many agents were farther.
+    pub off_reference: usize,
+    /// Of those, how many the filter was holding at the last step.
+    pub held: usize,
+    /// The worst of them (at most [`metrics::MAX_LISTED_EPISODES`]), by error.
+    pub agents: Vec<OffReference>,
+    /// In words.
+    pub reason: String,
+}
+
+impl EndState {
+    /// Assesses the last step: errors `ep`, `ev`, nominal `u_hat` and applied `u` inputs, the
+    /// filter's blockers (`None` without the filter).
+    fn assess(
+        ep: &[Vec3],
+        ev: &[Vec3],
+        u_hat: &[Vec3],
+        u: &[Vec3],
+        blockers: Option<&[Option<Blocker>]>,
+        ds: f64,
+        deadlock: &DeadlockState,
+    ) -> Self {
+        let tolerance_m = 0.1 * ds;
+        let mut off: Vec<OffReference> = Vec::new();
+        let mut held = 0;
+        for i in 0..ep.len() {
+            let e = ep[i].norm();
+            if !(e > tolerance_m) {
+                continue;
+            }
+            let removed = (u[i] - u_hat[i]).norm() / u_hat[i].norm().max(1e-12);
+            let held_by = blockers.and_then(|b| b[i]).filter(|_| removed > 1e-6).map(|b| b.what);
+            held += held_by.is_some() as usize;
+            off.push(OffReference {
+                agent: i + 1,
+                error_m: e,
+                error_rate_mps: ep[i].dot(&ev[i]) / e,
+                held_by,
+                removed,
+                deadlock_active: deadlock.is_active(i),
+            });
+        }
+        let count = off.len();
+        off.sort_by(|a, b| b.error_m.total_cmp(&a.error_m));
+        off.truncate(metrics::MAX_LISTED_EPISODES);
+        let reason = if count == 0 {
+            format!("every agent is within {tolerance_m} m of its reference")
+        } else {
+            let worst = &off[0];
+            let mut r = format!(
+                "{count} agent(s) end more than {tolerance_m} m from their references (worst: agent {}, {:.3} m",
+                worst.agent, worst.error_m
+            );
+            match worst.held_by {
+                Some(c) => {
+                    r +=
+                        &format!(", held by {c}, {:.0} % of its nominal input removed)", 100.0 * worst.removed.min(1.0))
+                }
+                None if worst.error_rate_mps < 0.0 => {
+                    r += &format!(", closing on it at {:.3} m/s)", -worst.error_rate_mps)
+                }
+                None => r += &format!(", moving away from it at {:.3} m/s)", worst.error_rate_mps),
+            }
+            if held > 0 {
+                r += &format!("; the safety filter holds {held} of them back");
+            }
+            let free = count - held;
+            if free > 0 && off.iter().any(|a| a.held_by.is_none() && a.error_rate_mps >= 0.0) {
+                r += "; some are not held by the filter and not closing on their references: the protocol itself is not converging there (see `skein analyze`)";
+            } else if free > 0 {
+                r += &format!(
+                    "; {free} are free of the filter and still closing on their references (the horizon ends first)"
+                );
+            }
+            r
+        };
+        Self { tolerance_m, off_reference: count, held, agents: off, reason }
+    }
 }
 
 /// Smallest pairwise distance (m) and the pair (0-based), or `None` for fewer than two agents.
@@ -568,82 +804,6 @@ pub fn min_pair_distance_with_grid(p: &[Vec3], start_cell: f64, grid: &mut Spati
         cell = grid.cell_size() * 2.0;
     }
     min_pair_distance(p)
-}
-
-struct Metrics {
-    grid: SpatialGrid,
-    last_min: f64,
-    min_d: f64,
-    min_pair: (usize, usize),
-    min_t: f64,
-    violations: u64,
-    windows: Vec<TrackingWindow>,
-    final_error: f64,
-}
-
-impl Metrics {
-    fn new(windows: &[[f64; 2]]) -> Self {
-        Self {
-            grid: SpatialGrid::new(),
-            last_min: f64::INFINITY,
-            min_d: f64::INFINITY,
-            min_pair: (0, 0),
-            min_t: 0.0,
-            violations: 0,
-            windows: windows.iter().map(|w| TrackingWindow { start_s: w[0], end_s: w[1], max_error_m: None }).collect(),
-            final_error: 0.0,
-        }
-    }
-
-    /// Records one sample. The minimum distance is exact at every size: a scan of every pair up
-    /// to [`EXACT_METRICS_MAX_AGENTS`] agents; above, with a finite sensing range R, the closest
-    /// pair within R from the filter's Verlet lists at R — `listed`, when the filter found it
-    /// while reading them at this step, or read off the lists (refreshed here) — else [`min_pair_distance_with_grid`] on the metrics' own grid, starting from
-    /// cells 1.25× the last sample's minimum (distances change little in one step, so the first
-    /// round usually succeeds with few agents per cell).
-    #[allow(clippy::too_many_arguments)]
-    fn measure(
-        &mut self,
-        t: f64,
-        p: &[Vec3],
-        ep: &[Vec3],
-        ds: f64,
-        listed: Option<Option<(f64, usize, usize)>>,
-        lists: &mut NeighbourLists,
-        range: Option<f64>,
-    ) {
-        let closest = if p.len() <= EXACT_METRICS_MAX_AGENTS {
-            min_pair_distance(p)
-        } else {
-            let near = match (listed, range) {
-                (Some(found), _) => found,
-                (None, Some(r)) if lists.refresh(p, r) => lists.closest_pair(p),
-                _ => None,
-            };
-            near.or_else(|| {
-                let start = if self.last_min.is_finite() { (1.25 * self.last_min).max(0.1 * ds) } else { 2.0 * ds };
-                min_pair_distance_with_grid(p, start, &mut self.grid)
-            })
-        };
-        self.last_min = closest.map_or(f64::INFINITY, |c| c.0);
-        if let Some((d, i, j)) = closest {
-            if d < self.min_d {
-                self.min_d = d;
-                self.min_pair = (i, j);
-                self.min_t = t;
-            }
-            if d < ds - 1e-6 {
-                self.violations += 1;
-            }
-        }
-        let eps = 1e-9;
-        for w in &mut self.windows {
-            if t >= w.start_s - eps && t < w.end_s - eps {
-                let e = ep.iter().map(|e| e.norm()).fold(0.0, f64::max);
-                w.max_error_m = Some(w.max_error_m.map_or(e, |m| m.max(e)));
-            }
-        }
-    }
 }
 
 #[cfg(test)]
