@@ -33,7 +33,7 @@ use skein::qp::{FilterQp, QpSolution, QpStatus};
 use skein::safety::{FilterState, SafetyFilter, SolverChoice};
 use skein::sim::{Frame, NoObserver, Observer};
 use skein::Vec3;
-use skein_cli::load;
+use skein_cli::{errln, load, out, outln};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
@@ -102,11 +102,12 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-fn note(opts: &Options, msg: &str) {
+fn note(opts: &Options, msg: &str) -> Result<()> {
     if opts.json {
-        eprintln!("{msg}");
+        errln!("{msg}");
+        Ok(())
     } else {
-        println!("{msg}");
+        outln!("{msg}")
     }
 }
 
@@ -130,18 +131,17 @@ pub fn run(opts: &Options) -> Result<()> {
     let _ = std::fs::remove_dir_all(&tmp);
     let cases = result?;
     if opts.json {
-        println!("{}", serde_json::to_string_pretty(&cases)?);
+        outln!("{}", serde_json::to_string_pretty(&cases)?)
     } else {
-        print!("{}", table(&cases));
+        out!("{}", table(&cases))
     }
-    Ok(())
 }
 
 fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Result<Vec<Case>> {
     let mut cases = Vec::new();
     let progress = |name: &str| {
         if !opts.json {
-            eprintln!("bench: {name} …");
+            errln!("bench: {name} …");
         }
     };
     let say = |c: Case, cases: &mut Vec<Case>| cases.push(c);
@@ -253,7 +253,7 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
     // The Python peer.
     if wanted("peer/python-paper") {
         match python_available() {
-            Err(why) => note(opts, &format!("peer/python-paper skipped: {why}")),
+            Err(why) => note(opts, &format!("peer/python-paper skipped: {why}"))?,
             Ok(()) => {
                 progress("peer/python-paper (tens of seconds)");
                 let script = tmp.join("paper_robotarium.py");

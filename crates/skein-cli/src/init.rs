@@ -1,6 +1,7 @@
 //! `skein init [PATH] [--template NAME]`: write a commented starter scenario.
 
 use crate::load::BadScenario;
+use crate::{errln, out};
 use std::path::Path;
 
 /// Templates: (name, what it shows, TOML text). Every one validates without warnings (tested).
@@ -59,7 +60,7 @@ fn name_from(path: &Path) -> Option<String> {
 pub fn run(path: Option<&Path>, template: &str, force: bool, list: bool) -> anyhow::Result<()> {
     if list {
         for (name, what, _) in TEMPLATES {
-            println!("{name:<10} {what}");
+            crate::outln!("{name:<10} {what}")?;
         }
         return Ok(());
     }
@@ -75,14 +76,13 @@ pub fn run(path: Option<&Path>, template: &str, force: bool, list: bool) -> anyh
     }
     let path = path.unwrap_or(Path::new("scenario.toml"));
     if path == Path::new("-") {
-        print!("{}", render(template, None).expect("template exists"));
-        return Ok(());
+        return out!("{}", render(template, None).expect("template exists"));
     }
     let text = render(template, name_from(path).as_deref()).expect("template exists");
     if path.exists() && !force {
         return Err(BadScenario(format!("{}: already exists (pass --force to overwrite it)", path.display())).into());
     }
     std::fs::write(path, text).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", path.display()))?;
-    eprintln!("wrote {} (template `{template}`); check it with `skein validate {}`", path.display(), path.display());
+    errln!("wrote {} (template `{template}`); check it with `skein validate {}`", path.display(), path.display());
     Ok(())
 }

@@ -288,7 +288,7 @@ pub fn parse(origin: &str, text: &str) -> Result<Scenario, BadScenario> {
 /// Prints warnings to stderr, one `warning:` block each.
 pub fn print_warnings(warnings: &[Located]) {
     for w in warnings {
-        eprintln!("warning: {w}");
+        crate::errln!("warning: {w}");
     }
 }
 

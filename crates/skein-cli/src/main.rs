@@ -1,7 +1,13 @@
 //! `skein`: run, compare and report UAV formation scenarios.
 //!
 //! Exit status: 0 success; 1 a failure while running (I/O, a run that cannot complete);
-//! 2 a bad scenario or command line.
+//! 2 a bad scenario or command line. A closed stdout (`skein … | head`) is not a failure: the
+//! command stops quietly with status 0 (see `skein_cli::out`).
+//!
+//! Everything is printed through `skein_cli::out`'s macros (never `print!`, which panics on a
+//! closed pipe).
+
+#![warn(clippy::print_stdout, clippy::print_stderr)]
 
 mod analyze;
 mod bench;
@@ -14,7 +20,7 @@ use clap::{Parser, Subcommand};
 use load::BadScenario;
 use skein::scenario::Scenario;
 use skein::sim::RunSummary;
-use skein_cli::load;
+use skein_cli::{errln, load, out, outln};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -161,12 +167,14 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match dispatch(cli) {
         Ok(()) => ExitCode::SUCCESS,
+        // The reader of stdout has what it wanted (`| head`): stop quietly.
+        Err(e) if out::is_stdout_closed(&e) => ExitCode::SUCCESS,
         Err(e) => {
             if e.downcast_ref::<BadScenario>().is_some() {
-                eprintln!("error: {e}");
+                errln!("error: {e}");
                 ExitCode::from(2)
             } else {
-                eprintln!("error: {e:#}");
+                errln!("error: {e:#}");
                 ExitCode::from(1)
             }
         }
@@ -182,12 +190,12 @@ fn dispatch(cli: Cli) -> Result<()> {
             let outputs = Outputs { trajectory: !no_trajectory, figures: !no_figures };
             let summary = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), outputs)?;
             if !quiet {
-                print!("{}", report::summary_text(&summary, &sc, Some(&dir)));
+                out!("{}", report::summary_text(&summary, &sc, Some(&dir)))?;
             }
             Ok(())
         }
         Command::Validate { scenarios, strict, quiet } => {
-            Ok(skein_cli::validate::run(&scenarios, &skein_cli::validate::ValidateOptions { strict, quiet })?)
+            skein_cli::validate::run(&scenarios, &skein_cli::validate::ValidateOptions { strict, quiet })
         }
         Command::Init { path, template, force, list } => skein_cli::init::run(path.as_deref(), &template, force, list),
         Command::Analyze { scenario, json } => {
@@ -195,9 +203,9 @@ fn dispatch(cli: Cli) -> Result<()> {
             let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
             let report = skein::analysis::analyze(&system, &skein::stability::LmiSettings::default());
             if json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
+                outln!("{}", serde_json::to_string_pretty(&report)?)?;
             } else {
-                print!("{}", analyze::analysis_text(&report));
+                out!("{}", analyze::analysis_text(&report))?;
             }
             Ok(())
         }
@@ -211,9 +219,9 @@ fn dispatch(cli: Cli) -> Result<()> {
             };
             let d = skein::stability::design_gains(system.topologies(), bounds, objective, &Default::default());
             if json {
-                println!("{}", serde_json::to_string_pretty(&d)?);
+                outln!("{}", serde_json::to_string_pretty(&d)?)?;
             } else {
-                print!("{}", analyze::design_text(&sc.name, &d));
+                out!("{}", analyze::design_text(&sc.name, &d))?;
             }
             Ok(())
         }
@@ -223,8 +231,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             let dir = out.unwrap_or_else(|| Path::new("out").join(format!("{name}-compare")));
             let with = run_to(&sc, &dir.join("cbf"), true, false, Outputs::ALL)?;
             let without = run_to(&sc, &dir.join("no-cbf"), false, false, Outputs::ALL)?;
-            print!("{}", report::compare_text(&with, &without, &dir));
-            Ok(())
+            out!("{}", report::compare_text(&with, &without, &dir))
         }
     }
 }
