@@ -85,6 +85,32 @@ pub fn case_names() -> Vec<String> {
     v
 }
 
+/// Checks one `--cases` entry (clap's value parser, so that a wrong one is a command-line
+/// error, exit status 2): a case name or a prefix of one. The message lists what is valid.
+pub fn parse_case(s: &str) -> std::result::Result<String, String> {
+    let all = case_names();
+    if !s.is_empty() && all.iter().any(|n| n.starts_with(s)) {
+        return Ok(s.to_string());
+    }
+    // The first segments (`qp`, `filter-step`, …) select whole groups.
+    let mut groups: Vec<String> = Vec::new();
+    for n in &all {
+        let g = n.split('/').next().unwrap_or(n).to_string();
+        if !groups.contains(&g) {
+            groups.push(g);
+        }
+    }
+    let what =
+        if s.is_empty() { "an empty case name selects nothing".to_string() } else { format!("`{s}` matches no case") };
+    let hint = skein::scenario::did_you_mean(s, all.iter().chain(&groups).map(String::as_str))
+        .map_or(String::new(), |m| format!(" (did you mean `{m}`?)"));
+    Err(format!(
+        "{what}{hint}; give case names or prefixes of them, comma-separated — prefixes: {}; cases: {}",
+        groups.join(", "),
+        all.join(", ")
+    ))
+}
+
 fn median(v: &mut [f64]) -> f64 {
     if v.is_empty() {
         return f64::NAN;
@@ -111,14 +137,9 @@ fn note(opts: &Options, msg: &str) -> Result<()> {
     }
 }
 
-/// Runs the selected cases and prints them.
+/// Runs the selected cases and prints them. `opts.cases` have passed [`parse_case`].
 pub fn run(opts: &Options) -> Result<()> {
     let all = case_names();
-    for c in &opts.cases {
-        if !all.iter().any(|n| n.starts_with(c.as_str())) {
-            bail!("--cases: `{c}` matches no case (cases: {})", all.join(", "));
-        }
-    }
     // A pattern that names a case exactly selects that case only; otherwise it is a prefix.
     let matches = |c: &str, name: &str| if all.iter().any(|n| n == c) { name == c } else { name.starts_with(c) };
     let wanted = |name: &str| {

@@ -138,7 +138,7 @@ enum Command {
         quick: bool,
         /// Run only these cases: names or name prefixes, comma-separated (e.g.
         /// `qp,filter-step/1000`).
-        #[arg(long, value_delimiter = ',')]
+        #[arg(long, value_delimiter = ',', value_parser = bench::parse_case)]
         cases: Vec<String>,
     },
     /// Run with and without the safety filter and print both summaries side by side.

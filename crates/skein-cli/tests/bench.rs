@@ -28,12 +28,29 @@ fn bench_json_lists_named_cases_with_medians() {
     assert_eq!(cases[1]["agents"], 10);
 }
 
+/// An unknown case is a command-line error (exit status 2, issue 11), before anything runs;
+/// the message lists the prefixes and cases, and suggests the nearest.
 #[test]
 fn bench_refuses_unknown_cases() {
     let tmp = tempfile::tempdir().unwrap();
     let out = skein(tmp.path(), &["bench", "--cases", "no-such-case"]);
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("matches no case"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(out.stdout.is_empty());
+    assert!(err.contains("`no-such-case` matches no case"), "{err}");
+    assert!(err.contains("prefixes: qp, filter-step, sphere-swap, run, peer;"), "{err}");
+    assert!(err.contains("cases: qp/paper/clarabel, qp/paper/dual-active-set, filter-step/10,"), "{err}");
+    assert!(!err.contains("bench: "), "nothing ran: {err}");
+    // One bad entry among good ones, an empty entry, and a near miss.
+    let out = skein(tmp.path(), &["bench", "--quick", "--cases", "filter-step/10,nosuch"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("`nosuch` matches no case"));
+    let out = skein(tmp.path(), &["bench", "--quick", "--cases", "filter-step/10,"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("an empty case name selects nothing"));
+    let out = skein(tmp.path(), &["bench", "--cases", "filterstep/10"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("(did you mean `filter-step/10`?)"));
 }
 
 /// `--agents` sizes the generated built-in; the run is safe and lands on the antipodes.

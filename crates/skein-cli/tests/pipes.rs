@@ -167,4 +167,5 @@ fn closed_stderr_keeps_the_exit_status() {
         status(&["run", "sphere-swap", "--agents", "60", "--duration", "0.5", "--out", "s", "--quiet"]),
         Some(0)
     );
+    assert_eq!(status(&["bench", "--cases", "nosuch"]), Some(2));
 }
