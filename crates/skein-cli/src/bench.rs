@@ -33,7 +33,7 @@ use skein::qp::{FilterQp, QpSolution, QpStatus};
 use skein::safety::{FilterState, SafetyFilter, SolverChoice};
 use skein::sim::{Frame, NoObserver, Observer};
 use skein::Vec3;
-use skein_cli::{errln, load, out, outln};
+use skein_cli::{atomic, errln, load, out, outln};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
@@ -278,7 +278,7 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
             Ok(()) => {
                 progress("peer/python-paper (tens of seconds)");
                 let script = tmp.join("paper_robotarium.py");
-                std::fs::write(&script, PYTHON_PEER)?;
+                atomic::write(&script, PYTHON_PEER)?;
                 let t0 = Instant::now();
                 let out = Command::new("python3").arg(&script).output().context("cannot run python3")?;
                 let wall = t0.elapsed().as_secs_f64();
@@ -501,7 +501,7 @@ fn write_paper_with_clarabel(dir: &Path) -> Result<PathBuf> {
     sc.safety.solver = SolverChoice::Clarabel;
     let text = toml::to_string(&sc).context("cannot write the paper scenario as TOML")?;
     let path = dir.join("paper-clarabel.toml");
-    std::fs::write(&path, text)?;
+    atomic::write(&path, text)?;
     Ok(path)
 }
 

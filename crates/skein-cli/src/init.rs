@@ -1,7 +1,10 @@
 //! `skein init [PATH] [--template NAME]`: write a commented starter scenario.
 
+use crate::atomic::AtomicFile;
 use crate::load::BadScenario;
 use crate::{errln, out};
+use anyhow::Context;
+use std::io::Write as _;
 use std::path::Path;
 
 /// Templates: (name, what it shows, TOML text). Every one validates without warnings (tested).
@@ -56,7 +59,8 @@ fn name_from(path: &Path) -> Option<String> {
 /// Runs `skein init`. Writes to `path` (default `scenario.toml`; `-` is stdout), refusing to
 /// overwrite an existing file without `force`. With `list`, prints the templates.
 /// A template that does not exist or a file that exists is a [`BadScenario`] (exit status 2);
-/// a failed write is an I/O error (exit status 1).
+/// a failed write is an I/O error (exit status 1). The file is written whole or not at all
+/// ([`crate::atomic`]).
 pub fn run(path: Option<&Path>, template: &str, force: bool, list: bool) -> anyhow::Result<()> {
     if list {
         for (name, what, _) in TEMPLATES {
@@ -79,10 +83,17 @@ pub fn run(path: Option<&Path>, template: &str, force: bool, list: bool) -> anyh
         return out!("{}", render(template, None).expect("template exists"));
     }
     let text = render(template, name_from(path).as_deref()).expect("template exists");
+    let exists = || BadScenario(format!("{}: already exists (pass --force to overwrite it)", path.display()));
     if path.exists() && !force {
-        return Err(BadScenario(format!("{}: already exists (pass --force to overwrite it)", path.display())).into());
+        return Err(exists().into());
     }
-    std::fs::write(path, text).map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", path.display()))?;
+    let mut file = if force { AtomicFile::create(path) } else { AtomicFile::create_new(path) }?;
+    file.write_all(text.as_bytes()).with_context(|| format!("cannot write {}", path.display()))?;
+    if let Err(e) = file.commit() {
+        // Created by someone else since the check above: still not ours to overwrite.
+        let raced = e.downcast_ref::<std::io::Error>().is_some_and(|e| e.kind() == std::io::ErrorKind::AlreadyExists);
+        return Err(if raced && !force { exists().into() } else { e });
+    }
     errln!("wrote {} (template `{template}`); check it with `skein validate {}`", path.display(), path.display());
     Ok(())
 }

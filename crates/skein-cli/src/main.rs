@@ -5,7 +5,7 @@
 //! command stops quietly with status 0 (see `skein_cli::out`).
 //!
 //! Everything is printed through `skein_cli::out`'s macros (never `print!`, which panics on a
-//! closed pipe).
+//! closed pipe) and every file is written through `skein_cli::atomic` (whole or not at all).
 
 #![warn(clippy::print_stdout, clippy::print_stderr)]
 
@@ -256,7 +256,8 @@ impl Outputs {
     pub const ALL: Outputs = Outputs { trajectory: true, figures: true };
 }
 
-/// Builds and runs one scenario, writing summary.json and the chosen `outputs` into `dir`.
+/// Builds and runs one scenario, writing summary.json and the chosen `outputs` into `dir`, each
+/// file whole or not at all (`skein_cli::atomic`).
 pub fn run_to(sc: &Scenario, dir: &Path, cbf: bool, progress: bool, outputs: Outputs) -> Result<RunSummary> {
     let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
@@ -267,8 +268,7 @@ pub fn run_to(sc: &Scenario, dir: &Path, cbf: bool, progress: bool, outputs: Out
     // The figures and summary are made while the writer thread finishes trajectory.csv.
     let (plot, csv) = rec.finish();
     let json = serde_json::to_string_pretty(&summary)?;
-    let written = std::fs::write(dir.join("summary.json"), json + "\n")
-        .with_context(|| format!("cannot write {}/summary.json", dir.display()));
+    let written = skein_cli::atomic::write(&dir.join("summary.json"), json + "\n");
     let names: Vec<String> = system.topologies().iter().map(|t| t.name().to_string()).collect();
     let drawn = written.and_then(|()| match outputs.figures {
         true => plots::draw_all(dir, &plot, &names, system.safety().safety_distance_m).map(drop),

@@ -7,8 +7,9 @@
 //! - a write to stdout returns a `Result`; a closed pipe (`EPIPE`) becomes [`StdoutClosed`],
 //!   which `main` turns into a quiet exit with status 0 — the reader had all it wanted, as
 //!   `head` means it. Any other error is reported (exit status 1). Unwinding through `?`
-//!   rather than dying by `SIGPIPE` lets destructors run: the trajectory writer is joined, the
-//!   bench's scratch folder is deleted, and the exit status is one of the documented ones.
+//!   rather than dying by `SIGPIPE` lets destructors run: temporary output files are removed
+//!   (see [`crate::atomic`]), the trajectory writer is joined, the bench's scratch folder is
+//!   deleted, and the exit status is one of the documented ones.
 //! - a write to stderr is best-effort: a message about a failure has nowhere else to go, and
 //!   losing a progress note must not stop a run. (The progress bar is indicatif's, drawn on
 //!   stderr only when it is a terminal; indicatif ignores write errors itself.)

@@ -1,7 +1,9 @@
 //! The paper's figures as SVG (Figs. 2–6), drawn with plotters.
+//!
+//! Each figure is drawn into memory and written whole or not at all ([`skein_cli::atomic`]).
 
 use crate::record::PlotData;
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, Context, Result};
 use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 use skein::Vec3;
@@ -69,8 +71,8 @@ fn distinct_pixels<C>(thin: bool, pixel: impl Fn(&C) -> (i32, i32), points: impl
         .collect()
 }
 
-/// The figures and their file names; each draws one file.
-type Figure = fn(&Path, &PlotData, &[String], f64, bool) -> Result<()>;
+/// The figures and their file names; each draws one SVG document into the string.
+type Figure = fn(&mut String, &PlotData, &[String], f64, bool) -> Result<()>;
 const FIGURES: [(&str, Figure); 5] = [
     ("fig2_topology.svg", |p, d, names, _, thin| topology(p, d, names, thin)),
     ("fig3_distances.svg", |p, d, _, ds, thin| distances(p, d, ds, thin)),
@@ -79,7 +81,8 @@ const FIGURES: [(&str, Figure); 5] = [
     ("fig6_actual_vs_reference.svg", |p, d, _, _, thin| axes(p, d, thin)),
 ];
 
-/// Draws every figure into `dir`, in parallel; returns the files written.
+/// Draws every figure into `dir`, in parallel, each file whole or not at all; returns the
+/// files written.
 pub fn draw_all(dir: &Path, data: &PlotData, topology_names: &[String], ds: f64) -> Result<Vec<PathBuf>> {
     draw_all_with(dir, data, topology_names, ds, true)
 }
@@ -96,7 +99,12 @@ fn draw_all_with(dir: &Path, data: &PlotData, names: &[String], ds: f64, thin: b
             .iter()
             .map(|&(name, draw)| {
                 let path = dir.join(name);
-                s.spawn(move || draw(&path, data, names, ds, thin).map(|()| path))
+                s.spawn(move || {
+                    let mut svg = String::new();
+                    draw(&mut svg, data, names, ds, thin).with_context(|| format!("cannot draw {}", path.display()))?;
+                    skein_cli::atomic::write(&path, svg)?;
+                    Ok(path)
+                })
             })
             .collect();
         // Join every figure before reporting the first error.
@@ -113,8 +121,8 @@ fn t_range(data: &PlotData) -> std::ops::Range<f64> {
 }
 
 /// Fig. 2: the active topology σ(t).
-fn topology(path: &Path, data: &PlotData, names: &[String], thin: bool) -> Result<()> {
-    let root = SVGBackend::new(path, (900, 300)).into_drawing_area();
+fn topology(svg: &mut String, data: &PlotData, names: &[String], thin: bool) -> Result<()> {
+    let root = SVGBackend::with_string(svg, (900, 300)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let m = names.len().max(1) as i32;
     let mut chart = ChartBuilder::on(&root)
@@ -155,7 +163,7 @@ fn topology(path: &Path, data: &PlotData, names: &[String], thin: bool) -> Resul
 }
 
 /// Fig. 3: every pairwise distance with the D_s line.
-fn distances(path: &Path, data: &PlotData, ds: f64, thin: bool) -> Result<()> {
+fn distances(svg: &mut String, data: &PlotData, ds: f64, thin: bool) -> Result<()> {
     let n = data.p[0].len();
     let dist = |k: usize, i: usize, j: usize| (data.p[k][i] - data.p[k][j]).norm();
     let mut hi: f64 = ds;
@@ -166,7 +174,7 @@ fn distances(path: &Path, data: &PlotData, ds: f64, thin: bool) -> Result<()> {
             }
         }
     }
-    let root = SVGBackend::new(path, (900, 500)).into_drawing_area();
+    let root = SVGBackend::with_string(svg, (900, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let mut chart = ChartBuilder::on(&root)
         .caption("Pairwise distances ‖p_i − p_j‖", ("sans-serif", 20))
@@ -203,11 +211,11 @@ fn distances(path: &Path, data: &PlotData, ds: f64, thin: bool) -> Result<()> {
 }
 
 /// Fig. 4: 3-D trajectories (solid) and references (dashed grey).
-fn trajectories(path: &Path, data: &PlotData, thin: bool) -> Result<()> {
+fn trajectories(svg: &mut String, data: &PlotData, thin: bool) -> Result<()> {
     let n = data.p[0].len();
     let all = || data.p.iter().chain(&data.r).flat_map(|v| v.iter());
     let (x, y, z) = (range(all().map(|p| p.x)), range(all().map(|p| p.y)), range(all().map(|p| p.z)));
-    let root = SVGBackend::new(path, (900, 700)).into_drawing_area();
+    let root = SVGBackend::with_string(svg, (900, 700)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let mut chart = ChartBuilder::on(&root)
         .caption("Trajectories (x, y, altitude z)", ("sans-serif", 20))
@@ -245,11 +253,11 @@ fn trajectories(path: &Path, data: &PlotData, thin: bool) -> Result<()> {
 }
 
 /// Fig. 5: tracking error ‖p_i − r_ip‖ per agent.
-fn tracking_error(path: &Path, data: &PlotData, thin: bool) -> Result<()> {
+fn tracking_error(svg: &mut String, data: &PlotData, thin: bool) -> Result<()> {
     let n = data.p[0].len();
     let e = |k: usize, i: usize| (data.p[k][i] - data.r[k][i]).norm();
     let hi = (0..data.t.len()).flat_map(|k| (0..n).map(move |i| (k, i))).map(|(k, i)| e(k, i)).fold(0.0, f64::max);
-    let root = SVGBackend::new(path, (900, 500)).into_drawing_area();
+    let root = SVGBackend::with_string(svg, (900, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let mut chart = ChartBuilder::on(&root)
         .caption("Tracking error ‖p_i − r_ip‖", ("sans-serif", 20))
@@ -277,9 +285,9 @@ fn tracking_error(path: &Path, data: &PlotData, thin: bool) -> Result<()> {
 }
 
 /// Fig. 6: actual (solid) vs reference (dashed) per axis.
-fn axes(path: &Path, data: &PlotData, thin: bool) -> Result<()> {
+fn axes(svg: &mut String, data: &PlotData, thin: bool) -> Result<()> {
     let n = data.p[0].len();
-    let root = SVGBackend::new(path, (900, 900)).into_drawing_area();
+    let root = SVGBackend::with_string(svg, (900, 900)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let panels = root.split_evenly((3, 1));
     let pick: [fn(&Vec3) -> f64; 3] = [|v| v.x, |v| v.y, |v| v.z];
@@ -397,11 +405,10 @@ mod tests {
     #[test]
     fn distance_dip_is_kept() {
         let data = data();
-        let dir = tempfile::tempdir().unwrap();
         let draw = |thin: bool| {
-            let path = dir.path().join(format!("fig3-{thin}.svg"));
-            distances(&path, &data, 2.0, thin).unwrap();
-            std::fs::read_to_string(&path).unwrap()
+            let mut svg = String::new();
+            distances(&mut svg, &data, 2.0, thin).unwrap();
+            svg
         };
         let (full, thin) = (draw(false), draw(true));
         // The first polyline of 2500 vertices (one per sample) is the 1–2 distance.

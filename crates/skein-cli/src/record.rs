@@ -3,13 +3,14 @@
 //!
 //! The simulation thread only copies each frame's numbers into a chunk; a writer thread formats
 //! chunks (shortest round-trip decimal, so every value parses back to the exact f64) and writes
-//! them, overlapping the run on a second core.
+//! them, overlapping the run on a second core. The file is written under a temporary name and
+//! appears as `trajectory.csv` only when its last row is written ([`skein_cli::atomic`]).
 
 use anyhow::{anyhow, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use skein::sim::{Frame, Observer};
 use skein::Vec3;
-use std::fs::File;
+use skein_cli::atomic::AtomicFile;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{channel, sync_channel, Receiver, Sender, SyncSender};
@@ -49,15 +50,16 @@ struct Chunk {
 /// `trajectory.csv` being written by its own thread.
 pub struct TrajectoryWriter {
     path: PathBuf,
-    handle: Option<JoinHandle<std::io::Result<()>>>,
+    handle: Option<JoinHandle<Result<()>>>,
 }
 
 impl TrajectoryWriter {
-    /// Waits until every row is written; any write error names the file.
+    /// Waits until every row is written and the file is in place under its name; any error
+    /// names the file, and then no file of that name was written.
     pub fn wait(mut self) -> Result<()> {
         let handle = self.handle.take().expect("joined only here or on drop");
         match handle.join() {
-            Ok(r) => r.with_context(|| format!("cannot write {}", self.path.display())),
+            Ok(r) => r,
             Err(_) => Err(anyhow!("the writer of {} panicked", self.path.display())),
         }
     }
@@ -85,7 +87,7 @@ struct Csv {
 
 impl Csv {
     fn start(path: &Path, agents: usize) -> Result<Self> {
-        let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+        let file = AtomicFile::create(path)?;
         let mut header = String::from("t_s,topology");
         for i in 1..=agents {
             for q in QUANTITIES {
@@ -98,9 +100,15 @@ impl Csv {
         let width = 1 + 3 * QUANTITIES.len() * agents;
         let (tx, rx) = sync_channel::<Chunk>(CHUNKS_IN_FLIGHT);
         let (back_tx, back_rx) = channel::<Chunk>();
+        let name = path.display().to_string();
         let handle = std::thread::Builder::new()
             .name("trajectory.csv".into())
-            .spawn(move || write_rows(file, header.as_bytes(), width, rx, back_tx))
+            .spawn(move || {
+                // On error the file is dropped, which removes it: nothing half-written remains.
+                let file = write_rows(file, header.as_bytes(), width, rx, back_tx)
+                    .with_context(|| format!("cannot write {name}"))?;
+                file.commit()
+            })
             .context("cannot start the trajectory writer thread")?;
         Ok(Self {
             width,
@@ -157,17 +165,18 @@ impl Csv {
     }
 }
 
-/// The writer thread: formats chunks and writes them in order, header first.
+/// The writer thread: formats chunks and writes them in order, header first; returns the file,
+/// complete, for its commit.
 ///
 /// When the run outpaces it, chunks queue up; it then formats the queued ones in parallel
 /// (plain threads, not rayon's pool, which the simulation may be using).
 fn write_rows(
-    mut file: File,
+    mut file: AtomicFile,
     header: &[u8],
     width: usize,
     rx: Receiver<Chunk>,
     back: Sender<Chunk>,
-) -> std::io::Result<()> {
+) -> std::io::Result<AtomicFile> {
     file.write_all(header)?;
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(CHUNKS_IN_FLIGHT);
     let mut outs: Vec<Vec<u8>> = vec![Vec::new(); threads];
@@ -204,7 +213,8 @@ fn write_rows(
             let _ = back.send(chunk); // the recorder may already be gone
         }
     }
-    file.flush()
+    file.flush()?;
+    Ok(file)
 }
 
 /// Formats the rows of `chunk` into `out` (cleared first).
@@ -242,12 +252,12 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// A recorder for `agents` agents over `steps` steps; writes `csv_path` when given.
     /// Whether to keep the decimated samples the figures draw (default: yes).
     pub fn keep_plot_data(&mut self, keep: bool) {
         self.plot_on = keep;
     }
 
+    /// A recorder for `agents` agents over `steps` steps; writes `csv_path` when given.
     pub fn new(agents: usize, steps: u64, csv_path: Option<&Path>, progress: bool) -> Result<Self> {
         let csv = csv_path.map(|p| Csv::start(p, agents)).transpose()?;
         let bar = progress.then(|| {
@@ -367,8 +377,11 @@ mod tests {
             want.push((mode + 1, row));
             rec.frame(&Frame { step, t, mode, p: &p, v: &v, u: &u, u_hat: &uh, r: &r });
         }
+        assert!(!path.exists(), "trajectory.csv appears only when complete");
         let (_, csv) = rec.finish();
         csv.unwrap().wait().unwrap();
+        let files: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(files, ["trajectory.csv"], "no temporary file left");
         let text = std::fs::read_to_string(&path).unwrap();
         let mut lines = text.lines();
         assert_eq!(lines.next().unwrap().split(',').count(), 2 + 15 * agents);
