@@ -9,6 +9,24 @@ fn opt(v: Option<f64>) -> String {
     v.map_or("no samples".into(), |e| format!("{e:.4} m"))
 }
 
+/// Why there is no closest pair, when there is none (fewer than two agents; the summary's
+/// distance is then infinite and its pair meaningless).
+fn no_pairs(s: &RunSummary) -> Option<&'static str> {
+    match s.agents {
+        0 => Some("no agents"),
+        1 => Some("one agent"),
+        _ => None,
+    }
+}
+
+fn agents(n: usize) -> String {
+    if n == 1 {
+        "1 agent".into()
+    } else {
+        format!("{n} agents")
+    }
+}
+
 /// The short summary printed after `skein run`.
 pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>) -> String {
     let mut o = String::new();
@@ -20,15 +38,23 @@ pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>) -> String
     };
     let _ = writeln!(
         o,
-        "skein run {} — {} agents, {} s at dt = {} s, {}",
-        s.scenario, s.agents, s.duration_s, s.dt_s, filter
+        "skein run {} — {}, {} s at dt = {} s, {}",
+        s.scenario,
+        agents(s.agents),
+        s.duration_s,
+        s.dt_s,
+        filter
     );
-    let verdict = if s.min_distance_m >= s.safety_distance_m - 1e-6 { "≥ D_s" } else { "BELOW D_s" };
-    let _ = writeln!(
-        o,
-        "  min distance    {:.4} m between UAVs {} and {} at t = {:.2} s ({verdict})",
-        s.min_distance_m, s.min_distance_pair[0], s.min_distance_pair[1], s.min_distance_time_s
-    );
+    if let Some(why) = no_pairs(s) {
+        let _ = writeln!(o, "  min distance    — ({why}: no pairs)");
+    } else {
+        let verdict = if s.min_distance_m >= s.safety_distance_m - 1e-6 { "≥ D_s" } else { "BELOW D_s" };
+        let _ = writeln!(
+            o,
+            "  min distance    {:.4} m between UAVs {} and {} at t = {:.2} s ({verdict})",
+            s.min_distance_m, s.min_distance_pair[0], s.min_distance_pair[1], s.min_distance_time_s
+        );
+    }
     let _ = writeln!(o, "  violations      {} samples closer than D_s", s.violations);
     for w in &s.tracking_windows {
         let _ = writeln!(o, "  tracking error  [{}, {}) s: max {}", w.start_s, w.end_s, opt(w.max_error_m));
@@ -54,14 +80,20 @@ pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>) -> String
 /// Two summaries side by side (paper Fig. 3a vs 3b).
 pub fn compare_text(with: &RunSummary, without: &RunSummary, dir: &Path) -> String {
     let mut o = String::new();
-    let _ = writeln!(o, "skein compare {} — {} agents, D_s = {} m", with.scenario, with.agents, with.safety_distance_m);
+    let _ =
+        writeln!(o, "skein compare {} — {}, D_s = {} m", with.scenario, agents(with.agents), with.safety_distance_m);
     let _ = writeln!(o, "  {:<26} {:>18} {:>18}", "", "with CBF", "without CBF");
     let row = |o: &mut String, k: &str, a: String, b: String| {
         let _ = writeln!(o, "  {k:<26} {a:>18} {b:>18}");
     };
-    row(&mut o, "min distance (m)", format!("{:.4}", with.min_distance_m), format!("{:.4}", without.min_distance_m));
-    let pair = |s: &RunSummary| {
-        format!("{}–{} at {:.2} s", s.min_distance_pair[0], s.min_distance_pair[1], s.min_distance_time_s)
+    let distance = |s: &RunSummary| match no_pairs(s) {
+        Some(_) => "—".to_string(),
+        None => format!("{:.4}", s.min_distance_m),
+    };
+    row(&mut o, "min distance (m)", distance(with), distance(without));
+    let pair = |s: &RunSummary| match no_pairs(s) {
+        Some(why) => format!("none: {why}"),
+        None => format!("{}–{} at {:.2} s", s.min_distance_pair[0], s.min_distance_pair[1], s.min_distance_time_s),
     };
     row(&mut o, "closest pair", pair(with), pair(without));
     row(&mut o, "violations (samples)", with.violations.to_string(), without.violations.to_string());

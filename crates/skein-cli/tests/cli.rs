@@ -208,3 +208,44 @@ fn summary_only_run_writes_the_same_summary() {
     }
     assert_eq!(a, b);
 }
+
+/// Regression (issue 11): a one-agent run printed "inf m between UAVs 1 and 1". With no pair
+/// there is no distance to report, in `run` and in `compare`.
+#[test]
+fn one_agent_has_no_pairs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scenario = r#"name = "solo"
+[gains]
+k1 = 1.0
+k2 = 2.0
+k3 = 0.5
+k4 = 1.0
+[[agents]]
+p = [0.0, 0.0, 2.0]
+[[topologies]]
+kind = "complete"
+name = "alone"
+[[phases]]
+start_s = 0.0
+centre = { kind = "line", start = [0.0, 0.0, 2.0], velocity = [1.0, 0.0, 0.0] }
+shape = { kind = "offsets", offsets = [[0.0, 0.0, 0.0]] }
+[simulation]
+duration_s = 1.0
+"#;
+    std::fs::write(tmp.path().join("solo.toml"), scenario).unwrap();
+    let out = skein(tmp.path(), &["run", "solo.toml", "--out", "o"]);
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.contains("skein run solo — 1 agent, "), "{stdout}");
+    assert!(stdout.contains("\n  min distance    — (one agent: no pairs)\n"), "{stdout}");
+    assert!(!stdout.contains("inf m") && !stdout.contains("UAVs 1 and 1"), "{stdout}");
+    assert_eq!(summary(&tmp.path().join("o"))["agents"], 1);
+    let out = skein(tmp.path(), &["compare", "solo.toml", "--out", "c"]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let row =
+        |k: &str| stdout.lines().find(|l| l.trim_start().starts_with(k)).unwrap_or_else(|| panic!("{k}: {stdout}"));
+    assert_eq!(row("min distance").split_whitespace().filter(|w| *w == "—").count(), 2, "{stdout}");
+    assert_eq!(row("closest pair").matches("none: one agent").count(), 2, "{stdout}");
+    assert!(!stdout.contains(" inf ") && !stdout.contains("1–1"), "{stdout}");
+}
