@@ -188,9 +188,10 @@ fn dispatch(cli: Cli) -> Result<()> {
             let (name, sc) = load::load_sized(&scenario, agents, overrides)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(&name));
             let outputs = Outputs { trajectory: !no_trajectory, figures: !no_figures };
-            let summary = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), outputs)?;
+            let (summary, figures) = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), outputs)?;
+            note_figures(figures.as_ref());
             if !quiet {
-                out!("{}", report::summary_text(&summary, &sc, Some(&dir)))?;
+                out!("{}", report::summary_text(&summary, &sc, Some(&dir), figures.as_ref()))?;
             }
             Ok(())
         }
@@ -229,9 +230,11 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Compare { scenario, out, duration } => {
             let (name, sc) = load_with(&scenario, duration)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(format!("{name}-compare")));
-            let with = run_to(&sc, &dir.join("cbf"), true, false, Outputs::ALL)?;
-            let without = run_to(&sc, &dir.join("no-cbf"), false, false, Outputs::ALL)?;
-            out!("{}", report::compare_text(&with, &without, &dir))
+            let (with, figures) = run_to(&sc, &dir.join("cbf"), true, false, Outputs::ALL)?;
+            let (without, _) = run_to(&sc, &dir.join("no-cbf"), false, false, Outputs::ALL)?;
+            // Both runs have the same agents, so the same figures: one note for the two.
+            note_figures(figures.as_ref());
+            out!("{}", report::compare_text(&with, &without, &dir, figures.as_ref()))
         }
     }
 }
@@ -256,9 +259,23 @@ impl Outputs {
     pub const ALL: Outputs = Outputs { trajectory: true, figures: true };
 }
 
+/// Says on stderr which figures were not drawn and why (with --quiet too, like warnings).
+fn note_figures(figures: Option<&plots::Drawn>) {
+    if let Some(note) = figures.and_then(plots::Drawn::skipped_note) {
+        errln!("note: figures: {note}");
+    }
+}
+
 /// Builds and runs one scenario, writing summary.json and the chosen `outputs` into `dir`, each
-/// file whole or not at all (`skein_cli::atomic`).
-pub fn run_to(sc: &Scenario, dir: &Path, cbf: bool, progress: bool, outputs: Outputs) -> Result<RunSummary> {
+/// file whole or not at all (`skein_cli::atomic`). Returns the summary and, when figures were
+/// asked for, what was drawn.
+pub fn run_to(
+    sc: &Scenario,
+    dir: &Path,
+    cbf: bool,
+    progress: bool,
+    outputs: Outputs,
+) -> Result<(RunSummary, Option<plots::Drawn>)> {
     let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
     let csv = outputs.trajectory.then(|| dir.join("trajectory.csv"));
@@ -271,12 +288,11 @@ pub fn run_to(sc: &Scenario, dir: &Path, cbf: bool, progress: bool, outputs: Out
     let written = skein_cli::atomic::write(&dir.join("summary.json"), json + "\n");
     let names: Vec<String> = system.topologies().iter().map(|t| t.name().to_string()).collect();
     let drawn = written.and_then(|()| match outputs.figures {
-        true => plots::draw_all(dir, &plot, &names, system.safety().safety_distance_m).map(drop),
-        false => Ok(()),
+        true => plots::draw_all(dir, &plot, &names, system.safety().safety_distance_m).map(Some),
+        false => Ok(None),
     });
     if let Some(csv) = csv {
         csv.wait()?;
     }
-    drawn?;
-    Ok(summary)
+    Ok((summary, drawn?))
 }

@@ -2,7 +2,7 @@
 //!
 //! Each figure is drawn into memory and written whole or not at all ([`skein_cli::atomic`]).
 
-use crate::record::PlotData;
+use crate::record::{PlotData, PLOT_MAX_AGENTS};
 use anyhow::{anyhow, Context, Result};
 use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
@@ -81,20 +81,57 @@ const FIGURES: [(&str, Figure); 5] = [
     ("fig6_actual_vs_reference.svg", |p, d, _, _, thin| axes(p, d, thin)),
 ];
 
+/// What [`draw_all`] drew, and what it did not and why.
+#[derive(Debug, Default)]
+pub struct Drawn {
+    /// The files written.
+    pub written: Vec<PathBuf>,
+    /// The figures not drawn (file names).
+    pub skipped: Vec<&'static str>,
+    /// Why they were not drawn.
+    pub why: String,
+}
+
+impl Drawn {
+    /// The figures written, by file name.
+    pub fn written_names(&self) -> Vec<String> {
+        self.written.iter().map(|p| p.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned())).collect()
+    }
+
+    /// When some figures were not drawn: which were, which were not, and why.
+    pub fn skipped_note(&self) -> Option<String> {
+        if self.skipped.is_empty() {
+            return None;
+        }
+        let drew = match self.written_names() {
+            w if w.is_empty() => "no figures".to_string(),
+            w => w.join(", "),
+        };
+        Some(format!("drew {drew}; not drawn: {} — {}", self.skipped.join(", "), self.why))
+    }
+}
+
 /// Draws every figure into `dir`, in parallel, each file whole or not at all; returns the
-/// files written.
-pub fn draw_all(dir: &Path, data: &PlotData, topology_names: &[String], ds: f64) -> Result<Vec<PathBuf>> {
+/// files written and the figures left out (per-agent figures above [`PLOT_MAX_AGENTS`]).
+pub fn draw_all(dir: &Path, data: &PlotData, topology_names: &[String], ds: f64) -> Result<Drawn> {
     draw_all_with(dir, data, topology_names, ds, true)
 }
 
 /// [`draw_all`], with or without dropping repeated pixels (`thin`).
-fn draw_all_with(dir: &Path, data: &PlotData, names: &[String], ds: f64, thin: bool) -> Result<Vec<PathBuf>> {
+fn draw_all_with(dir: &Path, data: &PlotData, names: &[String], ds: f64, thin: bool) -> Result<Drawn> {
+    let all = || FIGURES.iter().map(|(name, _)| *name).collect();
     if data.t.is_empty() {
-        return Ok(Vec::new());
+        return Ok(Drawn { written: Vec::new(), skipped: all(), why: "the run recorded no samples".into() });
     }
     // Too many agents for per-agent figures: only the topology.
-    let figures = if data.p.is_empty() { &FIGURES[..1] } else { &FIGURES[..] };
-    std::thread::scope(|s| {
+    let (figures, skipped, why) = if data.p.is_empty() {
+        let why =
+            format!("per-agent figures are drawn for at most {PLOT_MAX_AGENTS} agents; this run has {}", data.agents);
+        (&FIGURES[..1], FIGURES[1..].iter().map(|(name, _)| *name).collect(), why)
+    } else {
+        (&FIGURES[..], Vec::new(), String::new())
+    };
+    let written = std::thread::scope(|s| {
         let jobs: Vec<_> = figures
             .iter()
             .map(|&(name, draw)| {
@@ -112,8 +149,9 @@ fn draw_all_with(dir: &Path, data: &PlotData, names: &[String], ds: f64, thin: b
         done.into_iter()
             .zip(figures)
             .map(|(r, (name, _))| r.unwrap_or_else(|_| Err(anyhow!("plotting {name}: drawing panicked"))))
-            .collect()
-    })
+            .collect::<Result<Vec<PathBuf>>>()
+    })?;
+    Ok(Drawn { written, skipped, why })
 }
 
 fn t_range(data: &PlotData) -> std::ops::Range<f64> {
@@ -380,8 +418,8 @@ mod tests {
     fn thinning_only_drops_repeated_vertices() {
         let (data, names) = (data(), vec!["G1".to_string(), "G2".to_string(), "G3".to_string()]);
         let (full, thin) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-        let a = draw_all_with(full.path(), &data, &names, 2.0, false).unwrap();
-        let b = draw_all_with(thin.path(), &data, &names, 2.0, true).unwrap();
+        let a = draw_all_with(full.path(), &data, &names, 2.0, false).unwrap().written;
+        let b = draw_all_with(thin.path(), &data, &names, 2.0, true).unwrap().written;
         assert_eq!(a.len(), 5);
         assert_eq!(b.len(), 5);
         let (mut before, mut after) = (0, 0);
@@ -421,5 +459,28 @@ mod tests {
         assert!(y(raw[1233]) < lowest && y(raw[1235]) < lowest);
         let at = kept.iter().position(|v| *v == raw[1234]).expect("dip vertex kept");
         assert_eq!(kept[at - 1..=at + 1], raw[1233..=1235], "the dip with its neighbours");
+    }
+
+    /// Above PLOT_MAX_AGENTS agents only the topology is drawn, and the rest is named with why.
+    #[test]
+    fn per_agent_figures_skipped_above_the_limit_are_named() {
+        let mut data = data();
+        data.p.clear();
+        data.r.clear();
+        data.agents = PLOT_MAX_AGENTS + 10;
+        let dir = tempfile::tempdir().unwrap();
+        let drawn = draw_all(dir.path(), &data, &["G1".to_string(), "G2".into(), "G3".into()], 2.0).unwrap();
+        assert_eq!(drawn.written_names(), ["fig2_topology.svg"]);
+        assert_eq!(drawn.skipped.len(), 4);
+        let note = drawn.skipped_note().unwrap();
+        assert!(note.starts_with("drew fig2_topology.svg; not drawn: fig3_distances.svg, "), "{note}");
+        assert!(note.ends_with("at most 50 agents; this run has 60"), "{note}");
+        let mut files: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        files.sort();
+        assert_eq!(files, ["fig2_topology.svg"]);
+        // All five: nothing to say.
+        let drawn = draw_all(dir.path(), &self::data(), &["G1".to_string(), "G2".into(), "G3".into()], 2.0).unwrap();
+        assert_eq!(drawn.written.len(), 5);
+        assert!(drawn.skipped_note().is_none());
     }
 }

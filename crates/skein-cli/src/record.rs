@@ -30,11 +30,13 @@ const QUANTITIES: [&str; 5] = ["p", "v", "u", "uhat", "r"];
 /// Data the figures need, decimated.
 #[derive(Default)]
 pub struct PlotData {
+    /// Agents of the run (the per-agent samples below are kept only up to [`PLOT_MAX_AGENTS`]).
+    pub agents: usize,
     /// Times (s).
     pub t: Vec<f64>,
     /// Active topology (0-based).
     pub mode: Vec<usize>,
-    /// Positions per sample (m).
+    /// Positions per sample (m); empty above [`PLOT_MAX_AGENTS`] agents.
     pub p: Vec<Vec<Vec3>>,
     /// Reference positions per sample (m).
     pub r: Vec<Vec<Vec3>>,
@@ -273,7 +275,7 @@ impl Recorder {
             plot_every: (steps / PLOT_SAMPLES).max(1),
             plot_on: true,
             keep_agents: agents <= PLOT_MAX_AGENTS,
-            plot: PlotData::default(),
+            plot: PlotData { agents, ..PlotData::default() },
             bar,
         })
     }

@@ -1,5 +1,6 @@
 //! Human-readable summaries for the terminal.
 
+use crate::plots::Drawn;
 use skein::scenario::Scenario;
 use skein::sim::RunSummary;
 use std::fmt::Write;
@@ -27,8 +28,19 @@ fn agents(n: usize) -> String {
     }
 }
 
-/// The short summary printed after `skein run`.
-pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>) -> String {
+/// The lines naming the figures drawn and not drawn, when some were not.
+fn figures_lines(o: &mut String, figures: Option<&Drawn>) {
+    let Some(f) = figures.filter(|f| !f.skipped.is_empty()) else { return };
+    let drew = f.written_names();
+    let drew = if drew.is_empty() { "none".to_string() } else { drew.join(", ") };
+    let _ = writeln!(o, "  figures         drawn: {drew}");
+    let _ = writeln!(o, "                  not drawn: {}", f.skipped.join(", "));
+    let _ = writeln!(o, "                  ({})", f.why);
+}
+
+/// The short summary printed after `skein run`; `figures` is what was drawn (none with
+/// `--no-figures`).
+pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>, figures: Option<&Drawn>) -> String {
     let mut o = String::new();
     let safety = &sc.safety;
     let filter = if s.cbf {
@@ -71,14 +83,15 @@ pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>) -> String
     }
     let _ = writeln!(o, "  switches        {} topology, {} formation", s.topology_switches, s.formation_switches);
     let _ = writeln!(o, "  wall time       {:.3} s", s.wall_time_s);
+    figures_lines(&mut o, figures);
     if let Some(d) = dir {
         let _ = writeln!(o, "  outputs         {}/", d.display());
     }
     o
 }
 
-/// Two summaries side by side (paper Fig. 3a vs 3b).
-pub fn compare_text(with: &RunSummary, without: &RunSummary, dir: &Path) -> String {
+/// Two summaries side by side (paper Fig. 3a vs 3b); `figures` is what each run drew.
+pub fn compare_text(with: &RunSummary, without: &RunSummary, dir: &Path, figures: Option<&Drawn>) -> String {
     let mut o = String::new();
     let _ =
         writeln!(o, "skein compare {} — {}, D_s = {} m", with.scenario, agents(with.agents), with.safety_distance_m);
@@ -107,6 +120,7 @@ pub fn compare_text(with: &RunSummary, without: &RunSummary, dir: &Path) -> Stri
         format!("{:.4}", without.final_tracking_error_m),
     );
     row(&mut o, "infeasible QP steps", with.qp.infeasible_steps.to_string(), "-".into());
+    figures_lines(&mut o, figures);
     let _ = writeln!(o, "  outputs: {}/cbf/ and {}/no-cbf/", dir.display(), dir.display());
     o
 }

@@ -249,3 +249,39 @@ duration_s = 1.0
     assert_eq!(row("closest pair").matches("none: one agent").count(), 2, "{stdout}");
     assert!(!stdout.contains(" inf ") && !stdout.contains("1–1"), "{stdout}");
 }
+
+/// Above 50 agents the per-agent figures are not drawn: the summary and stderr say which
+/// figures were drawn, which were not, and why (stderr also under --quiet).
+#[test]
+fn skipped_figures_are_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    let args = ["run", "sphere-swap", "--agents", "60", "--duration", "2", "--no-trajectory", "--out"];
+    let out = skein(tmp.path(), &[&args[..], &["o"]].concat());
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{stderr}");
+    let skipped = "fig3_distances.svg, fig4_trajectories.svg, fig5_tracking_error.svg, fig6_actual_vs_reference.svg";
+    let why = "per-agent figures are drawn for at most 50 agents; this run has 60";
+    assert!(stdout.contains("  figures         drawn: fig2_topology.svg\n"), "{stdout}");
+    assert!(stdout.contains(&format!("not drawn: {skipped}\n")), "{stdout}");
+    assert!(stdout.contains(&format!("({why})")), "{stdout}");
+    let note = format!("note: figures: drew fig2_topology.svg; not drawn: {skipped} — {why}\n");
+    assert!(stderr.contains(&note), "{stderr}");
+    let mut files: Vec<String> = std::fs::read_dir(tmp.path().join("o"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    files.sort();
+    assert_eq!(files, ["fig2_topology.svg", "summary.json"]);
+
+    let out = skein(tmp.path(), &[&args[..], &["q", "--quiet"]].concat());
+    assert!(out.status.success());
+    assert!(out.stdout.is_empty());
+    assert!(String::from_utf8_lossy(&out.stderr).contains(&note));
+    // Nothing to say when every figure is drawn, or none is asked for.
+    let out = skein(tmp.path(), &["run", "sphere-swap", "--agents", "12", "--duration", "1", "--out", "s"]);
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("figures"));
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("figures"));
+    let out = skein(tmp.path(), &[&args[..], &["n", "--no-figures"]].concat());
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("figures"));
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("figures"));
+}
