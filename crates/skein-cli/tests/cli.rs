@@ -285,3 +285,17 @@ fn skipped_figures_are_named() {
     assert!(!String::from_utf8_lossy(&out.stdout).contains("figures"));
     assert!(!String::from_utf8_lossy(&out.stderr).contains("figures"));
 }
+
+/// Regression (issue 11): `init --template full` claimed defaults but set `solver =
+/// "clarabel"`. The file it writes flies with the default solver.
+#[test]
+fn full_template_uses_the_default_solver() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = skein(tmp.path(), &["init", "f.toml", "--template", "full"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(tmp.path().join("f.toml")).unwrap();
+    assert!(text.contains("\nsolver = \"dual-active-set\""), "{text}");
+    let out = skein(tmp.path(), &["run", "f.toml", "--out", "o", "--quiet", "--no-figures", "--duration", "1"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(summary(&tmp.path().join("o"))["qp"]["solver"], "dual-active-set");
+}
