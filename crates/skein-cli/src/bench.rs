@@ -33,7 +33,7 @@ use skein::qp::{FilterQp, QpSolution, QpStatus};
 use skein::safety::{FilterState, SafetyFilter, SolverChoice};
 use skein::sim::{Frame, NoObserver, Observer};
 use skein::Vec3;
-use skein_cli::load;
+use skein_cli::{atomic, errln, load, out, outln};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
@@ -85,6 +85,32 @@ pub fn case_names() -> Vec<String> {
     v
 }
 
+/// Checks one `--cases` entry (clap's value parser, so that a wrong one is a command-line
+/// error, exit status 2): a case name or a prefix of one. The message lists what is valid.
+pub fn parse_case(s: &str) -> std::result::Result<String, String> {
+    let all = case_names();
+    if !s.is_empty() && all.iter().any(|n| n.starts_with(s)) {
+        return Ok(s.to_string());
+    }
+    // The first segments (`qp`, `filter-step`, …) select whole groups.
+    let mut groups: Vec<String> = Vec::new();
+    for n in &all {
+        let g = n.split('/').next().unwrap_or(n).to_string();
+        if !groups.contains(&g) {
+            groups.push(g);
+        }
+    }
+    let what =
+        if s.is_empty() { "an empty case name selects nothing".to_string() } else { format!("`{s}` matches no case") };
+    let hint = skein::scenario::did_you_mean(s, all.iter().chain(&groups).map(String::as_str))
+        .map_or(String::new(), |m| format!(" (did you mean `{m}`?)"));
+    Err(format!(
+        "{what}{hint}; give case names or prefixes of them, comma-separated — prefixes: {}; cases: {}",
+        groups.join(", "),
+        all.join(", ")
+    ))
+}
+
 fn median(v: &mut [f64]) -> f64 {
     if v.is_empty() {
         return f64::NAN;
@@ -102,22 +128,18 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-fn note(opts: &Options, msg: &str) {
+fn note(opts: &Options, msg: &str) -> Result<()> {
     if opts.json {
-        eprintln!("{msg}");
+        errln!("{msg}");
+        Ok(())
     } else {
-        println!("{msg}");
+        outln!("{msg}")
     }
 }
 
-/// Runs the selected cases and prints them.
+/// Runs the selected cases and prints them. `opts.cases` have passed [`parse_case`].
 pub fn run(opts: &Options) -> Result<()> {
     let all = case_names();
-    for c in &opts.cases {
-        if !all.iter().any(|n| n.starts_with(c.as_str())) {
-            bail!("--cases: `{c}` matches no case (cases: {})", all.join(", "));
-        }
-    }
     // A pattern that names a case exactly selects that case only; otherwise it is a prefix.
     let matches = |c: &str, name: &str| if all.iter().any(|n| n == c) { name == c } else { name.starts_with(c) };
     let wanted = |name: &str| {
@@ -130,18 +152,17 @@ pub fn run(opts: &Options) -> Result<()> {
     let _ = std::fs::remove_dir_all(&tmp);
     let cases = result?;
     if opts.json {
-        println!("{}", serde_json::to_string_pretty(&cases)?);
+        outln!("{}", serde_json::to_string_pretty(&cases)?)
     } else {
-        print!("{}", table(&cases));
+        out!("{}", table(&cases))
     }
-    Ok(())
 }
 
 fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Result<Vec<Case>> {
     let mut cases = Vec::new();
     let progress = |name: &str| {
         if !opts.json {
-            eprintln!("bench: {name} …");
+            errln!("bench: {name} …");
         }
     };
     let say = |c: Case, cases: &mut Vec<Case>| cases.push(c);
@@ -253,11 +274,11 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
     // The Python peer.
     if wanted("peer/python-paper") {
         match python_available() {
-            Err(why) => note(opts, &format!("peer/python-paper skipped: {why}")),
+            Err(why) => note(opts, &format!("peer/python-paper skipped: {why}"))?,
             Ok(()) => {
                 progress("peer/python-paper (tens of seconds)");
                 let script = tmp.join("paper_robotarium.py");
-                std::fs::write(&script, PYTHON_PEER)?;
+                atomic::write(&script, PYTHON_PEER)?;
                 let t0 = Instant::now();
                 let out = Command::new("python3").arg(&script).output().context("cannot run python3")?;
                 let wall = t0.elapsed().as_secs_f64();
@@ -480,7 +501,7 @@ fn write_paper_with_clarabel(dir: &Path) -> Result<PathBuf> {
     sc.safety.solver = SolverChoice::Clarabel;
     let text = toml::to_string(&sc).context("cannot write the paper scenario as TOML")?;
     let path = dir.join("paper-clarabel.toml");
-    std::fs::write(&path, text)?;
+    atomic::write(&path, text)?;
     Ok(path)
 }
 

@@ -1,7 +1,13 @@
 //! `skein`: run, compare and report UAV formation scenarios.
 //!
 //! Exit status: 0 success; 1 a failure while running (I/O, a run that cannot complete);
-//! 2 a bad scenario or command line.
+//! 2 a bad scenario or command line. A closed stdout (`skein … | head`) is not a failure: the
+//! command stops quietly with status 0 (see `skein_cli::out`).
+//!
+//! Everything is printed through `skein_cli::out`'s macros (never `print!`, which panics on a
+//! closed pipe) and every file is written through `skein_cli::atomic` (whole or not at all).
+
+#![warn(clippy::print_stdout, clippy::print_stderr)]
 
 mod analyze;
 mod bench;
@@ -14,7 +20,7 @@ use clap::{Parser, Subcommand};
 use load::BadScenario;
 use skein::scenario::Scenario;
 use skein::sim::RunSummary;
-use skein_cli::load;
+use skein_cli::{errln, load, out, outln};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -132,7 +138,7 @@ enum Command {
         quick: bool,
         /// Run only these cases: names or name prefixes, comma-separated (e.g.
         /// `qp,filter-step/1000`).
-        #[arg(long, value_delimiter = ',')]
+        #[arg(long, value_delimiter = ',', value_parser = bench::parse_case)]
         cases: Vec<String>,
     },
     /// Run with and without the safety filter and print both summaries side by side.
@@ -161,12 +167,14 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match dispatch(cli) {
         Ok(()) => ExitCode::SUCCESS,
+        // The reader of stdout has what it wanted (`| head`): stop quietly.
+        Err(e) if out::is_stdout_closed(&e) => ExitCode::SUCCESS,
         Err(e) => {
             if e.downcast_ref::<BadScenario>().is_some() {
-                eprintln!("error: {e}");
+                errln!("error: {e}");
                 ExitCode::from(2)
             } else {
-                eprintln!("error: {e:#}");
+                errln!("error: {e:#}");
                 ExitCode::from(1)
             }
         }
@@ -180,14 +188,15 @@ fn dispatch(cli: Cli) -> Result<()> {
             let (name, sc) = load::load_sized(&scenario, agents, overrides)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(&name));
             let outputs = Outputs { trajectory: !no_trajectory, figures: !no_figures };
-            let summary = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), outputs)?;
+            let (summary, figures) = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), outputs)?;
+            note_figures(figures.as_ref());
             if !quiet {
-                print!("{}", report::summary_text(&summary, &sc, Some(&dir)));
+                out!("{}", report::summary_text(&summary, &sc, Some(&dir), figures.as_ref()))?;
             }
             diverged(&summary)
         }
         Command::Validate { scenarios, strict, quiet } => {
-            Ok(skein_cli::validate::run(&scenarios, &skein_cli::validate::ValidateOptions { strict, quiet })?)
+            skein_cli::validate::run(&scenarios, &skein_cli::validate::ValidateOptions { strict, quiet })
         }
         Command::Init { path, template, force, list } => skein_cli::init::run(path.as_deref(), &template, force, list),
         Command::Analyze { scenario, json } => {
@@ -195,9 +204,9 @@ fn dispatch(cli: Cli) -> Result<()> {
             let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
             let report = skein::analysis::analyze(&system, &skein::stability::LmiSettings::default());
             if json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
+                outln!("{}", serde_json::to_string_pretty(&report)?)?;
             } else {
-                print!("{}", analyze::analysis_text(&report));
+                out!("{}", analyze::analysis_text(&report))?;
             }
             Ok(())
         }
@@ -211,9 +220,9 @@ fn dispatch(cli: Cli) -> Result<()> {
             };
             let d = skein::stability::design_gains(system.topologies(), bounds, objective, &Default::default());
             if json {
-                println!("{}", serde_json::to_string_pretty(&d)?);
+                outln!("{}", serde_json::to_string_pretty(&d)?)?;
             } else {
-                print!("{}", analyze::design_text(&sc.name, &d));
+                out!("{}", analyze::design_text(&sc.name, &d))?;
             }
             Ok(())
         }
@@ -221,9 +230,11 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Compare { scenario, out, duration } => {
             let (name, sc) = load_with(&scenario, duration)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(format!("{name}-compare")));
-            let with = run_to(&sc, &dir.join("cbf"), true, false, Outputs::ALL)?;
-            let without = run_to(&sc, &dir.join("no-cbf"), false, false, Outputs::ALL)?;
-            print!("{}", report::compare_text(&with, &without, &dir));
+            let (with, figures) = run_to(&sc, &dir.join("cbf"), true, false, Outputs::ALL)?;
+            let (without, _) = run_to(&sc, &dir.join("no-cbf"), false, false, Outputs::ALL)?;
+            // Both runs have the same agents, so the same figures: one note for the two.
+            note_figures(figures.as_ref());
+            out!("{}", report::compare_text(&with, &without, &dir, figures.as_ref()))?;
             diverged(&with).and(diverged(&without))
         }
     }
@@ -258,8 +269,23 @@ impl Outputs {
     pub const ALL: Outputs = Outputs { trajectory: true, figures: true };
 }
 
-/// Builds and runs one scenario, writing summary.json and the chosen `outputs` into `dir`.
-pub fn run_to(sc: &Scenario, dir: &Path, cbf: bool, progress: bool, outputs: Outputs) -> Result<RunSummary> {
+/// Says on stderr which figures were not drawn and why (with --quiet too, like warnings).
+fn note_figures(figures: Option<&plots::Drawn>) {
+    if let Some(note) = figures.and_then(plots::Drawn::skipped_note) {
+        errln!("note: figures: {note}");
+    }
+}
+
+/// Builds and runs one scenario, writing summary.json and the chosen `outputs` into `dir`, each
+/// file whole or not at all (`skein_cli::atomic`). Returns the summary and, when figures were
+/// asked for, what was drawn.
+pub fn run_to(
+    sc: &Scenario,
+    dir: &Path,
+    cbf: bool,
+    progress: bool,
+    outputs: Outputs,
+) -> Result<(RunSummary, Option<plots::Drawn>)> {
     let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
     let csv = outputs.trajectory.then(|| dir.join("trajectory.csv"));
@@ -269,16 +295,14 @@ pub fn run_to(sc: &Scenario, dir: &Path, cbf: bool, progress: bool, outputs: Out
     // The figures and summary are made while the writer thread finishes trajectory.csv.
     let (plot, csv) = rec.finish();
     let json = serde_json::to_string_pretty(&summary)?;
-    let written = std::fs::write(dir.join("summary.json"), json + "\n")
-        .with_context(|| format!("cannot write {}/summary.json", dir.display()));
+    let written = skein_cli::atomic::write(&dir.join("summary.json"), json + "\n");
     let names: Vec<String> = system.topologies().iter().map(|t| t.name().to_string()).collect();
     let drawn = written.and_then(|()| match outputs.figures {
-        true => plots::draw_all(dir, &plot, &names, system.safety().safety_distance_m).map(drop),
-        false => Ok(()),
+        true => plots::draw_all(dir, &plot, &names, system.safety().safety_distance_m).map(Some),
+        false => Ok(None),
     });
     if let Some(csv) = csv {
         csv.wait()?;
     }
-    drawn?;
-    Ok(summary)
+    Ok((summary, drawn?))
 }

@@ -1,7 +1,9 @@
 //! The paper's figures as SVG (Figs. 2–6), drawn with plotters.
+//!
+//! Each figure is drawn into memory and written whole or not at all ([`skein_cli::atomic`]).
 
-use crate::record::PlotData;
-use anyhow::{anyhow, Result};
+use crate::record::{PlotData, PLOT_MAX_AGENTS};
+use anyhow::{anyhow, Context, Result};
 use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 use skein::Vec3;
@@ -69,8 +71,8 @@ fn distinct_pixels<C>(thin: bool, pixel: impl Fn(&C) -> (i32, i32), points: impl
         .collect()
 }
 
-/// The figures and their file names; each draws one file.
-type Figure = fn(&Path, &PlotData, &[String], f64, bool) -> Result<()>;
+/// The figures and their file names; each draws one SVG document into the string.
+type Figure = fn(&mut String, &PlotData, &[String], f64, bool) -> Result<()>;
 const FIGURES: [(&str, Figure); 5] = [
     ("fig2_topology.svg", |p, d, names, _, thin| topology(p, d, names, thin)),
     ("fig3_distances.svg", |p, d, _, ds, thin| distances(p, d, ds, thin)),
@@ -79,24 +81,67 @@ const FIGURES: [(&str, Figure); 5] = [
     ("fig6_actual_vs_reference.svg", |p, d, _, _, thin| axes(p, d, thin)),
 ];
 
-/// Draws every figure into `dir`, in parallel; returns the files written.
-pub fn draw_all(dir: &Path, data: &PlotData, topology_names: &[String], ds: f64) -> Result<Vec<PathBuf>> {
+/// What [`draw_all`] drew, and what it did not and why.
+#[derive(Debug, Default)]
+pub struct Drawn {
+    /// The files written.
+    pub written: Vec<PathBuf>,
+    /// The figures not drawn (file names).
+    pub skipped: Vec<&'static str>,
+    /// Why they were not drawn.
+    pub why: String,
+}
+
+impl Drawn {
+    /// The figures written, by file name.
+    pub fn written_names(&self) -> Vec<String> {
+        self.written.iter().map(|p| p.file_name().map_or(String::new(), |n| n.to_string_lossy().into_owned())).collect()
+    }
+
+    /// When some figures were not drawn: which were, which were not, and why.
+    pub fn skipped_note(&self) -> Option<String> {
+        if self.skipped.is_empty() {
+            return None;
+        }
+        let drew = match self.written_names() {
+            w if w.is_empty() => "no figures".to_string(),
+            w => w.join(", "),
+        };
+        Some(format!("drew {drew}; not drawn: {} — {}", self.skipped.join(", "), self.why))
+    }
+}
+
+/// Draws every figure into `dir`, in parallel, each file whole or not at all; returns the
+/// files written and the figures left out (per-agent figures above [`PLOT_MAX_AGENTS`]).
+pub fn draw_all(dir: &Path, data: &PlotData, topology_names: &[String], ds: f64) -> Result<Drawn> {
     draw_all_with(dir, data, topology_names, ds, true)
 }
 
 /// [`draw_all`], with or without dropping repeated pixels (`thin`).
-fn draw_all_with(dir: &Path, data: &PlotData, names: &[String], ds: f64, thin: bool) -> Result<Vec<PathBuf>> {
+fn draw_all_with(dir: &Path, data: &PlotData, names: &[String], ds: f64, thin: bool) -> Result<Drawn> {
+    let all = || FIGURES.iter().map(|(name, _)| *name).collect();
     if data.t.is_empty() {
-        return Ok(Vec::new());
+        return Ok(Drawn { written: Vec::new(), skipped: all(), why: "the run recorded no samples".into() });
     }
     // Too many agents for per-agent figures: only the topology.
-    let figures = if data.p.is_empty() { &FIGURES[..1] } else { &FIGURES[..] };
-    std::thread::scope(|s| {
+    let (figures, skipped, why) = if data.p.is_empty() {
+        let why =
+            format!("per-agent figures are drawn for at most {PLOT_MAX_AGENTS} agents; this run has {}", data.agents);
+        (&FIGURES[..1], FIGURES[1..].iter().map(|(name, _)| *name).collect(), why)
+    } else {
+        (&FIGURES[..], Vec::new(), String::new())
+    };
+    let written = std::thread::scope(|s| {
         let jobs: Vec<_> = figures
             .iter()
             .map(|&(name, draw)| {
                 let path = dir.join(name);
-                s.spawn(move || draw(&path, data, names, ds, thin).map(|()| path))
+                s.spawn(move || {
+                    let mut svg = String::new();
+                    draw(&mut svg, data, names, ds, thin).with_context(|| format!("cannot draw {}", path.display()))?;
+                    skein_cli::atomic::write(&path, svg)?;
+                    Ok(path)
+                })
             })
             .collect();
         // Join every figure before reporting the first error.
@@ -104,8 +149,9 @@ fn draw_all_with(dir: &Path, data: &PlotData, names: &[String], ds: f64, thin: b
         done.into_iter()
             .zip(figures)
             .map(|(r, (name, _))| r.unwrap_or_else(|_| Err(anyhow!("plotting {name}: drawing panicked"))))
-            .collect()
-    })
+            .collect::<Result<Vec<PathBuf>>>()
+    })?;
+    Ok(Drawn { written, skipped, why })
 }
 
 fn t_range(data: &PlotData) -> std::ops::Range<f64> {
@@ -113,8 +159,8 @@ fn t_range(data: &PlotData) -> std::ops::Range<f64> {
 }
 
 /// Fig. 2: the active topology σ(t).
-fn topology(path: &Path, data: &PlotData, names: &[String], thin: bool) -> Result<()> {
-    let root = SVGBackend::new(path, (900, 300)).into_drawing_area();
+fn topology(svg: &mut String, data: &PlotData, names: &[String], thin: bool) -> Result<()> {
+    let root = SVGBackend::with_string(svg, (900, 300)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let m = names.len().max(1) as i32;
     let mut chart = ChartBuilder::on(&root)
@@ -155,7 +201,7 @@ fn topology(path: &Path, data: &PlotData, names: &[String], thin: bool) -> Resul
 }
 
 /// Fig. 3: every pairwise distance with the D_s line.
-fn distances(path: &Path, data: &PlotData, ds: f64, thin: bool) -> Result<()> {
+fn distances(svg: &mut String, data: &PlotData, ds: f64, thin: bool) -> Result<()> {
     let n = data.p[0].len();
     let dist = |k: usize, i: usize, j: usize| (data.p[k][i] - data.p[k][j]).norm();
     let mut hi: f64 = ds;
@@ -166,7 +212,7 @@ fn distances(path: &Path, data: &PlotData, ds: f64, thin: bool) -> Result<()> {
             }
         }
     }
-    let root = SVGBackend::new(path, (900, 500)).into_drawing_area();
+    let root = SVGBackend::with_string(svg, (900, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let mut chart = ChartBuilder::on(&root)
         .caption("Pairwise distances ‖p_i − p_j‖", ("sans-serif", 20))
@@ -203,11 +249,11 @@ fn distances(path: &Path, data: &PlotData, ds: f64, thin: bool) -> Result<()> {
 }
 
 /// Fig. 4: 3-D trajectories (solid) and references (dashed grey).
-fn trajectories(path: &Path, data: &PlotData, thin: bool) -> Result<()> {
+fn trajectories(svg: &mut String, data: &PlotData, thin: bool) -> Result<()> {
     let n = data.p[0].len();
     let all = || data.p.iter().chain(&data.r).flat_map(|v| v.iter());
     let (x, y, z) = (range(all().map(|p| p.x)), range(all().map(|p| p.y)), range(all().map(|p| p.z)));
-    let root = SVGBackend::new(path, (900, 700)).into_drawing_area();
+    let root = SVGBackend::with_string(svg, (900, 700)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let mut chart = ChartBuilder::on(&root)
         .caption("Trajectories (x, y, altitude z)", ("sans-serif", 20))
@@ -245,11 +291,11 @@ fn trajectories(path: &Path, data: &PlotData, thin: bool) -> Result<()> {
 }
 
 /// Fig. 5: tracking error ‖p_i − r_ip‖ per agent.
-fn tracking_error(path: &Path, data: &PlotData, thin: bool) -> Result<()> {
+fn tracking_error(svg: &mut String, data: &PlotData, thin: bool) -> Result<()> {
     let n = data.p[0].len();
     let e = |k: usize, i: usize| (data.p[k][i] - data.r[k][i]).norm();
     let hi = (0..data.t.len()).flat_map(|k| (0..n).map(move |i| (k, i))).map(|(k, i)| e(k, i)).fold(0.0, f64::max);
-    let root = SVGBackend::new(path, (900, 500)).into_drawing_area();
+    let root = SVGBackend::with_string(svg, (900, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let mut chart = ChartBuilder::on(&root)
         .caption("Tracking error ‖p_i − r_ip‖", ("sans-serif", 20))
@@ -277,9 +323,9 @@ fn tracking_error(path: &Path, data: &PlotData, thin: bool) -> Result<()> {
 }
 
 /// Fig. 6: actual (solid) vs reference (dashed) per axis.
-fn axes(path: &Path, data: &PlotData, thin: bool) -> Result<()> {
+fn axes(svg: &mut String, data: &PlotData, thin: bool) -> Result<()> {
     let n = data.p[0].len();
-    let root = SVGBackend::new(path, (900, 900)).into_drawing_area();
+    let root = SVGBackend::with_string(svg, (900, 900)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
     let panels = root.split_evenly((3, 1));
     let pick: [fn(&Vec3) -> f64; 3] = [|v| v.x, |v| v.y, |v| v.z];
@@ -372,8 +418,8 @@ mod tests {
     fn thinning_only_drops_repeated_vertices() {
         let (data, names) = (data(), vec!["G1".to_string(), "G2".to_string(), "G3".to_string()]);
         let (full, thin) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-        let a = draw_all_with(full.path(), &data, &names, 2.0, false).unwrap();
-        let b = draw_all_with(thin.path(), &data, &names, 2.0, true).unwrap();
+        let a = draw_all_with(full.path(), &data, &names, 2.0, false).unwrap().written;
+        let b = draw_all_with(thin.path(), &data, &names, 2.0, true).unwrap().written;
         assert_eq!(a.len(), 5);
         assert_eq!(b.len(), 5);
         let (mut before, mut after) = (0, 0);
@@ -397,11 +443,10 @@ mod tests {
     #[test]
     fn distance_dip_is_kept() {
         let data = data();
-        let dir = tempfile::tempdir().unwrap();
         let draw = |thin: bool| {
-            let path = dir.path().join(format!("fig3-{thin}.svg"));
-            distances(&path, &data, 2.0, thin).unwrap();
-            std::fs::read_to_string(&path).unwrap()
+            let mut svg = String::new();
+            distances(&mut svg, &data, 2.0, thin).unwrap();
+            svg
         };
         let (full, thin) = (draw(false), draw(true));
         // The first polyline of 2500 vertices (one per sample) is the 1–2 distance.
@@ -414,5 +459,28 @@ mod tests {
         assert!(y(raw[1233]) < lowest && y(raw[1235]) < lowest);
         let at = kept.iter().position(|v| *v == raw[1234]).expect("dip vertex kept");
         assert_eq!(kept[at - 1..=at + 1], raw[1233..=1235], "the dip with its neighbours");
+    }
+
+    /// Above PLOT_MAX_AGENTS agents only the topology is drawn, and the rest is named with why.
+    #[test]
+    fn per_agent_figures_skipped_above_the_limit_are_named() {
+        let mut data = data();
+        data.p.clear();
+        data.r.clear();
+        data.agents = PLOT_MAX_AGENTS + 10;
+        let dir = tempfile::tempdir().unwrap();
+        let drawn = draw_all(dir.path(), &data, &["G1".to_string(), "G2".into(), "G3".into()], 2.0).unwrap();
+        assert_eq!(drawn.written_names(), ["fig2_topology.svg"]);
+        assert_eq!(drawn.skipped.len(), 4);
+        let note = drawn.skipped_note().unwrap();
+        assert!(note.starts_with("drew fig2_topology.svg; not drawn: fig3_distances.svg, "), "{note}");
+        assert!(note.ends_with("at most 50 agents; this run has 60"), "{note}");
+        let mut files: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        files.sort();
+        assert_eq!(files, ["fig2_topology.svg"]);
+        // All five: nothing to say.
+        let drawn = draw_all(dir.path(), &self::data(), &["G1".to_string(), "G2".into(), "G3".into()], 2.0).unwrap();
+        assert_eq!(drawn.written.len(), 5);
+        assert!(drawn.skipped_note().is_none());
     }
 }

@@ -209,3 +209,94 @@ fn summary_only_run_writes_the_same_summary() {
     }
     assert_eq!(a, b);
 }
+
+/// Regression (issue 11): a one-agent run printed "inf m between UAVs 1 and 1". With no pair
+/// there is no distance to report, in `run` and in `compare`.
+#[test]
+fn one_agent_has_no_pairs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scenario = r#"name = "solo"
+[gains]
+k1 = 1.0
+k2 = 2.0
+k3 = 0.5
+k4 = 1.0
+[[agents]]
+p = [0.0, 0.0, 2.0]
+[[topologies]]
+kind = "complete"
+name = "alone"
+[[phases]]
+start_s = 0.0
+centre = { kind = "line", start = [0.0, 0.0, 2.0], velocity = [1.0, 0.0, 0.0] }
+shape = { kind = "offsets", offsets = [[0.0, 0.0, 0.0]] }
+[simulation]
+duration_s = 1.0
+"#;
+    std::fs::write(tmp.path().join("solo.toml"), scenario).unwrap();
+    let out = skein(tmp.path(), &["run", "solo.toml", "--out", "o"]);
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.contains("skein run solo — 1 agent, "), "{stdout}");
+    assert!(stdout.contains("\n  min distance    — (one agent: no pairs)\n"), "{stdout}");
+    assert!(!stdout.contains("inf m") && !stdout.contains("UAVs 1 and 1"), "{stdout}");
+    assert_eq!(summary(&tmp.path().join("o"))["agents"], 1);
+    let out = skein(tmp.path(), &["compare", "solo.toml", "--out", "c"]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let row =
+        |k: &str| stdout.lines().find(|l| l.trim_start().starts_with(k)).unwrap_or_else(|| panic!("{k}: {stdout}"));
+    assert_eq!(row("min distance").split_whitespace().filter(|w| *w == "—").count(), 2, "{stdout}");
+    assert_eq!(row("closest pair").matches("none: one agent").count(), 2, "{stdout}");
+    assert!(!stdout.contains(" inf ") && !stdout.contains("1–1"), "{stdout}");
+}
+
+/// Above 50 agents the per-agent figures are not drawn: the summary and stderr say which
+/// figures were drawn, which were not, and why (stderr also under --quiet).
+#[test]
+fn skipped_figures_are_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    let args = ["run", "sphere-swap", "--agents", "60", "--duration", "2", "--no-trajectory", "--out"];
+    let out = skein(tmp.path(), &[&args[..], &["o"]].concat());
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "{stderr}");
+    let skipped = "fig3_distances.svg, fig4_trajectories.svg, fig5_tracking_error.svg, fig6_actual_vs_reference.svg";
+    let why = "per-agent figures are drawn for at most 50 agents; this run has 60";
+    assert!(stdout.contains("  figures         drawn: fig2_topology.svg\n"), "{stdout}");
+    assert!(stdout.contains(&format!("not drawn: {skipped}\n")), "{stdout}");
+    assert!(stdout.contains(&format!("({why})")), "{stdout}");
+    let note = format!("note: figures: drew fig2_topology.svg; not drawn: {skipped} — {why}\n");
+    assert!(stderr.contains(&note), "{stderr}");
+    let mut files: Vec<String> = std::fs::read_dir(tmp.path().join("o"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    files.sort();
+    assert_eq!(files, ["fig2_topology.svg", "summary.json"]);
+
+    let out = skein(tmp.path(), &[&args[..], &["q", "--quiet"]].concat());
+    assert!(out.status.success());
+    assert!(out.stdout.is_empty());
+    assert!(String::from_utf8_lossy(&out.stderr).contains(&note));
+    // Nothing to say when every figure is drawn, or none is asked for.
+    let out = skein(tmp.path(), &["run", "sphere-swap", "--agents", "12", "--duration", "1", "--out", "s"]);
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("figures"));
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("figures"));
+    let out = skein(tmp.path(), &[&args[..], &["n", "--no-figures"]].concat());
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("figures"));
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("figures"));
+}
+
+/// Regression (issue 11): `init --template full` claimed defaults but set `solver =
+/// "clarabel"`. The file it writes flies with the default solver.
+#[test]
+fn full_template_uses_the_default_solver() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = skein(tmp.path(), &["init", "f.toml", "--template", "full"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(tmp.path().join("f.toml")).unwrap();
+    assert!(text.contains("\nsolver = \"dual-active-set\""), "{text}");
+    let out = skein(tmp.path(), &["run", "f.toml", "--out", "o", "--quiet", "--no-figures", "--duration", "1"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(summary(&tmp.path().join("o"))["qp"]["solver"], "dual-active-set");
+}

@@ -708,7 +708,7 @@ impl EndState {
         let mut held = 0;
         for i in 0..ep.len() {
             let e = ep[i].norm();
-            if !(e > tolerance_m) {
+            if e <= tolerance_m {
                 continue;
             }
             let removed = (u[i] - u_hat[i]).norm() / u_hat[i].norm().max(1e-12);
