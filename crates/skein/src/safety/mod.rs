@@ -86,7 +86,8 @@ pub enum ShareRule {
     /// row of a pair after its first; see [`cbf`]) are split the same way, but the fallback
     /// meets them only up to terms of order γ²·dt; where it misses one by m, that row's pair
     /// bound is relaxed by m (each agent's half is clipped at the fallback) so that u_i^f stays
-    /// feasible. The sample-instant rows — the paper's condition — are relaxed only for a pair
+    /// feasible. An agent's own obstacle, floor and ceiling rows are relaxed the same way. The
+    /// sample-instant rows — the paper's condition — are relaxed only for a pair
     /// that sample-and-hold has left inside D_s by less than the violation tolerance
     /// ([`crate::sim::metrics::VIOLATION_TOL_M`]), to what the fallback achieves there: a long
     /// jam at d = D_s drifts by ~1e-7 m, which would otherwise make the QP infeasible by a
@@ -347,6 +348,8 @@ pub enum Constraint {
     Ceiling,
     /// The speed limit (`speed_max_mps` or the sensing-speed limit).
     SpeedLimit,
+    /// The acceleration box |u_i|∞ ≤ a_max.
+    AccelBox,
 }
 
 impl std::fmt::Display for Constraint {
@@ -358,6 +361,7 @@ impl std::fmt::Display for Constraint {
             Constraint::Floor => f.write_str("the floor"),
             Constraint::Ceiling => f.write_str("the ceiling"),
             Constraint::SpeedLimit => f.write_str("the speed limit"),
+            Constraint::AccelBox => f.write_str("the acceleration box"),
         }
     }
 }
@@ -616,7 +620,10 @@ impl SafetyFilter {
     }
 
     /// Appends agent i's environment rows (obstacles, floor, ceiling, the speed limit
-    /// `speed_limit`) on its own input.
+    /// `speed_limit`) on its own input. With `fallback` (the brake split's u_i^f and its drift
+    /// tolerance) each constraint's rows are relaxed to what the fallback achieves as pair rows
+    /// are (see [`ShareRule::Brake`]): end-of-hold rows by any miss, sample rows by a drift
+    /// below the violation tolerance — so the fallback stays feasible for the agent's own QP.
     #[allow(clippy::too_many_arguments)]
     fn environment_rows(
         &self,
@@ -625,10 +632,21 @@ impl SafetyFilter {
         v: Vec3,
         dt: f64,
         speed_limit: Option<f64>,
+        fallback: Option<(Vec3, f64)>,
         rows: &mut Vec<CbfRow>,
         owners: &mut Vec<RowOwner>,
     ) {
         let s = &self.settings;
+        let relax = |rows: &mut [CbfRow]| {
+            if let Some((fi, drift)) = fallback {
+                for (k, r) in rows.iter_mut().enumerate() {
+                    let miss = r.coeff.dot(&fi) - r.bound;
+                    if miss > 0.0 && (k > 0 || miss <= drift) {
+                        r.bound += miss;
+                    }
+                }
+            }
+        };
         for (k, o) in s.obstacles.iter().enumerate() {
             let c = Vec3::from(o.centre);
             let rel = Relative { dp: p - c, dv: v };
@@ -637,6 +655,7 @@ impl SafetyFilter {
             }
             let before = rows.len();
             self.barrier.rows(&rel, o.radius, self.braking_accel() * 0.5, dt, rows);
+            relax(&mut rows[before..]);
             let towards = (c - p).try_normalize(1e-12).unwrap_or(Vec3::x());
             let what = Constraint::Obstacle { index: k };
             owners.extend((before..rows.len()).map(|_| RowOwner { i, what, towards }));
@@ -645,11 +664,13 @@ impl SafetyFilter {
         if let Some(zmin) = s.altitude_min_m {
             let before = rows.len();
             cbf::halfspace_rows(s.gamma, up, zmin, p, v, dt, rows);
+            relax(&mut rows[before..]);
             owners.extend((before..rows.len()).map(|_| RowOwner { i, what: Constraint::Floor, towards: -up }));
         }
         if let Some(zmax) = s.altitude_max_m {
             let before = rows.len();
             cbf::halfspace_rows(s.gamma, -up, -zmax, p, v, dt, rows);
+            relax(&mut rows[before..]);
             owners.extend((before..rows.len()).map(|_| RowOwner { i, what: Constraint::Ceiling, towards: up }));
         }
         if let Some(vm) = speed_limit {
@@ -731,7 +752,7 @@ impl SafetyFilter {
         let pair_count = st.rows.len();
         for i in 0..n {
             let before = st.rows.len();
-            self.environment_rows(i, p[i], v[i], dt, speed_limit, &mut st.rows, &mut st.owners);
+            self.environment_rows(i, p[i], v[i], dt, speed_limit, None, &mut st.rows, &mut st.owners);
             let ui = u_hat[i];
             for r in &st.rows[before..] {
                 let c = r.coeff;
@@ -1019,7 +1040,8 @@ impl SafetyFilter {
             }
         };
         let pairs = w.rows.len();
-        self.environment_rows(i, pi, vi, dt, speed_limit, &mut w.rows, &mut w.owners);
+        let fallback = (s.share_rule == ShareRule::Brake).then_some((share.fi, share.drift));
+        self.environment_rows(i, pi, vi, dt, speed_limit, fallback, &mut w.rows, &mut w.owners);
         for r in &w.rows[pairs..] {
             worst = worst.max(r.coeff.dot(&ui) - r.bound);
         }

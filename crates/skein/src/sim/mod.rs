@@ -270,6 +270,7 @@ impl System {
             filter: FilterState::new(self.filter.settings(), n),
             deadlock: DeadlockState::new(n),
             modification: vec![0.0; n],
+            last_held_s: vec![f64::NEG_INFINITY; n],
         }
     }
 
@@ -333,6 +334,9 @@ impl System {
                 qp.add(&report);
                 for i in 0..n {
                     st.modification[i] = (u[i] - u_hat[i]).norm();
+                    if st.modification[i] > HELD_REL * (1.0 + u_hat[i].norm()) {
+                        st.last_held_s[i] = t;
+                    }
                 }
                 if report.infeasible || report.failed {
                     st.filter.for_each_relaxed(|i| m.relaxed(i, t));
@@ -378,7 +382,8 @@ impl System {
         let horizon = self.steps as f64 * dt;
         let final_error = m.sample.max_error_m;
         let end = if divergence.is_none() && m.measured() {
-            Some(EndState::assess(&ep, &ev, &u_hat, &u, cbf.then_some(&st.filter.blockers[..]), ds, &st.deadlock))
+            let filter = cbf.then_some((&st.filter.blockers[..], &st.last_held_s[..]));
+            Some(EndState::assess(&ep, &ev, &u_hat, &u, filter, ds, &st.deadlock))
         } else {
             None
         };
@@ -428,7 +433,13 @@ pub struct SimState {
     pub deadlock: DeadlockState,
     /// ‖u*_i − û_i‖ of the last step (m/s²).
     pub modification: Vec<f64>,
+    /// The last time the filter changed each agent's input (s); −∞ if it never did.
+    pub last_held_s: Vec<f64>,
 }
+
+/// The filter holds an agent when it changes its input by more than this fraction of
+/// 1 + ‖û_i‖ (m/s²): above rounding, below anything physical.
+const HELD_REL: f64 = 1e-9;
 
 /// One recorded sample, borrowed from the simulator.
 #[derive(Debug, Clone, Copy)]
@@ -672,6 +683,8 @@ pub struct OffReference {
     pub held_by: Option<Constraint>,
     /// ‖u*_i − û_i‖ / ‖û_i‖ at the last step: how much of its nominal input the filter removed.
     pub removed: f64,
+    /// The last time the filter changed its input (s), if it ever did.
+    pub last_held_s: Option<f64>,
     /// Whether the deadlock rule was pushing it.
     pub deadlock_active: bool,
 }
@@ -685,6 +698,11 @@ pub struct EndState {
     pub off_reference: usize,
     /// Of those, how many the filter was holding at the last step.
     pub held: usize,
+    /// Of those, how many the filter had held before but no longer did.
+    pub released: usize,
+    /// Of those, how many the filter never held (they follow neighbours that it did, or the
+    /// protocol itself does not converge).
+    pub never_held: usize,
     /// The worst of them (at most [`metrics::MAX_LISTED_EPISODES`]), by error.
     pub agents: Vec<OffReference>,
     /// In words.
@@ -692,72 +710,113 @@ pub struct EndState {
 }
 
 impl EndState {
-    /// Assesses the last step: errors `ep`, `ev`, nominal `u_hat` and applied `u` inputs, the
-    /// filter's blockers (`None` without the filter).
+    /// Assesses the last step: errors `ep`, `ev`, nominal `u_hat` and applied `u` inputs, and
+    /// with the filter its blockers, each agent's last time held, and its settings.
     fn assess(
         ep: &[Vec3],
         ev: &[Vec3],
         u_hat: &[Vec3],
         u: &[Vec3],
-        blockers: Option<&[Option<Blocker>]>,
+        filter: Option<(&[Option<Blocker>], &[f64])>,
         ds: f64,
         deadlock: &DeadlockState,
     ) -> Self {
         let tolerance_m = 0.1 * ds;
         let mut off: Vec<OffReference> = Vec::new();
-        let mut held = 0;
+        let (mut held, mut released) = (0, 0);
+        let mut latest_release = f64::NEG_INFINITY;
         for i in 0..ep.len() {
             let e = ep[i].norm();
             if e <= tolerance_m {
                 continue;
             }
-            let removed = (u[i] - u_hat[i]).norm() / u_hat[i].norm().max(1e-12);
-            let held_by = blockers.and_then(|b| b[i]).filter(|_| removed > 1e-6).map(|b| b.what);
-            held += held_by.is_some() as usize;
+            let change = (u[i] - u_hat[i]).norm();
+            let removed = change / u_hat[i].norm().max(1e-12);
+            let (held_by, last_held_s) = match filter {
+                Some((blockers, last)) if change > HELD_REL * (1.0 + u_hat[i].norm()) => {
+                    // A changed input with no row multiplier is the box's doing.
+                    (Some(blockers[i].map_or(Constraint::AccelBox, |b| b.what)), Some(last[i]))
+                }
+                Some((_, last)) => (None, last[i].is_finite().then_some(last[i])),
+                None => (None, None),
+            };
+            if held_by.is_some() {
+                held += 1;
+            } else if let Some(t) = last_held_s {
+                released += 1;
+                latest_release = latest_release.max(t);
+            }
             off.push(OffReference {
                 agent: i + 1,
                 error_m: e,
                 error_rate_mps: ep[i].dot(&ev[i]) / e,
                 held_by,
                 removed,
+                last_held_s,
                 deadlock_active: deadlock.is_active(i),
             });
         }
         let count = off.len();
+        let never_held = count - held - released;
         off.sort_by(|a, b| b.error_m.total_cmp(&a.error_m));
         off.truncate(metrics::MAX_LISTED_EPISODES);
         let reason = if count == 0 {
             format!("every agent is within {tolerance_m} m of its reference")
         } else {
             let worst = &off[0];
-            let mut r = format!(
-                "{count} agent(s) end more than {tolerance_m} m from their references (worst: agent {}, {:.3} m",
-                worst.agent, worst.error_m
-            );
-            match worst.held_by {
-                Some(c) => {
-                    r +=
-                        &format!(", held by {c}, {:.0} % of its nominal input removed)", 100.0 * worst.removed.min(1.0))
-                }
-                None if worst.error_rate_mps < 0.0 => {
-                    r += &format!(", closing on it at {:.3} m/s)", -worst.error_rate_mps)
-                }
-                None => r += &format!(", moving away from it at {:.3} m/s)", worst.error_rate_mps),
-            }
+            let mut parts = vec![format!(
+                "{count} agent(s) end more than {tolerance_m:.3} m from their references (worst: agent {}, {:.3} m, {} it at {:.3} m/s)",
+                worst.agent,
+                worst.error_m,
+                if worst.error_rate_mps < 0.0 { "closing on" } else { "moving away from" },
+                worst.error_rate_mps.abs()
+            )];
             if held > 0 {
-                r += &format!("; the safety filter holds {held} of them back");
+                let mut by: Vec<(Constraint, usize)> = Vec::new();
+                for a in off.iter().filter_map(|a| a.held_by) {
+                    let key = match a {
+                        Constraint::Agent { .. } => Constraint::Agent { index: 0 },
+                        Constraint::Obstacle { .. } => Constraint::Obstacle { index: 0 },
+                        c => c,
+                    };
+                    match by.iter_mut().find(|(c, _)| *c == key) {
+                        Some((_, k)) => *k += 1,
+                        None => by.push((key, 1)),
+                    }
+                }
+                let names: Vec<String> = by
+                    .iter()
+                    .map(|(c, k)| {
+                        let what = match c {
+                            Constraint::Agent { .. } => "other agents".to_string(),
+                            Constraint::Obstacle { .. } => "obstacles".to_string(),
+                            c => c.to_string(),
+                        };
+                        format!("{what} ×{k}")
+                    })
+                    .collect();
+                parts.push(format!("the safety filter holds {held} of them back ({})", names.join(", ")));
             }
-            let free = count - held;
-            if free > 0 && off.iter().any(|a| a.held_by.is_none() && a.error_rate_mps >= 0.0) {
-                r += "; some are not held by the filter and not closing on their references: the protocol itself is not converging there (see `skein analyze`)";
-            } else if free > 0 {
-                r += &format!(
-                    "; {free} are free of the filter and still closing on their references (the horizon ends first)"
-                );
+            if released > 0 {
+                parts.push(format!(
+                    "{released} were held by the filter until at most t = {latest_release:.2} s and have not caught up yet"
+                ));
             }
-            r
+            if never_held > 0 {
+                let any_held =
+                    held + released > 0 || filter.is_some_and(|(_, last)| last.iter().any(|t| t.is_finite()));
+                parts.push(if any_held {
+                    format!("{never_held} were never held themselves but follow neighbours that were (the protocol couples errors)")
+                } else {
+                    format!("{never_held} were never held: the protocol itself does not bring them to their references here (see `skein analyze`)")
+                });
+            }
+            if off.iter().any(|a| a.held_by == Some(Constraint::SpeedLimit)) {
+                parts.push("the speed limit holds them slower than their references move".into());
+            }
+            parts.join("; ")
         };
-        Self { tolerance_m, off_reference: count, held, agents: off, reason }
+        Self { tolerance_m, off_reference: count, held, released, never_held, agents: off, reason }
     }
 }
 
