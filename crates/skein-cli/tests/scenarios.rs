@@ -84,9 +84,11 @@ fn every_shipped_scenario_is_a_builtin_and_validates() {
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stderr}");
     assert_eq!(stdout.lines().filter(|l| l.contains(": ok — ")).count(), names.len(), "{stdout}");
-    // Only the two scenarios that are there to be flagged have warnings.
+    // Only the scenarios that are there to be flagged have warnings: a hard switch, a broken
+    // tree, and survey's acceleration box under the second-order barrier (no guarantee).
     let warned: Vec<&str> = stderr.lines().filter(|l| l.starts_with("warning: ")).collect();
-    assert_eq!(warned.len(), 2, "{stderr}");
+    assert_eq!(warned.len(), 3, "{stderr}");
+    assert!(warned.iter().any(|w| w.contains("survey.toml:") && w.contains("does not know the acceleration box")));
     assert!(warned.iter().any(|w| w.contains("hard-switch.toml:") && w.contains("hard formation switch")));
     assert!(warned.iter().any(|w| w.contains("broken-tree.toml:") && w.contains("no directed spanning tree")));
     // Built-in names work too.
@@ -210,11 +212,14 @@ fn obstacles_and_floor_are_respected() {
 }
 
 /// Generated topologies, waypoint and helix centres, per-agent limits: safe, feasible, the
-/// tighter bounds hold, and the formation tracks in both phases.
+/// tighter bounds hold, and the formation tracks in both phases. Validation says the box has
+/// no guarantee under the second-order barrier; on this scenario the filter stays feasible.
 #[test]
 fn survey_uses_generators_and_per_agent_limits() {
     let (tmp, s, err) = run(&[&scenario("survey")]);
-    assert!(err.is_empty(), "{err}");
+    let warnings: Vec<&str> = err.lines().filter(|l| l.starts_with("warning: ")).collect();
+    assert_eq!(warnings.len(), 1, "{err}");
+    assert!(warnings[0].contains("safety.accel_max: the second-order CBF does not know the acceleration box"), "{err}");
     assert_eq!(s["violations"], 0);
     assert!(f(&s, "min_distance_m") >= 2.0 - 1e-6);
     assert_eq!(s["qp"]["infeasible_steps"], 0);

@@ -259,6 +259,16 @@ pub struct ResourceEstimate {
     pub trajectory_bytes: f64,
 }
 
+/// Above this many agents validation warns that the centralized filter will be slow.
+pub const CENTRALIZED_WARN_AGENTS: usize = 150;
+
+/// Seconds per step of the centralized filter while it acts, for `n` agents: 2.7 ms at 100
+/// agents, 20 ms at 200 and 0.28 s at 400 agents were measured (release build, 2 cores, the
+/// sphere-swap crossing), about 2.7 ms·(N/100)^3.5.
+pub fn centralized_step_s(n: usize) -> f64 {
+    2.7e-3 * (n as f64 / 100.0).powf(3.5)
+}
+
 /// Bytes per sensed pair per step: two sample-and-hold rows, their owners, the sparse QP rows
 /// and the solver's factorisation (rough, on the generous side).
 const BYTES_PER_PAIR: f64 = 1024.0;
@@ -595,6 +605,7 @@ pub fn validate(sc: &Scenario, limits: &Limits) -> Validation {
         c.check_topology_graphs();
         if plan_ok {
             c.check_plan();
+            c.check_speeds();
         }
     }
     if c.suppressed > 0 {
@@ -745,6 +756,23 @@ impl Checker<'_> {
             );
             return false;
         }
+        let s = &self.sc.safety;
+        if s.enabled && s.mode == FilterMode::Centralized && n > CENTRALIZED_WARN_AGENTS {
+            let gib = est.memory_bytes / (1u64 << 30) as f64;
+            self.push(
+                Diagnostic::warning(
+                    KeyPath::root().key("safety").key("mode"),
+                    format!(
+                        "the centralized filter solves one QP over all {} inputs and every pair's rows; its solve \
+                         time grows about as N^3.5: expect ~{:.2e} s per step while the filter acts and ~{gib:.2} GiB",
+                        3 * n,
+                        centralized_step_s(n)
+                    ),
+                )
+                .expected_found(format!("at most {CENTRALIZED_WARN_AGENTS} agents for the centralized filter"), format!("{n} agents"))
+                .help("mode = \"decentralized\" (one three-variable QP per agent, O(N) per step with a sensing range; share_rule = \"brake\" keeps every agent's QP feasible)"),
+            );
+        }
         if est.pair_evaluations > self.limits.warn_pair_evaluations {
             self.push(
                 Diagnostic::warning(KeyPath::root().key("simulation"), "this run will take very long").expected_found(
@@ -819,6 +847,30 @@ impl Checker<'_> {
             self.positive(p.key("speed_max_mps"), vm, "the speed limit", MAX_RATE);
         }
         let boxed = s.accel_max.is_some() || self.sc.agents.iter().any(|a| a.accel_max.is_some());
+        if s.enabled && s.cbf == CbfKind::SecondOrder && boxed {
+            let path = if s.accel_max.is_some() {
+                p.key("accel_max")
+            } else {
+                let i = self.sc.agents.iter().position(|a| a.accel_max.is_some()).unwrap_or(0);
+                KeyPath::root().key("agents").index(i).key("accel_max")
+            };
+            self.push(
+                Diagnostic::warning(
+                    path,
+                    "the second-order CBF does not know the acceleration box: when braking in time needs more than \
+                     the box allows, the QP is infeasible, it is relaxed (each such step is counted) and pairs, \
+                     obstacles, the floor and the ceiling can be breached — no safety guarantee",
+                )
+                .help("cbf = \"braking\" sizes its barrier to the box (it needs one accel_max for every agent)"),
+            );
+        }
+        if s.enabled && s.sensing_range_m.is_some() && !s.sensing_speed_limit {
+            self.push(Diagnostic::warning(
+                p.key("sensing_speed_limit"),
+                "with a finite sensing range and the sensing-speed limit off, a pair first sensed closing faster \
+                 than its barrier can absorb collides with every QP feasible: no safety guarantee",
+            ));
+        }
         if s.mode == FilterMode::Decentralized && s.share_rule == ShareRule::Brake && boxed {
             self.push(Diagnostic::warning(
                 p.key("share_rule"),
@@ -1544,6 +1596,95 @@ impl Checker<'_> {
                     "k1, k2 > 0 still track each agent's own reference, but this topology does not hold the shape together",
                 ));
             }
+        }
+    }
+
+    /// With a finite sensing range and the sensing-speed limit on: whether the references or
+    /// the initial velocities ask for more speed than the cap allows (then agents are held to
+    /// the cap and lag behind their references).
+    fn check_speeds(&mut self) {
+        let s = &self.sc.safety;
+        let (Some(dt), true) = (self.dt, s.enabled && s.sensing_speed_limit) else { return };
+        let Some(cap) = s.sensing_speed_cap(dt) else {
+            if let Some(r) = s.sensing_range_m.filter(|r| *r > s.safety_distance_m) {
+                self.push(
+                    Diagnostic::warning(
+                        KeyPath::root().key("safety").key("sensing_range_m"),
+                        "the sensing range is too short for any speed at this step: the sensing-speed cap is 0",
+                    )
+                    .expected_found(format!("a range well above D_s = {} m", s.safety_distance_m), format!("{r} m")),
+                );
+            }
+            return;
+        };
+        let limit = s.speed_max_mps.map_or(cap, |v| v.min(cap));
+        if limit < cap {
+            return; // the user's own limit is the tighter one, and says so itself
+        }
+        let cap_text = || {
+            format!(
+                "at most the sensing-speed cap {cap:.3} m/s (γ = {}, R_sense = {} m, D_s = {} m, dt = {dt} s)",
+                s.gamma,
+                s.sensing_range_m.unwrap_or(f64::INFINITY),
+                s.safety_distance_m
+            )
+        };
+        for (i, a) in self.sc.agents.iter().enumerate() {
+            let speed = Vec3::from(a.v).norm();
+            if speed > cap {
+                self.push(
+                    Diagnostic::warning(
+                        KeyPath::root().key("agents").index(i).key("v"),
+                        format!("agent {} starts faster than the sensing range can protect", i + 1),
+                    )
+                    .expected_found(cap_text(), format!("{speed:.3} m/s")),
+                );
+                break;
+            }
+        }
+        let Ok(plan) = self.sc.build_plan() else { return };
+        let horizon = self.duration.unwrap_or(0.0);
+        // Every phase and every blend, densely; at most ~2·10⁵ reference evaluations.
+        let mut times = Vec::new();
+        let phases = plan.phases();
+        for (k, ph) in phases.iter().enumerate() {
+            let end = phases.get(k + 1).map_or(horizon, |n| n.start_s).min(horizon);
+            let blend = match ph.transition {
+                Transition::Smooth { duration_s } => Some((ph.start_s, (ph.start_s + duration_s).min(end))),
+                Transition::Hard => None,
+            };
+            for (a, b) in [Some((ph.start_s, end)), blend].into_iter().flatten() {
+                if b > a {
+                    times.extend((0..=64).map(|j| a + (b - a) * j as f64 / 64.0));
+                }
+            }
+        }
+        let n = plan.agents();
+        let stride = (n * times.len() / 200_000).max(1);
+        let mut worst = (0.0f64, 0usize, 0.0f64);
+        for &t in &times {
+            let at = plan.at(t);
+            for i in (0..n).step_by(stride) {
+                let v = plan.reference_from(&at, i).v.norm();
+                if v > worst.0 {
+                    worst = (v, i, t);
+                }
+            }
+        }
+        if worst.0 > cap {
+            self.push(
+                Diagnostic::warning(
+                    KeyPath::root().key("phases"),
+                    format!(
+                        "the references move faster than the sensing range can protect: agent {} at t = {:.2} s; \
+                         agents are held to the cap and will lag behind",
+                        worst.1 + 1,
+                        worst.2
+                    ),
+                )
+                .expected_found(cap_text(), format!("{:.3} m/s", worst.0))
+                .help("raise safety.sensing_range_m or safety.gamma, slow the references, or set safety.sensing_speed_limit = false to fly faster without the guarantee"),
+            );
         }
     }
 
