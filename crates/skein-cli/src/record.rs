@@ -18,7 +18,7 @@ use std::thread::JoinHandle;
 
 /// Largest agent count for which per-agent figures are drawn.
 pub const PLOT_MAX_AGENTS: usize = 50;
-/// Samples kept for figures (decimated evenly).
+/// Samples kept for figures: the steps are cut into intervals of equal length, one sample each.
 const PLOT_SAMPLES: u64 = 2500;
 /// Values per chunk handed to the writer thread (about 0.5 MB of f64).
 const CHUNK_VALUES: usize = 1 << 16;
@@ -27,7 +27,12 @@ const CHUNKS_IN_FLIGHT: usize = 4;
 /// Quantities per agent in a row, in column order.
 const QUANTITIES: [&str; 5] = ["p", "v", "u", "uhat", "r"];
 
-/// Data the figures need, decimated.
+/// Data the figures need, decimated: one sample per interval of steps.
+///
+/// A sample's time, topology and positions are those of the first frame of its interval; its
+/// minima and flags are over every frame of the interval, so that no breach, close pass or
+/// infeasible step falls between samples. (Frames are what the run records: with
+/// `simulation.record_every` = k, every k-th step.)
 #[derive(Default)]
 pub struct PlotData {
     /// Agents of the run (the per-agent samples below are kept only up to [`PLOT_MAX_AGENTS`]).
@@ -40,6 +45,54 @@ pub struct PlotData {
     pub p: Vec<Vec<Vec3>>,
     /// Reference positions per sample (m).
     pub r: Vec<Vec<Vec3>>,
+    /// Per sample, the closest-pair distance min_{i<j} ‖p_i − p_j‖ (m), smallest over the
+    /// interval; +∞ with fewer than two agents. Kept at any number of agents.
+    pub closest: Vec<f64>,
+    /// Per environment constraint (in the order of [`skein::sim::metrics::environment`]), per
+    /// sample, the smallest clearance over agents (m; negative inside), smallest over the
+    /// interval. Kept at any number of agents.
+    pub clearance: Vec<Vec<f64>>,
+    /// Per sample, whether the filter was infeasible (relaxed) or failed at some frame of the
+    /// interval.
+    pub infeasible: Vec<bool>,
+}
+
+impl PlotData {
+    /// Starts a sample at frame `f`.
+    fn open(&mut self, f: &Frame<'_>, keep_agents: bool) {
+        self.t.push(f.t);
+        self.mode.push(f.mode);
+        if keep_agents {
+            self.p.push(f.p.to_vec());
+            self.r.push(f.r.iter().map(|r| r.p).collect());
+        }
+        let m = f.metrics;
+        self.closest.push(m.closest.map_or(f64::INFINITY, |c| c.0));
+        if self.clearance.len() < m.clearance.len() {
+            self.clearance.resize(m.clearance.len(), Vec::new());
+        }
+        for (k, series) in self.clearance.iter_mut().enumerate() {
+            series.push(m.clearance.get(k).map_or(f64::INFINITY, |c| c.0));
+        }
+        self.infeasible.push(m.filter.infeasible || m.filter.failed);
+    }
+
+    /// Folds frame `f` into the last sample: its minima and flags.
+    fn fold(&mut self, f: &Frame<'_>) {
+        let m = f.metrics;
+        let last = |v: &mut Vec<f64>, x: f64| {
+            if let Some(y) = v.last_mut() {
+                *y = y.min(x);
+            }
+        };
+        last(&mut self.closest, m.closest.map_or(f64::INFINITY, |c| c.0));
+        for (series, c) in self.clearance.iter_mut().zip(&m.clearance) {
+            last(series, c.0);
+        }
+        if let Some(b) = self.infeasible.last_mut() {
+            *b |= m.filter.infeasible || m.filter.failed;
+        }
+    }
 }
 
 /// Rows on their way to the writer: per row t then the agents' values, and the 0-based topology.
@@ -245,7 +298,10 @@ fn push_f64(out: &mut Vec<u8>, num: &mut ryu::Buffer, x: f64) {
 /// Records a run.
 pub struct Recorder {
     csv: Option<Csv>,
+    /// Steps per plot interval.
     plot_every: u64,
+    /// The interval of the last sample (step / plot_every).
+    interval: Option<u64>,
     plot_on: bool,
     keep_agents: bool,
     /// What the figures draw.
@@ -273,6 +329,7 @@ impl Recorder {
         Ok(Self {
             csv,
             plot_every: (steps / PLOT_SAMPLES).max(1),
+            interval: None,
             plot_on: true,
             keep_agents: agents <= PLOT_MAX_AGENTS,
             plot: PlotData { agents, ..PlotData::default() },
@@ -295,12 +352,13 @@ impl Observer for Recorder {
         if let Some(csv) = &mut self.csv {
             csv.push(f);
         }
-        if self.plot_on && f.step % self.plot_every == 0 {
-            self.plot.t.push(f.t);
-            self.plot.mode.push(f.mode);
-            if self.keep_agents {
-                self.plot.p.push(f.p.to_vec());
-                self.plot.r.push(f.r.iter().map(|r| r.p).collect());
+        if self.plot_on {
+            let interval = f.step / self.plot_every;
+            if self.interval == Some(interval) {
+                self.plot.fold(f);
+            } else {
+                self.interval = Some(interval);
+                self.plot.open(f, self.keep_agents);
             }
         }
     }
@@ -397,6 +455,45 @@ mod tests {
             n += 1;
         }
         assert_eq!(n, want.len());
+    }
+
+    /// Decimation keeps each interval's smallest distance and clearance and any infeasible
+    /// step, not the first frame's: a one-step breach between samples is still in the data,
+    /// exactly.
+    #[test]
+    fn decimation_keeps_each_interval_minimum() {
+        use skein::safety::FilterStep;
+        use skein::sim::SampleMetrics;
+        let steps = 10_000u64; // 4 steps per sample
+        let mut rec = Recorder::new(2, steps, None, false).unwrap();
+        let (p, r) = ([Vec3::zeros(); 2], [skein::reference::RefState::default(); 2]);
+        let (mut closest, mut floor) = (f64::INFINITY, f64::INFINITY);
+        for step in 0..=steps {
+            let x = step as f64;
+            // Smooth values with one sharp dip each, at steps that are not the first of their interval.
+            let d = 3.0 + (x * 1e-3).sin() - if step == 4001 { 2.5 } else { 0.0 };
+            let c = 1.0 + (x * 1e-3).cos() - if step == 7003 { 2.0 + 1.0 / 3.0 } else { 0.0 };
+            (closest, floor) = (closest.min(d), floor.min(c));
+            let metrics = SampleMetrics {
+                closest: Some((d, 0, 1)),
+                clearance: vec![(c, (step % 2) as usize)],
+                filter: FilterStep { infeasible: step == 5002, ..Default::default() },
+                ..Default::default()
+            };
+            let t = x * 0.01;
+            rec.frame(&Frame { step, t, mode: 0, p: &p, v: &p, u: &p, u_hat: &p, r: &r, metrics: &metrics });
+        }
+        let (plot, _) = rec.finish();
+        assert_eq!(plot.t.len(), 2501);
+        assert_eq!(plot.t[1000], 40.0, "a sample's time is its interval's first frame");
+        let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+        assert_eq!(min(&plot.closest).to_bits(), closest.to_bits());
+        assert_eq!(plot.closest[1000].to_bits(), closest.to_bits(), "step 4001 is in interval 1000");
+        assert_eq!(plot.clearance.len(), 1);
+        assert_eq!(min(&plot.clearance[0]).to_bits(), floor.to_bits());
+        assert!(floor < 0.0 && plot.clearance[0][1750] == floor, "step 7003 is in interval 1750");
+        let flagged: Vec<usize> = (0..plot.infeasible.len()).filter(|&k| plot.infeasible[k]).collect();
+        assert_eq!(flagged, [1250], "step 5002 is in interval 1250");
     }
 
     /// An unwritable file is an error naming it, however many rows were still to come.
