@@ -298,7 +298,7 @@ pub fn run_to(
     let written = skein_cli::atomic::write(&dir.join("summary.json"), json + "\n");
     let names: Vec<String> = system.topologies().iter().map(|t| t.name().to_string()).collect();
     let drawn = written.and_then(|()| match outputs.figures {
-        true => plots::draw_all(dir, &plot, &names, system.safety().safety_distance_m).map(Some),
+        true => plots::draw_all(dir, &plot, &names, &summary).map(Some),
         false => Ok(None),
     });
     if let Some(csv) = csv {

@@ -1,11 +1,15 @@
-//! The paper's figures as SVG (Figs. 2–6), drawn with plotters.
+//! The paper's figures as SVG (Figs. 2–6), and the clearance to obstacles, floor and ceiling
+//! (Fig. 7), drawn with plotters.
 //!
 //! Each figure is drawn into memory and written whole or not at all ([`skein_cli::atomic`]).
 
 use crate::record::{PlotData, PLOT_MAX_AGENTS};
 use anyhow::{anyhow, Context, Result};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use skein::sim::{EnvironmentReport, RunSummary};
 use skein::Vec3;
 use std::path::{Path, PathBuf};
 
@@ -71,14 +75,65 @@ fn distinct_pixels<C>(thin: bool, pixel: impl Fn(&C) -> (i32, i32), points: impl
         .collect()
 }
 
-/// The figures and their file names; each draws one SVG document into the string.
-type Figure = fn(&mut String, &PlotData, &[String], f64, bool) -> Result<()>;
-const FIGURES: [(&str, Figure); 5] = [
-    ("fig2_topology.svg", |p, d, names, _, thin| topology(p, d, names, thin)),
-    ("fig3_distances.svg", |p, d, _, ds, thin| distances(p, d, ds, thin)),
-    ("fig4_trajectories.svg", |p, d, _, _, thin| trajectories(p, d, thin)),
-    ("fig5_tracking_error.svg", |p, d, _, _, thin| tracking_error(p, d, thin)),
-    ("fig6_actual_vs_reference.svg", |p, d, _, _, thin| axes(p, d, thin)),
+/// What the run's summary says about its extremes, measured at every step whether recorded
+/// or not. The figures mark these, so that a figure never says less than the summary.
+#[derive(Debug, Clone)]
+pub struct Extremes {
+    /// D_s (m).
+    pub safety_distance_m: f64,
+    /// The closest pair over the run: distance (m), the pair (1-based) and when (s); `None`
+    /// with fewer than two agents.
+    pub closest: Option<(f64, [usize; 2], f64)>,
+    /// Per obstacle, floor and ceiling (in the order of [`PlotData::clearance`]).
+    pub environment: Vec<EnvironmentReport>,
+}
+
+impl Extremes {
+    /// The extremes a run's summary reports.
+    pub fn of(s: &RunSummary) -> Self {
+        let pairs = s.agents >= 2 && s.min_distance_m.is_finite();
+        Self {
+            safety_distance_m: s.safety_distance_m,
+            closest: pairs.then_some((s.min_distance_m, s.min_distance_pair, s.min_distance_time_s)),
+            environment: s.environment.clone(),
+        }
+    }
+}
+
+/// What every figure is drawn from.
+struct Inputs<'a> {
+    data: &'a PlotData,
+    topologies: &'a [String],
+    marks: &'a Extremes,
+    /// Drop repeated pixels ([`distinct_pixels`]).
+    thin: bool,
+}
+
+/// Which runs a figure is drawn for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Needs {
+    /// Any run with samples.
+    Samples,
+    /// Per-agent data: at most [`PLOT_MAX_AGENTS`] agents.
+    Agents,
+    /// An obstacle, a floor or a ceiling (at any number of agents).
+    Environment,
+}
+
+/// The figures, their file names and what they need; each draws one SVG document into the
+/// string.
+type Figure = fn(&mut String, &Inputs<'_>) -> Result<()>;
+const FIGURES: [(&str, Needs, Figure); 6] = [
+    ("fig2_topology.svg", Needs::Samples, |s, i| topology(s, i.data, i.topologies, i.thin)),
+    // Above PLOT_MAX_AGENTS agents, the closest pair alone.
+    ("fig3_distances.svg", Needs::Samples, |s, i| match i.data.p.is_empty() {
+        true => closest_pair(s, i.data, i.marks, i.thin),
+        false => distances(s, i.data, i.marks.safety_distance_m, i.thin),
+    }),
+    ("fig4_trajectories.svg", Needs::Agents, |s, i| trajectories(s, i.data, i.thin)),
+    ("fig5_tracking_error.svg", Needs::Agents, |s, i| tracking_error(s, i.data, i.thin)),
+    ("fig6_actual_vs_reference.svg", Needs::Agents, |s, i| axes(s, i.data, i.thin)),
+    ("fig7_clearance.svg", Needs::Environment, |s, i| clearance(s, i.data, i.marks, i.thin)),
 ];
 
 /// What [`draw_all`] drew, and what it did not and why.
@@ -88,7 +143,7 @@ pub struct Drawn {
     pub written: Vec<PathBuf>,
     /// The figures not drawn (file names).
     pub skipped: Vec<&'static str>,
-    /// Why they were not drawn.
+    /// Why they were not drawn (and what a figure drawn in their place shows).
     pub why: String,
 }
 
@@ -111,34 +166,44 @@ impl Drawn {
     }
 }
 
-/// Draws every figure into `dir`, in parallel, each file whole or not at all; returns the
-/// files written and the figures left out (per-agent figures above [`PLOT_MAX_AGENTS`]).
-pub fn draw_all(dir: &Path, data: &PlotData, topology_names: &[String], ds: f64) -> Result<Drawn> {
-    draw_all_with(dir, data, topology_names, ds, true)
+/// Draws every figure of the run summarised by `summary` into `dir`, in parallel, each file
+/// whole or not at all; returns the files written and the figures left out (per-agent figures
+/// above [`PLOT_MAX_AGENTS`] agents). `fig7_clearance.svg` is drawn only for a run with an
+/// obstacle, a floor or a ceiling.
+pub fn draw_all(dir: &Path, data: &PlotData, topology_names: &[String], summary: &RunSummary) -> Result<Drawn> {
+    draw_all_with(dir, data, topology_names, &Extremes::of(summary), true)
 }
 
-/// [`draw_all`], with or without dropping repeated pixels (`thin`).
-fn draw_all_with(dir: &Path, data: &PlotData, names: &[String], ds: f64, thin: bool) -> Result<Drawn> {
-    let all = || FIGURES.iter().map(|(name, _)| *name).collect();
+/// [`draw_all`] with the summary's extremes, with or without dropping repeated pixels (`thin`).
+fn draw_all_with(dir: &Path, data: &PlotData, names: &[String], marks: &Extremes, thin: bool) -> Result<Drawn> {
+    let applies = |need: Needs| need != Needs::Environment || !marks.environment.is_empty();
+    let all = FIGURES.iter().filter(|f| applies(f.1));
     if data.t.is_empty() {
-        return Ok(Drawn { written: Vec::new(), skipped: all(), why: "the run recorded no samples".into() });
+        let skipped = all.map(|f| f.0).collect();
+        return Ok(Drawn { written: Vec::new(), skipped, why: "the run recorded no samples".into() });
     }
-    // Too many agents for per-agent figures: only the topology.
-    let (figures, skipped, why) = if data.p.is_empty() {
-        let why =
-            format!("per-agent figures are drawn for at most {PLOT_MAX_AGENTS} agents; this run has {}", data.agents);
-        (&FIGURES[..1], FIGURES[1..].iter().map(|(name, _)| *name).collect(), why)
-    } else {
-        (&FIGURES[..], Vec::new(), String::new())
+    // Too many agents for per-agent figures: fig. 3 becomes the closest pair.
+    let per_agent = !data.p.is_empty();
+    let (figures, skipped): (Vec<_>, Vec<_>) = all.partition(|f| per_agent || f.1 != Needs::Agents);
+    let skipped: Vec<&'static str> = skipped.into_iter().map(|f: &(&str, Needs, Figure)| f.0).collect();
+    let why = match skipped.is_empty() {
+        true => String::new(),
+        false => format!(
+            "per-agent figures are drawn for at most {PLOT_MAX_AGENTS} agents; this run has {}; \
+             fig3_distances.svg shows the closest pair only",
+            data.agents
+        ),
     };
+    let inputs = Inputs { data, topologies: names, marks, thin };
     let written = std::thread::scope(|s| {
         let jobs: Vec<_> = figures
             .iter()
-            .map(|&(name, draw)| {
+            .map(|&&(name, _, draw)| {
                 let path = dir.join(name);
+                let inputs = &inputs;
                 s.spawn(move || {
                     let mut svg = String::new();
-                    draw(&mut svg, data, names, ds, thin).with_context(|| format!("cannot draw {}", path.display()))?;
+                    draw(&mut svg, inputs).with_context(|| format!("cannot draw {}", path.display()))?;
                     skein_cli::atomic::write(&path, svg)?;
                     Ok(path)
                 })
@@ -147,8 +212,8 @@ fn draw_all_with(dir: &Path, data: &PlotData, names: &[String], ds: f64, thin: b
         // Join every figure before reporting the first error.
         let done: Vec<_> = jobs.into_iter().map(|j| j.join()).collect();
         done.into_iter()
-            .zip(figures)
-            .map(|(r, (name, _))| r.unwrap_or_else(|_| Err(anyhow!("plotting {name}: drawing panicked"))))
+            .zip(&figures)
+            .map(|(r, (name, _, _))| r.unwrap_or_else(|_| Err(anyhow!("plotting {name}: drawing panicked"))))
             .collect::<Result<Vec<PathBuf>>>()
     })?;
     Ok(Drawn { written, skipped, why })
@@ -222,6 +287,7 @@ fn distances(svg: &mut String, data: &PlotData, ds: f64, thin: bool) -> Result<(
         .build_cartesian_2d(t_range(data), 0.0..hi * 1.05)
         .map_err(err)?;
     chart.configure_mesh().x_desc("t (s)").y_desc("distance (m)").draw().map_err(err)?;
+    draw_infeasible(&mut chart, data, 0.0, hi * 1.05, true)?;
     let mut c = 0;
     for i in 0..n {
         for j in (i + 1)..n {
@@ -244,6 +310,310 @@ fn distances(svg: &mut String, data: &PlotData, ds: f64, thin: bool) -> Result<(
         .label(format!("D_s = {ds} m"))
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK.stroke_width(2)));
     chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+type Chart2d<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Grey, for the time spans with an infeasible QP.
+const INFEASIBLE: RGBAColor = RGBAColor(90, 90, 90, 0.25);
+/// Pale red, for the region inside a keep-out set.
+const INSIDE: RGBAColor = RGBAColor(214, 39, 40, 0.08);
+const INFEASIBLE_LABEL: &str = "infeasible QP (relaxed)";
+
+/// The time spans [t_a, t_b] of consecutive samples whose interval had an infeasible (or
+/// failed) QP; a sample stands for the time up to the next sample's.
+fn infeasible_spans(data: &PlotData) -> Vec<(f64, f64)> {
+    let (t, flag) = (&data.t, &data.infeasible);
+    let n = t.len().min(flag.len());
+    let mut spans = Vec::new();
+    let mut k = 0;
+    while k < n {
+        if !flag[k] {
+            k += 1;
+            continue;
+        }
+        let start = t[k];
+        while k < n && flag[k] {
+            k += 1;
+        }
+        spans.push((start, if k < t.len() { t[k] } else { t[t.len() - 1] }));
+    }
+    spans
+}
+
+/// Shades, full height from `lo` to `hi`, the time spans where a QP was infeasible (at least
+/// 2 px wide, so that a single step shows); with a plotters legend entry when `label` is set
+/// and there are any.
+fn draw_infeasible(chart: &mut Chart2d<'_, '_>, data: &PlotData, lo: f64, hi: f64, label: bool) -> Result<()> {
+    let spans = infeasible_spans(data);
+    if spans.is_empty() {
+        return Ok(());
+    }
+    let t = t_range(data);
+    let px = chart.plotting_area().dim_in_pixel().0.max(1) as f64;
+    let min_width = 2.0 * (t.end - t.start) / px;
+    let style = INFEASIBLE.filled();
+    let bands = spans.into_iter().map(move |(a, b)| {
+        let b = b.max(a + min_width).min(t.end);
+        Rectangle::new([((b - min_width).min(a), lo), (b, hi)], style)
+    });
+    let drawn = chart.draw_series(bands).map_err(err)?;
+    if label {
+        drawn.label(INFEASIBLE_LABEL).legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 18, y + 6)], style));
+    }
+    Ok(())
+}
+
+/// What a legend entry below a chart shows beside its text.
+enum Swatch {
+    Line(RGBColor),
+    Dashed(RGBColor),
+    Band(RGBAColor),
+}
+
+/// Entries per legend row below a chart, and the height of a row (px).
+const LEGEND_COLUMNS: usize = 2;
+const LEGEND_ROW_PX: u32 = 20;
+
+/// The height (px) of a legend of `entries` entries below a chart.
+fn legend_height(entries: usize) -> u32 {
+    LEGEND_ROW_PX * entries.div_ceil(LEGEND_COLUMNS) as u32 + 16
+}
+
+/// Draws a legend into `area` (below the chart, so that it never covers data): two columns,
+/// row by row.
+fn draw_legend(area: &Area<'_>, entries: &[(String, Swatch)]) -> Result<()> {
+    let column_px = (area.dim_in_pixel().0 as i32 - 80) / LEGEND_COLUMNS as i32;
+    let font = TextStyle::from(("sans-serif", 14).into_font()).pos(Pos::new(HPos::Left, VPos::Center));
+    for (k, (label, swatch)) in entries.iter().enumerate() {
+        let x = 70 + column_px * (k % LEGEND_COLUMNS) as i32;
+        let y = 8 + (LEGEND_ROW_PX as i32) * (k / LEGEND_COLUMNS) as i32 + LEGEND_ROW_PX as i32 / 2;
+        match swatch {
+            Swatch::Line(c) => area.draw(&PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(2))),
+            Swatch::Dashed(c) => {
+                area.draw(&PathElement::new(vec![(x, y), (x + 9, y)], c.stroke_width(2))).map_err(err)?;
+                area.draw(&PathElement::new(vec![(x + 15, y), (x + 24, y)], c.stroke_width(2)))
+            }
+            Swatch::Band(c) => area.draw(&Rectangle::new([(x, y - 7), (x + 24, y + 7)], c.filled())),
+        }
+        .map_err(err)?;
+        area.draw(&Text::new(label.clone(), (x + 32, y), font.clone())).map_err(err)?;
+    }
+    Ok(())
+}
+
+/// A point to mark with a dot of its colour and a note beside it.
+struct Note {
+    at: (f64, f64),
+    text: String,
+    col: RGBColor,
+}
+
+/// Pixel rows between stacked notes, and a generous width per character of 14 px text.
+const NOTE_ROW_PX: i32 = 17;
+const NOTE_CHAR_PX: i32 = 8;
+
+/// Marks each note's point with a dot and writes its text below it: to the right of points
+/// in the left half of the time axis, to the left otherwise. A note that would overlap one
+/// already written moves down a row, with a leader line to its dot.
+fn annotate(chart: &mut Chart2d<'_, '_>, data: &PlotData, notes: Vec<Note>) -> Result<()> {
+    let t = t_range(data);
+    let mut placed: Vec<(i32, i32, i32)> = Vec::new(); // (left, right, top) in pixels
+    for note in notes {
+        let right = note.at.0 < 0.5 * (t.start + t.end);
+        let (x, y) = chart.backend_coord(&note.at);
+        let width = NOTE_CHAR_PX * note.text.chars().count() as i32;
+        let (dx, h) = if right { (8, HPos::Left) } else { (-8, HPos::Right) };
+        let (left, right_px) = if right { (x + dx, x + dx + width) } else { (x + dx - width, x + dx) };
+        let mut dy = 7;
+        while placed.iter().any(|&(l, r, top)| left < r && l < right_px && (y + dy - top).abs() < NOTE_ROW_PX) {
+            dy += NOTE_ROW_PX;
+        }
+        placed.push((left, right_px, y + dy));
+        let font = TextStyle::from(("sans-serif", 14).into_font()).pos(Pos::new(h, VPos::Top));
+        let leader = PathElement::new(vec![(0, 0), (dx, dy)], note.col.stroke_width(1));
+        chart
+            .draw_series(std::iter::once(
+                EmptyElement::at(note.at)
+                    + leader
+                    + Circle::new((0, 0), 5, note.col.filled())
+                    + Circle::new((0, 0), 5, BLACK.stroke_width(1))
+                    + Text::new(note.text, (dx, dy), font),
+            ))
+            .map_err(err)?;
+    }
+    Ok(())
+}
+
+/// " (between recorded samples)" when the summary's extreme `exact` lies below every recorded
+/// value (a run recording every k-th step), else nothing.
+fn between_samples(recorded: f64, exact: f64) -> &'static str {
+    if recorded > exact + 1e-9 {
+        " (between recorded samples)"
+    } else {
+        ""
+    }
+}
+
+/// Fig. 3 above [`PLOT_MAX_AGENTS`] agents: the closest pair's distance at every sample (the
+/// smallest over each sample's interval), with the D_s line, the infeasible steps and the
+/// run's closest approach.
+fn closest_pair(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool) -> Result<()> {
+    let ds = marks.safety_distance_m;
+    let finite = || data.closest.iter().copied().filter(|d| d.is_finite());
+    let recorded = finite().fold(f64::INFINITY, f64::min);
+    let hi = finite().fold(ds, f64::max) * 1.05;
+    let col = colour(0);
+    let mut legend = vec![(format!("D_s = {ds} m"), Swatch::Dashed(BLACK)), ("closest pair".into(), Swatch::Line(col))];
+    if data.infeasible.contains(&true) {
+        legend.push((INFEASIBLE_LABEL.into(), Swatch::Band(INFEASIBLE)));
+    }
+    let root = SVGBackend::with_string(svg, (900, 500 + legend_height(legend.len()))).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let (top, bottom) = root.split_vertically(500);
+    let caption = format!("Closest pair of {} agents: min over i < j of ‖p_i − p_j‖", data.agents);
+    let mut chart = ChartBuilder::on(&top)
+        .caption(caption, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(t_range(data), 0.0..hi)
+        .map_err(err)?;
+    chart.configure_mesh().x_desc("t (s)").y_desc("distance (m)").draw().map_err(err)?;
+    draw_infeasible(&mut chart, data, 0.0, hi, false)?;
+    let t = t_range(data);
+    chart
+        .draw_series(DashedLineSeries::new(vec![(t.start, ds), (t.end, ds)], 8, 5, BLACK.stroke_width(2)))
+        .map_err(err)?;
+    let spec = chart.as_coord_spec();
+    let points = data.t.iter().zip(&data.closest).filter(|(_, d)| d.is_finite()).map(|(&t, &d)| (t, d));
+    let pts = distinct_pixels(thin, |p| spec.translate(p), points);
+    chart.draw_series(LineSeries::new(pts, col.stroke_width(2))).map_err(err)?;
+    if let Some((d, [i, j], at)) = marks.closest {
+        let text = format!("closest {d:.4} m: UAVs {i} and {j} at t = {at:.2} s{}", between_samples(recorded, d));
+        annotate(&mut chart, data, vec![Note { at: (at, d), text, col }])?;
+    }
+    draw_legend(&bottom, &legend)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// "Clearance to the obstacles and the floor: smallest over the 4 agents", naming what the
+/// run has.
+fn clearance_caption(env: &[EnvironmentReport], agents: usize) -> String {
+    use skein::safety::Constraint as C;
+    let obstacles = env.iter().filter(|e| matches!(e.constraint, C::Obstacle { .. })).count();
+    let mut what = Vec::new();
+    match obstacles {
+        0 => {}
+        1 => what.push("the obstacle"),
+        _ => what.push("the obstacles"),
+    }
+    for (c, name) in [(C::Floor, "the floor"), (C::Ceiling, "the ceiling")] {
+        if env.iter().any(|e| e.constraint == c) {
+            what.push(name);
+        }
+    }
+    let what = match what.split_last() {
+        Some((last, [])) => last.to_string(),
+        Some((last, rest)) => format!("{} and {last}", rest.join(", ")),
+        None => "nothing".into(),
+    };
+    let over = match agents {
+        1 => "the agent".to_string(),
+        n => format!("the {n} agents"),
+    };
+    format!("Clearance to {what}: smallest over {over}")
+}
+
+/// Fig. 7: per obstacle, floor and ceiling, the smallest clearance over the agents at every
+/// sample (the smallest over each sample's interval), with the keep-out boundary, the part
+/// inside shaded, each breach's deepest point (from the summary) and the infeasible steps.
+fn clearance(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool) -> Result<()> {
+    let env = &marks.environment;
+    let series = |k: usize| data.clearance.get(k).map_or(&[][..], |v| &v[..]);
+    let (mut lo, mut hi) = (0.0f64, 0.0f64);
+    for (k, e) in env.iter().enumerate() {
+        for &c in series(k).iter().filter(|c| c.is_finite()) {
+            lo = lo.min(c);
+            hi = hi.max(c);
+        }
+        if let Some(c) = e.min_clearance_m {
+            lo = lo.min(c);
+        }
+    }
+    // Room below the deepest point for the notes, and a strip of the inside even without one.
+    let breaches = env.iter().filter(|e| e.breach_samples > 0).count();
+    let span = (hi - lo).max(1e-3);
+    let (lo, hi) = (lo - (0.15 + 0.05 * breaches.saturating_sub(1).min(6) as f64) * span, hi + 0.05 * span);
+    let mut legend = vec![
+        ("keep-out boundary (clearance 0)".to_string(), Swatch::Line(BLACK)),
+        ("inside the keep-out set".into(), Swatch::Band(INSIDE)),
+    ];
+    if data.infeasible.contains(&true) {
+        legend.push((INFEASIBLE_LABEL.into(), Swatch::Band(INFEASIBLE)));
+    }
+    for (k, e) in env.iter().enumerate() {
+        let name = e.constraint.to_string();
+        let label = match e.min_clearance_m {
+            Some(_) if e.breach_samples > 0 => format!("{name}: {:.4} m inside", e.max_depth_m),
+            Some(c) => format!("{name}: min {c:.4} m"),
+            None => name,
+        };
+        legend.push((label, Swatch::Line(colour(k))));
+    }
+    let root = SVGBackend::with_string(svg, (900, 500 + legend_height(legend.len()))).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let (top, bottom) = root.split_vertically(500);
+    let mut chart = ChartBuilder::on(&top)
+        .caption(clearance_caption(env, data.agents), ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(t_range(data), lo..hi)
+        .map_err(err)?;
+    chart.configure_mesh().x_desc("t (s)").y_desc("clearance (m), negative inside").draw().map_err(err)?;
+    let t = t_range(data);
+    chart.draw_series(std::iter::once(Rectangle::new([(t.start, lo), (t.end, 0.0)], INSIDE.filled()))).map_err(err)?;
+    draw_infeasible(&mut chart, data, lo, hi, false)?;
+    chart.draw_series(LineSeries::new(vec![(t.start, 0.0), (t.end, 0.0)], BLACK.stroke_width(2))).map_err(err)?;
+    for k in 0..env.len() {
+        let col = colour(k);
+        let points = || data.t.iter().zip(series(k)).filter(|(_, c)| c.is_finite()).map(|(&t, &c)| (t, c));
+        let spec = chart.as_coord_spec();
+        let line = distinct_pixels(thin, |p| spec.translate(p), points());
+        // The area between the line and zero where it is below: a polygon closed along zero.
+        let below = points().any(|(_, c)| c < 0.0).then(|| {
+            let mut v = distinct_pixels(thin, |p| spec.translate(p), points().map(|(t, c)| (t, c.min(0.0))));
+            let (first, last) = (v[0].0, v[v.len() - 1].0);
+            v.extend([(last, 0.0), (first, 0.0)]);
+            v
+        });
+        if let Some(below) = below {
+            chart.draw_series(std::iter::once(Polygon::new(below, col.mix(0.35).filled()))).map_err(err)?;
+        }
+        chart.draw_series(LineSeries::new(line, col.stroke_width(2))).map_err(err)?;
+    }
+    let mut notes = Vec::new();
+    for (k, e) in env.iter().enumerate() {
+        if let (Some(c), true) = (e.min_clearance_m, e.breach_samples > 0) {
+            let recorded = series(k).iter().copied().fold(f64::INFINITY, f64::min);
+            let text = format!(
+                "breach: {:.4} m inside (UAV {} at t = {:.2} s){}",
+                e.max_depth_m,
+                e.agent,
+                e.time_s,
+                between_samples(recorded, c)
+            );
+            notes.push(Note { at: (e.time_s, c), text, col: colour(k) });
+        }
+    }
+    // The deepest first, so that it keeps its place next to its dot.
+    notes.sort_by(|a, b| a.at.1.total_cmp(&b.at.1));
+    annotate(&mut chart, data, notes)?;
+    draw_legend(&bottom, &legend)?;
     root.present().map_err(err)?;
     Ok(())
 }
@@ -387,10 +757,51 @@ mod tests {
             if k == 1234 {
                 p[1] = p[0] + Vec3::new(0.05, 0.0, 0.0);
             }
+            d.closest.push(skein::sim::min_pair_distance(&p).unwrap().0);
+            // An obstacle entered around t = 20 s (1 m deep at sample 1000), and a floor at z = 0.
+            let obstacle = 3.0 - 4.0 * (-((t - 20.0) / 3.0).powi(2)).exp();
+            d.clearance.resize(2, Vec::new());
+            d.clearance[0].push(obstacle);
+            d.clearance[1].push(p.iter().map(|q| q.z).fold(f64::INFINITY, f64::min));
+            d.infeasible.push((990..1010).contains(&k) || k == 2000);
             d.p.push(p);
             d.r.push(r);
         }
+        d.agents = 5;
         d
+    }
+
+    /// The summary's extremes for [`data`]: the obstacle's breach and the floor's clearance.
+    fn marks(data: &PlotData) -> Extremes {
+        let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+        let report = |constraint, c: f64, k: usize, breach_samples| EnvironmentReport {
+            constraint,
+            min_clearance_m: Some(c),
+            agent: 3,
+            time_s: data.t[k],
+            max_depth_m: (-c).max(0.0),
+            breach_samples,
+            episodes: Vec::new(),
+            episode_count: breach_samples.min(1) as usize,
+        };
+        use skein::safety::Constraint as C;
+        Extremes {
+            safety_distance_m: 2.0,
+            closest: Some((min(&data.closest), [1, 2], data.t[1234])),
+            environment: vec![
+                report(C::Obstacle { index: 0 }, min(&data.clearance[0]), 1000, 120),
+                report(C::Floor, min(&data.clearance[1]), 0, 0),
+            ],
+        }
+    }
+
+    fn names() -> Vec<String> {
+        vec!["G1".to_string(), "G2".into(), "G3".into()]
+    }
+
+    /// The text of every `<text>` element.
+    fn texts(svg: &str) -> Vec<&str> {
+        svg.split("<text").skip(1).map(|s| s[s.find('>').unwrap() + 1..s.find("</text>").unwrap()].trim()).collect()
     }
 
     /// Every `points="…"` list, as vertices.
@@ -416,12 +827,12 @@ mod tests {
     /// Dropping repeated pixels changes nothing but repeated vertices, in every figure.
     #[test]
     fn thinning_only_drops_repeated_vertices() {
-        let (data, names) = (data(), vec!["G1".to_string(), "G2".to_string(), "G3".to_string()]);
+        let data = data();
         let (full, thin) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-        let a = draw_all_with(full.path(), &data, &names, 2.0, false).unwrap().written;
-        let b = draw_all_with(thin.path(), &data, &names, 2.0, true).unwrap().written;
-        assert_eq!(a.len(), 5);
-        assert_eq!(b.len(), 5);
+        let a = draw_all_with(full.path(), &data, &names(), &marks(&data), false).unwrap().written;
+        let b = draw_all_with(thin.path(), &data, &names(), &marks(&data), true).unwrap().written;
+        assert_eq!(a.len(), 6);
+        assert_eq!(b.len(), 6);
         let (mut before, mut after) = (0, 0);
         for (fa, fb) in a.iter().zip(&b) {
             assert_eq!(fa.file_name(), fb.file_name());
@@ -461,26 +872,87 @@ mod tests {
         assert_eq!(kept[at - 1..=at + 1], raw[1233..=1235], "the dip with its neighbours");
     }
 
-    /// Above PLOT_MAX_AGENTS agents only the topology is drawn, and the rest is named with why.
+    /// Above PLOT_MAX_AGENTS agents fig. 3 is the closest pair and fig. 7 is drawn as always;
+    /// the per-agent figures are named, with why.
     #[test]
     fn per_agent_figures_skipped_above_the_limit_are_named() {
         let mut data = data();
+        let marks = marks(&data);
         data.p.clear();
         data.r.clear();
         data.agents = PLOT_MAX_AGENTS + 10;
         let dir = tempfile::tempdir().unwrap();
-        let drawn = draw_all(dir.path(), &data, &["G1".to_string(), "G2".into(), "G3".into()], 2.0).unwrap();
-        assert_eq!(drawn.written_names(), ["fig2_topology.svg"]);
-        assert_eq!(drawn.skipped.len(), 4);
+        let drawn = draw_all_with(dir.path(), &data, &names(), &marks, true).unwrap();
+        assert_eq!(drawn.written_names(), ["fig2_topology.svg", "fig3_distances.svg", "fig7_clearance.svg"]);
+        assert_eq!(drawn.skipped, ["fig4_trajectories.svg", "fig5_tracking_error.svg", "fig6_actual_vs_reference.svg"]);
         let note = drawn.skipped_note().unwrap();
-        assert!(note.starts_with("drew fig2_topology.svg; not drawn: fig3_distances.svg, "), "{note}");
-        assert!(note.ends_with("at most 50 agents; this run has 60"), "{note}");
+        assert!(note.starts_with("drew fig2_topology.svg, fig3_distances.svg, fig7_clearance.svg; not drawn: "));
+        assert!(
+            note.ends_with("at most 50 agents; this run has 60; fig3_distances.svg shows the closest pair only"),
+            "{note}"
+        );
         let mut files: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         files.sort();
-        assert_eq!(files, ["fig2_topology.svg"]);
-        // All five: nothing to say.
-        let drawn = draw_all(dir.path(), &self::data(), &["G1".to_string(), "G2".into(), "G3".into()], 2.0).unwrap();
-        assert_eq!(drawn.written.len(), 5);
+        assert_eq!(files, ["fig2_topology.svg", "fig3_distances.svg", "fig7_clearance.svg"]);
+        let fig3 = std::fs::read_to_string(dir.path().join("fig3_distances.svg")).unwrap();
+        let texts = texts(&fig3);
+        assert!(texts.contains(&"Closest pair of 60 agents: min over i &lt; j of ‖p_i − p_j‖"), "{texts:?}");
+        assert!(texts.contains(&"closest 0.0500 m: UAVs 1 and 2 at t = 24.68 s"), "{texts:?}");
+        assert!(texts.contains(&"infeasible QP (relaxed)"), "{texts:?}");
+        // All six: nothing to say. Without obstacle, floor or ceiling, no fig. 7 and still nothing.
+        let data = self::data();
+        let drawn = draw_all_with(dir.path(), &data, &names(), &self::marks(&data), true).unwrap();
+        assert_eq!(drawn.written.len(), 6);
         assert!(drawn.skipped_note().is_none());
+        let (bare, dir) = (Extremes { environment: Vec::new(), ..self::marks(&data) }, tempfile::tempdir().unwrap());
+        let drawn = draw_all_with(dir.path(), &data, &names(), &bare, true).unwrap();
+        assert_eq!(drawn.written.len(), 5);
+        assert!(!drawn.written_names().contains(&"fig7_clearance.svg".to_string()));
+        assert!(drawn.skipped_note().is_none());
+    }
+
+    /// Fig. 7 names each constraint as the summary does, marks the deepest point of a breach
+    /// with its depth, agent and time, and shades the infeasible steps: one band for samples
+    /// 990–1009 and one, widened to be seen, for sample 2000.
+    #[test]
+    fn clearance_figure_marks_the_breach_and_the_infeasible_steps() {
+        let data = data();
+        let mut svg = String::new();
+        clearance(&mut svg, &data, &marks(&data), true).unwrap();
+        let texts = texts(&svg);
+        for want in [
+            "Clearance to the obstacle and the floor: smallest over the 5 agents",
+            "breach: 1.0000 m inside (UAV 3 at t = 20.00 s)",
+            "obstacle 1 (safety.obstacles[0]): 1.0000 m inside",
+            "the floor: min 2.9997 m",
+            "keep-out boundary (clearance 0)",
+            "inside the keep-out set",
+            "infeasible QP (relaxed)",
+            "t (s)",
+            "clearance (m), negative inside",
+        ] {
+            assert!(texts.contains(&want), "{want}: {texts:?}");
+        }
+        let bands: Vec<&str> = svg.lines().filter(|l| l.starts_with("<rect") && l.contains("#5A5A5A")).collect();
+        assert_eq!(bands.len(), 3, "two bands and the legend's swatch: {bands:?}");
+        let width = |l: &str| l.split("width=\"").nth(1).unwrap().split('"').next().unwrap().parse::<i32>().unwrap();
+        assert!(width(bands[1]) >= 2, "one sample still shows: {}", bands[1]);
+    }
+
+    /// A summary extreme below every recorded sample (a run recording every k-th step) is
+    /// drawn where the summary puts it, and said to lie between recorded samples.
+    #[test]
+    fn extremes_between_recorded_samples_are_said_so() {
+        let data = data();
+        let mut marks = marks(&data);
+        marks.environment[0].min_clearance_m = Some(-1.5);
+        marks.environment[0].max_depth_m = 1.5;
+        marks.closest = Some((0.01, [1, 2], 24.69));
+        let (mut fig3, mut fig7) = (String::new(), String::new());
+        closest_pair(&mut fig3, &data, &marks, true).unwrap();
+        clearance(&mut fig7, &data, &marks, true).unwrap();
+        let (t3, t7) = (texts(&fig3), texts(&fig7));
+        assert!(t3.contains(&"closest 0.0100 m: UAVs 1 and 2 at t = 24.69 s (between recorded samples)"), "{t3:?}");
+        assert!(t7.contains(&"breach: 1.5000 m inside (UAV 3 at t = 20.00 s) (between recorded samples)"), "{t7:?}");
     }
 }

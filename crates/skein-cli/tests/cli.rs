@@ -251,8 +251,9 @@ duration_s = 1.0
     assert!(!stdout.contains(" inf ") && !stdout.contains("1–1"), "{stdout}");
 }
 
-/// Above 50 agents the per-agent figures are not drawn: the summary and stderr say which
-/// figures were drawn, which were not, and why (stderr also under --quiet).
+/// Above 50 agents the per-agent figures are not drawn and fig. 3 shows the closest pair only:
+/// the summary and stderr say which figures were drawn, which were not, and why (stderr also
+/// under --quiet).
 #[test]
 fn skipped_figures_are_named() {
     let tmp = tempfile::tempdir().unwrap();
@@ -260,19 +261,21 @@ fn skipped_figures_are_named() {
     let out = skein(tmp.path(), &[&args[..], &["o"]].concat());
     let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "{stderr}");
-    let skipped = "fig3_distances.svg, fig4_trajectories.svg, fig5_tracking_error.svg, fig6_actual_vs_reference.svg";
-    let why = "per-agent figures are drawn for at most 50 agents; this run has 60";
-    assert!(stdout.contains("  figures         drawn: fig2_topology.svg\n"), "{stdout}");
+    let drawn = "fig2_topology.svg, fig3_distances.svg";
+    let skipped = "fig4_trajectories.svg, fig5_tracking_error.svg, fig6_actual_vs_reference.svg";
+    let why = "per-agent figures are drawn for at most 50 agents; this run has 60; \
+               fig3_distances.svg shows the closest pair only";
+    assert!(stdout.contains(&format!("  figures         drawn: {drawn}\n")), "{stdout}");
     assert!(stdout.contains(&format!("not drawn: {skipped}\n")), "{stdout}");
     assert!(stdout.contains(&format!("({why})")), "{stdout}");
-    let note = format!("note: figures: drew fig2_topology.svg; not drawn: {skipped} — {why}\n");
+    let note = format!("note: figures: drew {drawn}; not drawn: {skipped} — {why}\n");
     assert!(stderr.contains(&note), "{stderr}");
     let mut files: Vec<String> = std::fs::read_dir(tmp.path().join("o"))
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     files.sort();
-    assert_eq!(files, ["fig2_topology.svg", "summary.json"]);
+    assert_eq!(files, ["fig2_topology.svg", "fig3_distances.svg", "summary.json"]);
 
     let out = skein(tmp.path(), &[&args[..], &["q", "--quiet"]].concat());
     assert!(out.status.success());
