@@ -81,22 +81,29 @@ pub fn is_consensus_only(gains: &Gains) -> bool {
 /// then imaginary part.
 ///
 /// `DMatrix::complex_eigenvalues` runs the QR iteration without an iteration cap, and on some
-/// exactly structured matrices (error matrices F_h with repeated eigenvalues) it never
-/// converges. So this calls `Schur::try_new` with a cap of 200·n iterations and, when that
-/// fails, retries on an orthogonally similar matrix QᵀMQ (Q a fixed Householder reflector,
-/// same spectrum) and then with looser deflation tolerances. All NaN if every attempt fails.
+/// exactly structured matrices (error matrices F_h with repeated eigenvalues, Laplacians of
+/// graphs with many zero eigenvalues) it never converges: with the deflation tolerance ε a
+/// subdiagonal next to zero diagonal entries never counts as negligible. So this calls
+/// `Schur::try_new` with an iteration cap: first 30·n iterations at ε (a healthy QR iteration
+/// needs 3–4 per eigenvalue, so a stall is given up early), then 200·n at the deflation
+/// tolerance 1e-14 (which ends those stalls), then on an orthogonally similar matrix QᵀMQ (Q a
+/// fixed Householder reflector, same spectrum) and with looser tolerances. All NaN if every
+/// attempt fails.
 pub fn matrix_eigenvalues(m: &DMatrix<f64>) -> Vec<Complex<f64>> {
     let n = m.nrows();
     let cap = 200 * n.max(1);
-    let attempt = |a: DMatrix<f64>, eps: f64| Schur::try_new(a, eps, cap).map(|s| s.complex_eigenvalues());
-    let mut eig = attempt(m.clone(), f64::EPSILON);
+    let attempt = |a: DMatrix<f64>, eps: f64, cap: usize| Schur::try_new(a, eps, cap).map(|s| s.complex_eigenvalues());
+    let mut eig = attempt(m.clone(), f64::EPSILON, 30 * n.max(1));
+    if eig.is_none() {
+        eig = attempt(m.clone(), 1e-14, cap);
+    }
     if eig.is_none() && n > 1 {
         // Householder reflector H = I − 2vvᵀ/vᵀv with an irregular v: symmetric, orthogonal.
         let v = DVector::from_fn(n, |i, _| 1.0 + 0.37 * (i as f64) + 0.11 * ((i * i) % 7) as f64);
         let h = DMatrix::<f64>::identity(n, n) - (&v * v.transpose()) * (2.0 / v.norm_squared());
         let similar = &h * m * &h;
         for eps in [f64::EPSILON, 1e-14, 1e-12, 1e-10] {
-            eig = attempt(similar.clone(), eps).or_else(|| attempt(m.clone(), eps));
+            eig = attempt(similar.clone(), eps, cap).or_else(|| attempt(m.clone(), eps, cap));
             if eig.is_some() {
                 break;
             }
@@ -360,5 +367,30 @@ mod tests {
         for c in &r.checks {
             assert_eq!(c.hurwitz, c.roots[0].re < 0.0);
         }
+    }
+
+    /// A k-nearest graph with many zero eigenvalues (sources) on which the QR iteration at the
+    /// deflation tolerance ε stalls until its cap: the eigenvalues still come out, they satisfy
+    /// tr L = Σλ and tr L² = Σλ², and 0 is simple exactly when there is a spanning tree
+    /// (Lemma 1).
+    #[test]
+    fn laplacian_with_many_zero_eigenvalues_where_plain_qr_stalls() {
+        let n = 100;
+        let pos: Vec<crate::Vec3> = (1..=n)
+            .map(|i| crate::Vec3::new(((i * 37) % 101) as f64 + 0.5, ((i * 53) % 97) as f64 + 0.25, (i % 7) as f64))
+            .collect();
+        let t = Topology::k_nearest("kn", &pos, 3, 1.0, false).unwrap();
+        let l = t.laplacian();
+        assert!(Schur::try_new(l.clone(), f64::EPSILON, 30 * n).is_none(), "this graph should stall plain QR");
+        let eig = laplacian_eigenvalues(&t);
+        assert!(eig.iter().all(|z| z.re.is_finite() && z.im.is_finite()));
+        let sum: Complex<f64> = eig.iter().sum();
+        let sq: Complex<f64> = eig.iter().map(|z| z * z).sum();
+        assert!((sum - Complex::new(l.trace(), 0.0)).norm() < 1e-9 * l.trace());
+        let l2 = (&l * &l).trace();
+        assert!((sq - Complex::new(l2, 0.0)).norm() < 1e-9 * l2);
+        let zeros = eig.iter().filter(|z| z.norm() == 0.0).count();
+        assert!(zeros >= 1);
+        assert_eq!(t.has_spanning_tree(), zeros == 1);
     }
 }
