@@ -62,7 +62,8 @@ pub fn analysis_text(r: &AnalysisReport) -> String {
                 cplx(c.roots[0].re, c.roots[0].im)
             );
         }
-        let th = &t.theorem1;
+        // `check_topology` has no size limit, so the verdict is always there.
+        let Some(th) = &t.theorem1 else { continue };
         let _ = writeln!(
             o,
             "  Theorem 1(b): {} (min margin {}, decay rate {} 1/s)",
@@ -125,7 +126,8 @@ pub fn analysis_text(r: &AnalysisReport) -> String {
 }
 
 fn verdict(r: &AnalysisReport) -> String {
-    let failing: Vec<&str> = r.topologies.iter().filter(|t| !t.theorem1.holds).map(|t| t.name.as_str()).collect();
+    let failing: Vec<&str> =
+        r.topologies.iter().filter(|t| !t.theorem1.is_some_and(|t| t.holds)).map(|t| t.name.as_str()).collect();
     let l = &r.lyapunov;
     if !failing.is_empty() {
         return format!("not certified — Theorem 1 fails on {}.", failing.join(", "));

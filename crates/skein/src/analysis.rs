@@ -202,9 +202,9 @@ pub struct AnalysisReport {
 }
 
 impl AnalysisReport {
-    /// Theorem 1 holds on every topology.
+    /// Theorem 1 holds on every topology (false where it was not decided).
     pub fn theorem1_holds(&self) -> bool {
-        self.topologies.iter().all(|t| t.theorem1.holds)
+        self.topologies.iter().all(|t| t.theorem1.is_some_and(|t| t.holds))
     }
 
     /// Every reference change is continuous.

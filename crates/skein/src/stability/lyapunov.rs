@@ -953,7 +953,7 @@ mod tests {
         assert!(check.ok, "{check:?}");
         // Theorem 1's decay rates are the modes' decay rates.
         for (t, d) in topo.iter().zip(&r.decay_rates) {
-            let t1 = super::super::check_topology(t, &Gains::PAPER).theorem1;
+            let t1 = super::super::check_topology(t, &Gains::PAPER).theorem1.unwrap();
             assert!((t1.decay_rate - d).abs() < 1e-6);
         }
         eprintln!("paper set: common alpha {a:.6} (bound {:.6}), {:?}", r.alpha_upper_bound, r.work);

@@ -50,7 +50,10 @@ pub use lyapunov::{
     analyse_switching, analyse_topologies, find_certificate, verify_certificate, CertificateCheck, LmiOutcome,
     LmiSettings, LyapunovReport,
 };
-pub use theorem1::{check_topology, laplacian_eigenvalues, EigenCheck, Theorem1, TopologyReport};
+pub use theorem1::{
+    check_topology, check_topology_sized, laplacian_eigenvalues, laplacian_spectrum, EigenCheck, Spectrum,
+    SpectrumMethod, Theorem1, TopologyReport, MAX_DENSE_AGENTS,
+};
 
 use crate::graph::Topology;
 use crate::protocol::Gains;

@@ -1,5 +1,20 @@
 //! Theorem 1(b) per topology (SPEC §5): for every eigenvalue λ = a + i·b of L_h the quadratic
 //! z² + (k2 + λk4)z + (k1 + λk3) must be Hurwitz, checked with Lemma 2's margins.
+//!
+//! # Where the eigenvalues come from, and what that costs
+//! A dense eigen-decomposition of L (real Schur, [`matrix_eigenvalues`]) is O(N³) in time and
+//! O(N²) in memory: measured 0.3 s at N = 500 and 2.6 s at N = 1000 on one core, so about
+//! 45 minutes at N = 10 000. Two common structures give the spectrum exactly at
+//! any N in O(N + E) instead ([`laplacian_spectrum`], [`SpectrumMethod`]):
+//! - **acyclic** graphs (trees, stars, directed paths, leader–follower chains): ordering the
+//!   agents topologically makes L triangular, so its eigenvalues are the in-degrees d_i;
+//! - **circulant** graphs, where a_ij depends only on (i − j) mod N (directed and
+//!   bidirectional rings, complete graphs with one weight): with c_m = a_{i, i−m},
+//!   λ_k = Σ_m c_m (1 − e^{2πi·km/N}), k = 0..N−1 (DFT of the first row).
+//!
+//! Other graphs are decomposed densely up to a caller's limit (analyses use
+//! [`MAX_DENSE_AGENTS`]) and otherwise reported as [`SpectrumMethod::Skipped`], with no
+//! Theorem-1 verdict rather than a guessed one.
 
 use super::lemma2::{hurwitz_margins, quadratic_roots, Cplx};
 use crate::graph::Topology;
@@ -48,6 +63,34 @@ pub struct Theorem1 {
     pub decay_rate: f64,
 }
 
+/// Largest N whose Laplacian spectrum `skein analyze` decomposes densely when no structure
+/// applies ([`check_topology_sized`]; scenario validation uses a smaller limit): about 0.3 s of
+/// real Schur on one core (2.6 s at N = 1000).
+pub const MAX_DENSE_AGENTS: usize = 500;
+
+/// How the eigenvalues of a Laplacian were obtained (module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SpectrumMethod {
+    /// Dense real Schur decomposition of L ([`laplacian_eigenvalues`]), O(N³).
+    Dense,
+    /// The graph has no directed cycle: the eigenvalues are the in-degrees d_i (exact).
+    Acyclic,
+    /// L is circulant: λ_k = Σ_m c_m (1 − e^{2πi·km/N}) (exact up to rounding of the sines).
+    Circulant,
+    /// Not computed: N is above the dense limit and no structure applies.
+    Skipped,
+}
+
+/// A Laplacian spectrum and how it was obtained.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Spectrum {
+    /// The method used.
+    pub method: SpectrumMethod,
+    /// The eigenvalues, sorted by real then imaginary part; empty when skipped.
+    pub eigenvalues: Vec<Complex<f64>>,
+}
+
 /// Theorem 1(b)'s checker output for one topology.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TopologyReport {
@@ -63,13 +106,14 @@ pub struct TopologyReport {
     /// True in the consensus case k1 = k2 = 0 (one zero eigenvalue excluded, spanning tree
     /// required).
     pub consensus_only: bool,
-    /// The eigenvalues of L_h (nalgebra's `complex_eigenvalues`), sorted by real then imaginary
-    /// part.
+    /// How `eigenvalues` were obtained; `skipped` means they were not (module docs).
+    pub spectrum: SpectrumMethod,
+    /// The eigenvalues of L_h, sorted by real then imaginary part; empty when skipped.
     pub eigenvalues: Vec<Cplx>,
     /// Lemma 2 for each eigenvalue, in the order of `eigenvalues`.
     pub checks: Vec<EigenCheck>,
-    /// The verdict.
-    pub theorem1: Theorem1,
+    /// The verdict; `None` when the spectrum was skipped (Theorem 1 was not decided).
+    pub theorem1: Option<Theorem1>,
 }
 
 /// True when the gains are the consensus case k1 = k2 = 0 (SPEC §4).
@@ -136,6 +180,96 @@ pub fn laplacian_eigenvalues(topology: &Topology) -> Vec<Complex<f64>> {
     eig
 }
 
+/// The exact spectrum of L from the graph's structure, when it is acyclic or circulant
+/// (module docs); `None` otherwise. O(N + E) (plus a sort).
+pub fn structured_eigenvalues(topology: &Topology) -> Option<(SpectrumMethod, Vec<Complex<f64>>)> {
+    let n = topology.agents();
+    let degree = |i: usize| topology.in_neighbours(i).iter().map(|(_, w)| w).sum::<f64>();
+    let acyclic = is_acyclic(topology);
+    let mut eig: Vec<Complex<f64>> = if acyclic {
+        // Topological order makes L lower triangular: its diagonal, the in-degrees.
+        (0..n).map(|i| Complex::new(degree(i), 0.0)).collect()
+    } else {
+        let offsets = circulant_offsets(topology)?;
+        (0..n)
+            .map(|k| {
+                offsets.iter().fold(Complex::new(0.0, 0.0), |acc, &(m, c)| {
+                    // Reduce k·m mod N in integers so that k = 0 gives exactly 0, and use
+                    // 1 − cos θ = 2 sin²(θ/2) to keep small eigenvalues accurate.
+                    let r = ((k as u128 * m as u128) % n as u128) as f64;
+                    let theta = 2.0 * std::f64::consts::PI * r / n as f64;
+                    let half = (0.5 * theta).sin();
+                    acc + Complex::new(2.0 * c * half * half, -c * theta.sin())
+                })
+            })
+            .collect()
+    };
+    eig.sort_by(|x, y| x.re.total_cmp(&y.re).then(x.im.total_cmp(&y.im)));
+    let method = if acyclic { SpectrumMethod::Acyclic } else { SpectrumMethod::Circulant };
+    Some((method, eig))
+}
+
+/// Kahn's algorithm: true when the graph has no directed cycle.
+fn is_acyclic(topology: &Topology) -> bool {
+    let n = topology.agents();
+    let mut indegree: Vec<usize> = (0..n).map(|i| topology.in_neighbours(i).len()).collect();
+    let mut out: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for i in 0..n {
+        for &(j, _) in topology.in_neighbours(i) {
+            out[j].push(i);
+        }
+    }
+    let mut ready: Vec<usize> = (0..n).filter(|&i| indegree[i] == 0).collect();
+    let mut seen = 0;
+    while let Some(j) = ready.pop() {
+        seen += 1;
+        for &i in &out[j] {
+            indegree[i] -= 1;
+            if indegree[i] == 0 {
+                ready.push(i);
+            }
+        }
+    }
+    seen == n
+}
+
+/// When a_ij depends only on m = (i − j) mod N: the offsets m with their weights c_m.
+fn circulant_offsets(topology: &Topology) -> Option<Vec<(usize, f64)>> {
+    let n = topology.agents();
+    let row = |i: usize| {
+        let mut r: Vec<(usize, f64)> = topology.in_neighbours(i).iter().map(|&(j, w)| ((i + n - j) % n, w)).collect();
+        r.sort_by_key(|&(m, _)| m);
+        r
+    };
+    let first = row(0);
+    (1..n).all(|i| row(i) == first).then_some(first)
+}
+
+/// How [`laplacian_spectrum`] would obtain the spectrum, without computing it: O(N + E).
+pub fn spectrum_method(topology: &Topology, max_dense_agents: usize) -> SpectrumMethod {
+    if is_acyclic(topology) {
+        SpectrumMethod::Acyclic
+    } else if circulant_offsets(topology).is_some() {
+        SpectrumMethod::Circulant
+    } else if topology.agents() <= max_dense_agents {
+        SpectrumMethod::Dense
+    } else {
+        SpectrumMethod::Skipped
+    }
+}
+
+/// The spectrum of L_h: exact from structure when the graph is acyclic or circulant (any N),
+/// otherwise dense when N ≤ `max_dense_agents`, otherwise skipped (module docs).
+pub fn laplacian_spectrum(topology: &Topology, max_dense_agents: usize) -> Spectrum {
+    if let Some((method, eigenvalues)) = structured_eigenvalues(topology) {
+        return Spectrum { method, eigenvalues };
+    }
+    if topology.agents() <= max_dense_agents {
+        return Spectrum { method: SpectrumMethod::Dense, eigenvalues: laplacian_eigenvalues(topology) };
+    }
+    Spectrum { method: SpectrumMethod::Skipped, eigenvalues: Vec::new() }
+}
+
 /// Theorem 1(b) from precomputed Laplacian eigenvalues (used by the gain design's grid, which
 /// re-checks many gains on the same graphs).
 pub fn theorem1_from_eigenvalues(
@@ -187,19 +321,39 @@ pub fn theorem1_from_eigenvalues(
     (checks, Theorem1 { holds, min_margin, decay_rate })
 }
 
-/// Theorem 1(b) checker for one topology under the given gains.
+/// Theorem 1(b) checker for one topology under the given gains, at any cost: the spectrum is
+/// exact from structure or dense ([`laplacian_spectrum`] without a limit), so the verdict is
+/// always `Some`.
 pub fn check_topology(topology: &Topology, gains: &Gains) -> TopologyReport {
-    let eig = laplacian_eigenvalues(topology);
+    check_topology_sized(topology, gains, usize::MAX)
+}
+
+/// [`check_topology`] that decomposes L densely only up to `max_dense_agents` agents (e.g.
+/// [`MAX_DENSE_AGENTS`]); past that, without structure, the report has
+/// `spectrum = Skipped`, no eigenvalues and `theorem1 = None`.
+pub fn check_topology_sized(topology: &Topology, gains: &Gains, max_dense_agents: usize) -> TopologyReport {
+    check_topology_with(topology, gains, laplacian_spectrum(topology, max_dense_agents))
+}
+
+/// Theorem 1(b) on `topology` from its already computed `spectrum` ([`laplacian_spectrum`]).
+pub fn check_topology_with(topology: &Topology, gains: &Gains, spectrum: Spectrum) -> TopologyReport {
     let roots0 = topology.spanning_tree_roots();
     let spanning_tree = !roots0.is_empty();
-    let (checks, theorem1) = theorem1_from_eigenvalues(&eig, spanning_tree, gains);
+    let (checks, theorem1) = match spectrum.method {
+        SpectrumMethod::Skipped => (Vec::new(), None),
+        _ => {
+            let (c, t) = theorem1_from_eigenvalues(&spectrum.eigenvalues, spanning_tree, gains);
+            (c, Some(t))
+        }
+    };
     TopologyReport {
         name: topology.name().to_string(),
         agents: topology.agents(),
         spanning_tree,
         roots: roots0.iter().map(|r| r + 1).collect(),
         consensus_only: is_consensus_only(gains),
-        eigenvalues: eig.into_iter().map(Cplx::from).collect(),
+        spectrum: spectrum.method,
+        eigenvalues: spectrum.eigenvalues.into_iter().map(Cplx::from).collect(),
         checks,
         theorem1,
     }
@@ -269,18 +423,18 @@ mod tests {
     fn paper_set_satisfies_theorem1() {
         for g in paper_topologies() {
             let r = check_topology(&g, &Gains::PAPER);
-            assert!(r.theorem1.holds, "{}: {:?}", r.name, r.theorem1);
-            assert!(r.theorem1.min_margin > 0.0);
+            assert!(r.theorem1.unwrap().holds, "{}: {:?}", r.name, r.theorem1);
+            assert!(r.theorem1.unwrap().min_margin > 0.0);
             assert!(r.spanning_tree);
             assert!(r.checks.iter().all(|c| c.included && c.hurwitz));
             // The decay rate equals −max Re eig(F_h) of the full 2N×2N error matrix.
             let f = error_matrix(&g.laplacian(), &Gains::PAPER);
             let max_re = matrix_eigenvalues(&f).iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max);
             assert!(
-                (r.theorem1.decay_rate + max_re).abs() < 1e-6,
+                (r.theorem1.unwrap().decay_rate + max_re).abs() < 1e-6,
                 "{}: {} vs {}",
                 r.name,
-                r.theorem1.decay_rate,
+                r.theorem1.unwrap().decay_rate,
                 -max_re
             );
         }
@@ -288,7 +442,7 @@ mod tests {
         assert_eq!(r.roots, vec![1]);
         // G1's eigenvalues are 0 and 1 (×4): λ = 1 gives z² + 3z + 1.5, slowest root
         // (−3 + √3)/2; λ = 0 gives (z + 1)². So the decay rate is (3 − √3)/2.
-        assert!((r.theorem1.decay_rate - (3.0 - 3f64.sqrt()) / 2.0).abs() < 1e-6);
+        assert!((r.theorem1.unwrap().decay_rate - (3.0 - 3f64.sqrt()) / 2.0).abs() < 1e-6);
     }
 
     /// The roots of all the quadratics are exactly the eigenvalues of F_h (Kronecker structure).
@@ -338,7 +492,7 @@ mod tests {
         assert_eq!(ring.checks.iter().filter(|c| !c.included).count(), 1);
         let excluded = ring.checks.iter().find(|c| !c.included).unwrap();
         assert!(excluded.lambda.re.abs() < 1e-9 && excluded.lambda.im.abs() < 1e-9);
-        assert!(ring.theorem1.holds);
+        assert!(ring.theorem1.unwrap().holds);
         // No spanning tree: two zero eigenvalues, one of them still included -> fails.
         let split = Topology::from_edges(
             "split",
@@ -347,11 +501,11 @@ mod tests {
         )
         .unwrap();
         let r = check_topology(&split, &gains);
-        assert!(!r.spanning_tree && !r.theorem1.holds);
+        assert!(!r.spanning_tree && !r.theorem1.unwrap().holds);
         // k1 = 0 alone keeps λ = 0, whose quadratic z² + k2 z has a root at 0: fails.
         let r = check_topology(&Topology::ring("r", 5).unwrap(), &Gains { k1: 0.0, k2: 1.0, k3: 1.0, k4: 1.0 });
-        assert!(!r.theorem1.holds);
-        assert!(r.theorem1.decay_rate.abs() < 1e-9);
+        assert!(!r.theorem1.unwrap().holds);
+        assert!(r.theorem1.unwrap().decay_rate.abs() < 1e-9);
     }
 
     /// Large neighbour gains with small own gains can fail Theorem 1 on a ring (complex λ).
@@ -361,12 +515,86 @@ mod tests {
         // and a small k2 put a root in the right half-plane.
         let gains = Gains { k1: 0.1, k2: 0.1, k3: 5.0, k4: 0.0 };
         let r = check_topology(&Topology::ring("r", 6).unwrap(), &gains);
-        assert!(!r.theorem1.holds);
-        assert!(r.theorem1.min_margin < 0.0);
-        assert!(r.theorem1.decay_rate < 0.0);
+        assert!(!r.theorem1.unwrap().holds);
+        assert!(r.theorem1.unwrap().min_margin < 0.0);
+        assert!(r.theorem1.unwrap().decay_rate < 0.0);
         for c in &r.checks {
             assert_eq!(c.hurwitz, c.roots[0].re < 0.0);
         }
+    }
+
+    /// The exact spectra from structure agree with the dense decomposition.
+    #[test]
+    fn structured_spectra_match_the_dense_ones() {
+        let e = |from: usize, to: usize, weight: f64| Edge { from, to, weight };
+        let mut cases: Vec<(Topology, SpectrumMethod)> = Vec::new();
+        for n in [2, 3, 5, 8] {
+            cases.push((Topology::ring("ring", n).unwrap(), SpectrumMethod::Circulant));
+            cases.push((Topology::complete("k", n).unwrap(), SpectrumMethod::Circulant));
+            cases.push((Topology::star("s", n, n - 1).unwrap(), SpectrumMethod::Acyclic));
+            cases.push((Topology::line("l", n).unwrap(), SpectrumMethod::Acyclic));
+            // Weighted circulant with two offsets, and a bidirectional ring.
+            let two: Vec<Edge> = (0..n).flat_map(|j| [e(j, (j + 1) % n, 1.5), e(j, (j + 3) % n, 0.4)]).collect();
+            if n > 3 {
+                cases.push((Topology::from_edges("two", n, &two).unwrap(), SpectrumMethod::Circulant));
+            }
+            let both: Vec<Edge> = (0..n).flat_map(|j| [e(j, (j + 1) % n, 0.7), e((j + 1) % n, j, 0.7)]).collect();
+            if n > 2 {
+                cases.push((Topology::from_edges("both", n, &both).unwrap(), SpectrumMethod::Circulant));
+            }
+        }
+        // A weighted DAG that is neither a tree nor a path.
+        let dag = [e(0, 1, 1.5), e(0, 2, 0.7), e(1, 2, 2.0), e(2, 3, 0.4), e(1, 3, 1.0), e(4, 3, 3.0)];
+        cases.push((Topology::from_edges("dag", 5, &dag).unwrap(), SpectrumMethod::Acyclic));
+        for (t, want) in &cases {
+            let (method, eig) = structured_eigenvalues(t).unwrap_or_else(|| panic!("{} has structure", t.name()));
+            assert_eq!(method, *want, "{} (N = {})", t.name(), t.agents());
+            // Power sums tr(L^k) = Σ λ^k for k = 1..N fix the multiset (Newton's identities),
+            // independently of any eigen-solver.
+            let l = t.laplacian();
+            let mut lk = l.clone();
+            for k in 1..=t.agents() {
+                let sum: Complex<f64> = eig.iter().map(|z| z.powu(k as u32)).sum();
+                let scale = eig.iter().map(|z| z.norm().powi(k as i32)).sum::<f64>().max(1.0);
+                assert!((sum - Complex::new(lk.trace(), 0.0)).norm() < 1e-12 * scale, "{} k = {k}", t.name());
+                lk = &lk * &l;
+            }
+            // Circulant Laplacians are normal, so the dense QR is accurate for them; trees have
+            // Jordan blocks (in-degree 1 repeated), where it is off by ε^{1/k}.
+            if method == SpectrumMethod::Circulant {
+                assert_same_multiset(&eig, &laplacian_eigenvalues(t), 1e-9);
+            }
+            // L·1 = 0 shows up as an exact zero.
+            assert!(eig.iter().any(|z| z.re == 0.0 && z.im == 0.0), "{}", t.name());
+        }
+        // A graph with a cycle that is not circulant has no structured spectrum.
+        let g = Topology::from_edges("w", 3, &[e(0, 1, 1.0), e(1, 2, 1.0), e(2, 0, 2.0)]).unwrap();
+        assert!(structured_eigenvalues(&g).is_none());
+        assert_eq!(laplacian_spectrum(&g, 2).method, SpectrumMethod::Skipped);
+        assert!(laplacian_spectrum(&g, 2).eigenvalues.is_empty());
+        assert_eq!(laplacian_spectrum(&g, 3).method, SpectrumMethod::Dense);
+        let r = check_topology_sized(&g, &Gains::PAPER, 2);
+        assert!(r.theorem1.is_none() && r.checks.is_empty());
+    }
+
+    /// Large rings and trees get their exact spectrum without any dense matrix: the ring's
+    /// slowest nonzero eigenvalue 1 − e^{2πi/N} is resolved even at N = 10⁵ (|λ| ≈ 6e-5).
+    #[test]
+    fn structured_spectra_at_large_n() {
+        let n = 100_000;
+        let ring = Topology::ring("ring", n).unwrap();
+        let s = laplacian_spectrum(&ring, 0);
+        assert_eq!(s.method, SpectrumMethod::Circulant);
+        assert_eq!(s.eigenvalues.len(), n);
+        assert_eq!(s.eigenvalues.iter().filter(|z| z.norm() == 0.0).count(), 1);
+        let want = Complex::new(1.0, 0.0) - Complex::from_polar(1.0, 2.0 * PI / n as f64);
+        let best = s.eigenvalues.iter().map(|z| (z - want).norm() / want.norm()).fold(f64::INFINITY, f64::min);
+        assert!(best < 1e-9, "{best}");
+        let r = check_topology_sized(&ring, &Gains::PAPER, 0);
+        assert!(r.theorem1.unwrap().holds);
+        let star = laplacian_spectrum(&Topology::star("s", n, 0).unwrap(), 0);
+        assert_eq!(star.method, SpectrumMethod::Acyclic);
+        assert_eq!(star.eigenvalues.iter().filter(|z| z.re == 1.0).count(), n - 1);
     }
 
     /// A k-nearest graph with many zero eigenvalues (sources) on which the QR iteration at the
