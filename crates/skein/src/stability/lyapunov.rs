@@ -95,6 +95,11 @@ pub struct LmiSettings {
     /// A mode counts as Hurwitz only if its decay rate exceeds `stable_tol`·(1 + ‖F_h‖_F):
     /// computed eigenvalues of a marginal mode with Jordan blocks scatter by ~√ε·‖F‖.
     pub stable_tol: f64,
+    /// When no common P exists, the multiple-Lyapunov (dwell-time) search runs only if its
+    /// unknowns M·n(n+1)/2 are at most this many; otherwise it is skipped and reported as such
+    /// ([`LyapunovReport::dwell_search_skipped`]). Its solve time grows like the cube of the
+    /// unknowns and it needs tens of solves. (default: unlimited)
+    pub max_dwell_unknowns: usize,
 }
 
 impl Default for LmiSettings {
@@ -110,6 +115,7 @@ impl Default for LmiSettings {
             refine_iters: 8,
             backoff: 1e-8,
             stable_tol: 1e-6,
+            max_dwell_unknowns: usize::MAX,
         }
     }
 }
@@ -478,12 +484,22 @@ pub struct CommonAlpha {
 
 /// Whether a common P exists (strict LMIs at α = 0), with a certifying P.
 pub fn common_exists(f: &[DMatrix<f64>], settings: &LmiSettings) -> (Option<DMatrix<f64>>, Work) {
+    common_exists_obs(f, settings, &mut || {})
+}
+
+/// [`common_exists`], calling `obs` after every SDP solve (progress).
+fn common_exists_obs(
+    f: &[DMatrix<f64>],
+    settings: &LmiSettings,
+    obs: &mut dyn FnMut(),
+) -> (Option<DMatrix<f64>>, Work) {
     let mut work = Work::default();
     if !(alpha_cap(f, settings) > 0.0) {
         return (None, work);
     }
     let s = solve_margin(&build_margin(f, 0.0, None), f.len(), SolveMode::Decide, settings);
     work.add(&s);
+    obs();
     match s.outcome {
         LmiOutcome::Feasible { p, .. } => (Some(p[0].clone()), work),
         _ => (None, work),
@@ -492,6 +508,11 @@ pub fn common_exists(f: &[DMatrix<f64>], settings: &LmiSettings) -> (Option<DMat
 
 /// The best rate α of a common Lyapunov function (see the module docs).
 pub fn best_common_alpha(f: &[DMatrix<f64>], settings: &LmiSettings) -> CommonAlpha {
+    best_common_alpha_obs(f, settings, &mut || {})
+}
+
+/// [`best_common_alpha`], calling `obs` after every SDP solve (progress).
+fn best_common_alpha_obs(f: &[DMatrix<f64>], settings: &LmiSettings, obs: &mut dyn FnMut()) -> CommonAlpha {
     let upper0 = alpha_cap(f, settings);
     let rate = |p: &DMatrix<f64>| certified_rate(f, &vec![p.clone(); f.len()]).unwrap_or(0.0);
     let mut work = Work::default();
@@ -503,12 +524,13 @@ pub fn best_common_alpha(f: &[DMatrix<f64>], settings: &LmiSettings) -> CommonAl
     let probe = upper0 * (1.0 - settings.alpha_rel_tol);
     let s = solve_margin(&build_margin(f, probe, None), f.len(), SolveMode::Decide, settings);
     work.add(&s);
+    obs();
     if let LmiOutcome::Feasible { p, .. } = s.outcome {
         let p = p[0].clone();
         let alpha = rate(&p);
         return CommonAlpha { exists: alpha > 0.0, alpha, p: Some(p), alpha_upper: upper0, work };
     }
-    let (p0, w0) = common_exists(f, settings);
+    let (p0, w0) = common_exists_obs(f, settings, obs);
     work.merge(w0);
     let Some(mut p) = p0 else {
         return CommonAlpha { exists: false, alpha: 0.0, p: None, alpha_upper: upper0, work };
@@ -519,6 +541,7 @@ pub fn best_common_alpha(f: &[DMatrix<f64>], settings: &LmiSettings) -> CommonAl
         let mid = 0.5 * (lo + hi);
         let s = solve_margin(&build_margin(f, mid, None), f.len(), SolveMode::Decide, settings);
         work.add(&s);
+        obs();
         match s.outcome {
             LmiOutcome::Feasible { p: ps, .. } => {
                 let r = rate(&ps[0]);
@@ -601,6 +624,18 @@ pub fn min_mu(
     settings: &LmiSettings,
     known: &mut DwellKnowledge,
 ) -> (Option<f64>, Work) {
+    min_mu_obs(f, alpha, rel_tol, settings, known, &mut || {})
+}
+
+/// [`min_mu`], calling `obs` after every SDP solve (progress).
+fn min_mu_obs(
+    f: &[DMatrix<f64>],
+    alpha: f64,
+    rel_tol: f64,
+    settings: &LmiSettings,
+    known: &mut DwellKnowledge,
+    obs: &mut dyn FnMut(),
+) -> (Option<f64>, Work) {
     let mut work = Work::default();
     let n = f[0].nrows();
     let id = DMatrix::<f64>::identity(n, n);
@@ -623,6 +658,7 @@ pub fn min_mu(
         let mid = 0.5 * (lo + hi);
         let s = solve_margin(&build_margin(f, alpha, Some(mid.exp())), f.len(), SolveMode::Decide, settings);
         work.add(&s);
+        obs();
         let proven = matches!(s.outcome, LmiOutcome::Infeasible { .. });
         let cert = match s.outcome {
             LmiOutcome::Feasible { p, .. } => certificate_of(f, p),
@@ -655,6 +691,15 @@ pub fn min_mu(
 /// smaller α) starts the next bracket; the golden-section refinement reuses every bracket
 /// learnt so far, and the best certificate's α is finally polished with `mu_rel_tol`.
 pub fn min_dwell(f: &[DMatrix<f64>], settings: &LmiSettings) -> (Option<DwellCertificate>, Work) {
+    min_dwell_obs(f, settings, &mut || {})
+}
+
+/// [`min_dwell`], calling `obs` after every SDP solve (progress).
+fn min_dwell_obs(
+    f: &[DMatrix<f64>],
+    settings: &LmiSettings,
+    obs: &mut dyn FnMut(),
+) -> (Option<DwellCertificate>, Work) {
     let cap = alpha_cap(f, settings);
     let mut work = Work::default();
     if !(cap > 0.0) {
@@ -666,7 +711,7 @@ pub fn min_dwell(f: &[DMatrix<f64>], settings: &LmiSettings) -> (Option<DwellCer
     let mut vals = vec![f64::INFINITY; k];
     let coarse = settings.mu_rel_tol_coarse;
     for i in (0..k).rev() {
-        let (r, w) = min_mu(f, grid[i], coarse, settings, &mut known);
+        let (r, w) = min_mu_obs(f, grid[i], coarse, settings, &mut known, obs);
         work.merge(w);
         if let Some(ln_mu) = r {
             vals[i] = ln_mu / grid[i];
@@ -680,33 +725,33 @@ pub fn min_dwell(f: &[DMatrix<f64>], settings: &LmiSettings) -> (Option<DwellCer
     let mut a = if best_i == 0 { 0.0 } else { grid[best_i - 1] };
     let mut b = if best_i + 1 == k { cap } else { grid[best_i + 1] };
     let phi = 0.5 * (5f64.sqrt() - 1.0);
-    let eval = |alpha: f64, tol: f64, work: &mut Work, known: &mut DwellKnowledge| -> f64 {
-        let (r, w) = min_mu(f, alpha, tol, settings, known);
+    let eval = |alpha: f64, tol: f64, work: &mut Work, known: &mut DwellKnowledge, obs: &mut dyn FnMut()| -> f64 {
+        let (r, w) = min_mu_obs(f, alpha, tol, settings, known, obs);
         work.merge(w);
         r.map_or(f64::INFINITY, |ln_mu| ln_mu / alpha)
     };
     let mut x1 = b - phi * (b - a);
     let mut x2 = a + phi * (b - a);
-    let mut f1 = eval(x1, coarse, &mut work, &mut known);
-    let mut f2 = eval(x2, coarse, &mut work, &mut known);
+    let mut f1 = eval(x1, coarse, &mut work, &mut known, obs);
+    let mut f2 = eval(x2, coarse, &mut work, &mut known, obs);
     for _ in 0..settings.refine_iters {
         if f1 <= f2 {
             b = x2;
             x2 = x1;
             f2 = f1;
             x1 = b - phi * (b - a);
-            f1 = eval(x1, coarse, &mut work, &mut known);
+            f1 = eval(x1, coarse, &mut work, &mut known, obs);
         } else {
             a = x1;
             x1 = x2;
             f1 = f2;
             x2 = a + phi * (b - a);
-            f2 = eval(x2, coarse, &mut work, &mut known);
+            f2 = eval(x2, coarse, &mut work, &mut known, obs);
         }
     }
     // Polish at the best certificate's α.
     if let Some(alpha) = known.best().map(|c| c.alpha.min(cap * (1.0 - 1e-9))) {
-        eval(alpha, settings.mu_rel_tol, &mut work, &mut known);
+        eval(alpha, settings.mu_rel_tol, &mut work, &mut known, obs);
     }
     (known.best().cloned(), work)
 }
@@ -742,6 +787,9 @@ pub struct LyapunovReport {
     pub p: Vec<Vec<Vec<f64>>>,
     /// Work done.
     pub work: Work,
+    /// No common P was found and the dwell-time search was not run, because its unknowns
+    /// exceeded [`LmiSettings::max_dwell_unknowns`] (then `certified` is false).
+    pub dwell_search_skipped: bool,
 }
 
 impl LyapunovReport {
@@ -782,6 +830,11 @@ fn to_rows(p: &DMatrix<f64>) -> Vec<Vec<f64>> {
 /// smallest certified dwell time. Every reported certificate has passed
 /// [`verify_certificate`].
 pub fn analyse_switching(f: &[DMatrix<f64>], settings: &LmiSettings) -> LyapunovReport {
+    analyse_switching_obs(f, settings, &mut || {})
+}
+
+/// [`analyse_switching`], calling `obs` after every SDP solve (progress).
+fn analyse_switching_obs(f: &[DMatrix<f64>], settings: &LmiSettings, obs: &mut dyn FnMut()) -> LyapunovReport {
     let decay = decay_rates(f);
     let upper = alpha_cap(f, settings);
     let mut report = LyapunovReport {
@@ -798,16 +851,21 @@ pub fn analyse_switching(f: &[DMatrix<f64>], settings: &LmiSettings) -> Lyapunov
         min_dwell_s: None,
         p: Vec::new(),
         work: Work::default(),
+        dwell_search_skipped: false,
     };
     if f.is_empty() || !(upper > 0.0) {
         return report;
     }
-    let common = best_common_alpha(f, settings);
+    let common = best_common_alpha_obs(f, settings, obs);
     report.work.merge(common.work);
+    let n = report.dimension;
     let candidate = if let (true, Some(p)) = (common.exists, common.p) {
         Some((common.alpha, 1.0, vec![p; f.len()]))
+    } else if f.len().saturating_mul(n * (n + 1) / 2) > settings.max_dwell_unknowns {
+        report.dwell_search_skipped = true;
+        None
     } else {
-        let (c, w) = min_dwell(f, settings);
+        let (c, w) = min_dwell_obs(f, settings, obs);
         report.work.merge(w);
         c.map(|c| (c.alpha, c.mu, c.p))
     };
@@ -843,8 +901,20 @@ pub fn analyse_switching(f: &[DMatrix<f64>], settings: &LmiSettings) -> Lyapunov
 /// Theorem 3 for topologies under gains: builds F_h (full coordinates, or the disagreement
 /// system when k1 = k2 = 0) and runs [`analyse_switching`].
 pub fn analyse_topologies(topologies: &[Topology], gains: &Gains, settings: &LmiSettings) -> LyapunovReport {
+    analyse_topologies_observed(topologies, gains, settings, &mut || {})
+}
+
+/// [`analyse_topologies`], calling `on_solve` after every SDP solve, so that a caller can show
+/// progress (the number of solves is not known in advance: from one when the optimistic
+/// common-P probe succeeds to about a hundred for a dwell-time search).
+pub fn analyse_topologies_observed(
+    topologies: &[Topology],
+    gains: &Gains,
+    settings: &LmiSettings,
+    on_solve: &mut dyn FnMut(),
+) -> LyapunovReport {
     let sys = error_system(topologies, gains);
-    let mut r = analyse_switching(&sys.matrices, settings);
+    let mut r = analyse_switching_obs(&sys.matrices, settings, on_solve);
     r.coordinates = Some(sys.coordinates);
     r
 }
@@ -1147,5 +1217,24 @@ mod tests {
         // On the full 2N system no certificate exists (double integrator on the consensus).
         let full: Vec<DMatrix<f64>> = topo.iter().map(|t| super::super::error_matrix(&t.laplacian(), &gains)).collect();
         assert!(!analyse_switching(&full, &LmiSettings::default()).certified);
+    }
+
+    /// The dwell-time search is bounded by `max_dwell_unknowns` (M·n(n+1)/2 = 6 here): past
+    /// it the report says it was skipped instead of "no certificate"; and the progress hook
+    /// sees every solve the report counts.
+    #[test]
+    fn dwell_search_cap_and_solve_observer() {
+        let f = liberzon();
+        let capped = LmiSettings { max_dwell_unknowns: 5, ..LmiSettings::default() };
+        let r = analyse_switching(&f, &capped);
+        assert!(!r.common_exists && r.dwell_search_skipped && !r.certified && r.min_dwell_s.is_none());
+        let open = LmiSettings { max_dwell_unknowns: 6, ..LmiSettings::default() };
+        let r = analyse_switching(&f, &open);
+        assert!(!r.dwell_search_skipped && r.certified && r.min_dwell_s.unwrap() > 0.0);
+        let topo = paper_topologies();
+        let mut seen = 0;
+        let r = analyse_topologies_observed(&topo, &Gains::PAPER, &LmiSettings::default(), &mut || seen += 1);
+        assert!(seen >= 1);
+        assert_eq!(seen, r.work.solves);
     }
 }

@@ -47,8 +47,8 @@ pub mod theorem1;
 pub use design::{design_gains, DesignObjective, DesignReport, DesignSettings, GainBounds};
 pub use lemma2::{hurwitz_margins, is_hurwitz, quadratic_roots, Cplx};
 pub use lyapunov::{
-    analyse_switching, analyse_topologies, find_certificate, verify_certificate, CertificateCheck, LmiOutcome,
-    LmiSettings, LyapunovReport,
+    analyse_switching, analyse_topologies, analyse_topologies_observed, find_certificate, verify_certificate,
+    CertificateCheck, LmiOutcome, LmiSettings, LyapunovReport, Work,
 };
 pub use theorem1::{
     check_topology, check_topology_sized, laplacian_eigenvalues, laplacian_spectrum, EigenCheck, Spectrum,
