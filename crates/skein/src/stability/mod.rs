@@ -9,6 +9,8 @@
 //!   an independent eigenvalue check of every certificate;
 //! - [`design`]: a gain search that keeps Theorem 1 on every topology and maximises the
 //!   certified rate;
+//! - [`sampled`]: the protocol under sample-and-hold at step dt — the spectral radius of the
+//!   discrete error system per topology and the largest stable dt;
 //! - `oracle` (feature `sdp-oracle`): the same SDPs solved by Clarabel, to test [`lmi`].
 //!
 //! # Error coordinates
@@ -42,6 +44,7 @@ pub mod lmi;
 pub mod lyapunov;
 #[cfg(feature = "sdp-oracle")]
 pub mod oracle;
+pub mod sampled;
 pub mod theorem1;
 
 pub use design::{design_gains, DesignObjective, DesignReport, DesignSettings, GainBounds};
