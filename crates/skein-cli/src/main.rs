@@ -85,14 +85,18 @@ enum Command {
         #[arg(long)]
         list: bool,
     },
-    /// Stability analysis (SPEC §5): Theorem 1 per topology, the references, Theorem 3's
-    /// Lyapunov certificate and dwell time.
+    /// Stability analysis (SPEC §5): Theorem 1 per topology, the sampled-data check at the
+    /// scenario's dt, the references, Theorem 3's Lyapunov certificate and dwell time. Sized
+    /// to N: parts past their size limit are skipped and listed in the report (README).
     Analyze {
         /// Scenario file or built-in name.
         scenario: String,
         /// Print the full report as JSON instead of tables.
         #[arg(long)]
         json: bool,
+        /// Number of agents of a generated built-in (sphere-swap; default 1000).
+        #[arg(long)]
+        agents: Option<usize>,
     },
     /// Propose gains k1..k4 satisfying Theorem 1 on every topology with the best certified
     /// rate α (or the smallest dwell time τ*), within bounds.
@@ -190,10 +194,12 @@ fn dispatch(cli: Cli) -> Result<()> {
             Ok(skein_cli::validate::run(&scenarios, &skein_cli::validate::ValidateOptions { strict, quiet })?)
         }
         Command::Init { path, template, force, list } => skein_cli::init::run(path.as_deref(), &template, force, list),
-        Command::Analyze { scenario, json } => {
-            let (_, sc) = load_with(&scenario, None)?;
+        Command::Analyze { scenario, json, agents } => {
+            // Analysis never writes trajectory.csv, so its size is no concern here.
+            let overrides = load::Overrides { no_trajectory: true, ..Default::default() };
+            let (_, sc) = load::load_sized(&scenario, agents, overrides)?;
             let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
-            let report = skein::analysis::analyze(&system, &skein::stability::LmiSettings::default());
+            let report = analyze::run_analysis(&system, &skein::analysis::AnalysisSettings::default());
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {

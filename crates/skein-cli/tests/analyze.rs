@@ -154,3 +154,57 @@ fn design_proposes_gains_that_pass_the_analysis() {
     let bad = skein(tmp.path(), &["design", "paper", "--k1", "3,1"]);
     assert_eq!(bad.status.code(), Some(2));
 }
+
+/// Regression (issue 11): `skein analyze sphere-swap` (1000 agents) ran for more than ten
+/// minutes inside Theorem 3's SDP on 2000×2000 blocks. It must finish, decide Theorem 1 on the
+/// ring from its exact spectrum, and say in the JSON that the SDP was skipped and why.
+#[test]
+fn sphere_swap_analysis_finishes_and_reports_the_skipped_sdp() {
+    let tmp = tempfile::tempdir().unwrap();
+    let r = json(&skein(tmp.path(), &["analyze", "sphere-swap", "--json"]));
+    assert_eq!(r["agents"], 1000);
+    let t = &r["topologies"][0];
+    assert_eq!(t["spectrum"], "circulant");
+    assert_eq!(t["eigenvalues"].as_array().unwrap().len(), 1000);
+    assert_eq!(t["theorem1"]["holds"], true);
+    assert!(r["lyapunov"].is_null());
+    let skipped = r["skipped"].as_array().unwrap();
+    assert_eq!(skipped.len(), 1, "{skipped:?}");
+    assert_eq!(skipped[0]["part"], "theorem3");
+    assert_eq!(skipped[0]["topologies"], serde_json::json!(["ring"]));
+    let reason = skipped[0]["reason"].as_str().unwrap();
+    assert!(reason.contains("2000×2000") && reason.contains("N ≤ 20"), "{reason}");
+    // The sampled-data check at the scenario's dt is there too.
+    assert_eq!(r["sampled"][0]["stable"], true);
+    assert_eq!(r["sampled"][0]["complete"], true);
+}
+
+/// `--agents` sizes the generated built-in, as for `skein run`; the text names what was
+/// skipped and still gives a verdict (a fixed topology needs only Theorem 1).
+#[test]
+fn analyze_agents_flag_and_skipped_text() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = skein(tmp.path(), &["analyze", "sphere-swap", "--agents", "40"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    for needle in [
+        "sphere-swap — 40 agents",
+        "spectrum: exact: circulant graph",
+        "Theorem 1(b): holds",
+        "Theorem 3 on ring: NOT COMPUTED",
+        "Skipped (not computed, or only in part):",
+        "80×80 blocks",
+        "Verdict: exponentially stable",
+    ] {
+        assert!(text.contains(needle), "missing `{needle}` in\n{text}");
+    }
+    // A small swarm gets the SDP.
+    let small = json(&skein(tmp.path(), &["analyze", "sphere-swap", "--agents", "4", "--json"]));
+    assert_eq!(small["agents"], 4);
+    assert_eq!(small["skipped"], serde_json::json!([]));
+    assert_eq!(small["lyapunov"]["certified"], true);
+    // `--agents` only applies to generated built-ins.
+    let bad = skein(tmp.path(), &["analyze", "paper", "--agents", "10"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--agents applies only to"));
+}
