@@ -369,9 +369,23 @@ pub fn design_text(scenario: &str, d: &DesignReport) -> String {
         "  searched: {} grid points ({} satisfy Theorem 1 everywhere), {} LMI evaluations",
         d.grid_points, d.grid_feasible, d.lmi_evaluations
     );
+    if d.coupling_required {
+        let _ = writeln!(
+            o,
+            "  neighbour coupling kept: gains with k3 = k4 = 0 are not considered (the bounds allow k3 or k4 > 0)"
+        );
+    } else {
+        let _ = writeln!(
+            o,
+            "  the bounds force k3 = k4 = 0: no neighbour coupling, agents track their references independently"
+        );
+    }
     if !d.found {
         let _ = writeln!(o, "  no gains in the box satisfy Theorem 1 on every topology with a verified certificate.");
         return o;
+    }
+    if let Some(dg) = &d.degenerate {
+        let _ = writeln!(o, "  objective degenerate: {}; the design {} instead", dg.reason, dg.instead);
     }
     let g = &d.gains;
     let _ = writeln!(o, "  proposed: k1 = {}, k2 = {}, k3 = {}, k4 = {}", num(g.k1), num(g.k2), num(g.k3), num(g.k4));

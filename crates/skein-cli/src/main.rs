@@ -157,7 +157,7 @@ enum Command {
 enum Objective {
     /// Largest certified rate α.
     MaxAlpha,
-    /// Smallest certified dwell time τ*.
+    /// Smallest certified dwell time τ* (when every candidate has τ* = 0, ranked by α instead).
     MinDwell,
 }
 

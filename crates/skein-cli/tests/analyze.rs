@@ -208,3 +208,27 @@ fn analyze_agents_flag_and_skipped_text() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--agents applies only to"));
 }
+
+/// Regression (issue 11): `skein design paper --objective min-dwell` proposed k3 = k4 = 0.
+/// Every candidate has τ* = 0 there; the report must say the objective is degenerate and what
+/// was done instead, and keep the neighbour terms unless the bounds force them off.
+#[test]
+fn min_dwell_design_on_the_paper_reports_the_degeneracy_and_keeps_coupling() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = json(&skein(tmp.path(), &["design", "paper", "--objective", "min-dwell", "--json"]));
+    assert_eq!(d["found"], true);
+    let (k3, k4) = (d["gains"]["k3"].as_f64().unwrap(), d["gains"]["k4"].as_f64().unwrap());
+    assert!(k3 > 0.0 || k4 > 0.0, "neighbour terms dropped: k3 = {k3}, k4 = {k4}");
+    assert_eq!(d["coupling_required"], true);
+    assert_eq!(d["lyapunov"]["min_dwell_s"], 0.0);
+    let dg = &d["degenerate"];
+    assert!(dg["reason"].as_str().unwrap().contains("τ* = 0"), "{dg}");
+    assert!(dg["instead"].as_str().unwrap().contains("certified rate α"), "{dg}");
+    // The proposal passes `skein analyze` (Theorem 1 everywhere, certified).
+    assert!(d["theorem1"].as_array().unwrap().iter().all(|t| t["holds"] == true));
+    let out = skein(tmp.path(), &["design", "paper", "--objective", "min-dwell", "--k3", "0,0", "--k4", "0,0"]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("objective degenerate") && text.contains("the bounds force k3 = k4 = 0"), "{text}");
+    assert!(text.contains("k3 = 0.0000, k4 = 0.0000"), "{text}");
+}

@@ -3,27 +3,41 @@
 //!
 //! # Method
 //! 1. **Grid on Theorem 1.** `grid_per_axis` values per gain (evenly spaced over the box) —
-//!    `grid_per_axis⁴` candidates. For each, Theorem 1(b) is checked on every topology from
-//!    the Laplacian spectra computed once; candidates that pass are ranked by the smallest
-//!    Theorem-1 decay rate over the topologies (cheap: a few quadratic roots each).
+//!    `grid_per_axis⁴` candidates, less those without neighbour coupling (below). For each,
+//!    Theorem 1(b) is checked on every topology from the Laplacian spectra computed once;
+//!    candidates that pass are ranked by the smallest Theorem-1 decay rate over the topologies
+//!    (cheap: a few quadratic roots each).
 //! 2. **LMI on the best few.** The `top_candidates` best are scored with the LMI certificate
 //!    (below); the best becomes the start point.
 //! 3. **Pattern search.** A compass search in box-normalised coordinates: poll ±step along each
 //!    gain, move to the first improvement, halve the step when none improves, until the step
 //!    falls below `min_step` or `max_lmi_evaluations` is spent. Polls that fail Theorem 1 are
-//!    rejected without an LMI; with [`DesignObjective::MaxAlpha`] a poll whose Theorem-1 bound
-//!    2·min decay cannot beat the incumbent's α is also skipped (α ≤ 2·decay always), and once
-//!    the incumbent has a common P no dwell-time search is run for candidates without one
-//!    (they cannot win).
+//!    rejected without an LMI; once the incumbent has a common P, a poll whose Theorem-1 bound
+//!    2·min decay cannot beat the incumbent's α is also skipped (α ≤ 2·decay always), and no
+//!    dwell-time search is run for candidates without one (they cannot win).
 //!
 //! # Scores (compared lexicographically, tier first)
 //! - [`DesignObjective::MaxAlpha`]: tier 3 = a common Lyapunov function exists, value its best
 //!   certified α; tier 2 = only a dwell-time certificate, value −τ*; tier 1 = Theorem 1 holds
 //!   but nothing is certified; tier 0 = Theorem 1 fails (value: min decay rate).
-//! - [`DesignObjective::MinDwell`]: tier 3 = a common P exists (τ* = 0: any switching is
-//!   stable), ties broken by the Theorem-1 decay rate, so no α bisection is needed; tiers 2–0
-//!   as above. It is the quicker objective; `MaxAlpha` asks for the fastest certified
-//!   convergence.
+//! - [`DesignObjective::MinDwell`]: tier 2 as above (smallest τ*), and tier 3 = a common P
+//!   exists. There τ* = 0 for every such candidate, so **the objective is degenerate**: it
+//!   cannot rank them. Ranking them by the Theorem-1 decay rate alone (as this design once did)
+//!   proposed k3 = k4 = 0 on the paper's set — with no neighbour terms all modes are the same
+//!   matrix, a common P is trivial and the own-tracking mode is fastest, but the protocol then
+//!   no longer holds the shape. So tier 3 is ranked by the certified α of the common P, exactly
+//!   as `MaxAlpha` does: the fastest convergence that is guaranteed under any switching, which
+//!   is what τ* = 0 promises. The report says so ([`DesignReport::degenerate`]) whenever the
+//!   proposal has τ* = 0. (With this rule the two objectives rank every candidate alike; they
+//!   differ in what the report calls the result.)
+//!
+//! # Neighbour coupling
+//! Unless the bounds force k3 = k4 = 0 (both upper bounds 0), candidates with k3 = k4 = 0 are
+//! never scored or proposed, under either objective ([`DesignReport::coupling_required`]):
+//! without k3, k4 the agents track their own references independently and nothing keeps the
+//! formation together when one is pushed off (SPEC §4). When the certified α is set by the
+//! own-tracking mode λ = 0 (z² + k2z + k1, the common case), α does not depend on k3, k4, and
+//! the coupling proposed is simply where the search stopped among equally good gains.
 //!
 //! The final gains are re-analysed with the caller's full [`LmiSettings`], and the report holds
 //! that verified [`LyapunovReport`].
@@ -31,8 +45,8 @@
 //! With k1 = k2 = 0 in the box the consensus candidates are analysed in disagreement
 //! coordinates (see [`super`]); their rates refer to those coordinates.
 
-use super::lyapunov::{alpha_cap, analyse_topologies, best_common_alpha, common_exists, min_dwell, LmiSettings};
-use super::theorem1::{laplacian_eigenvalues, theorem1_from_eigenvalues, Theorem1};
+use super::lyapunov::{alpha_cap, analyse_topologies, best_common_alpha, min_dwell, LmiSettings};
+use super::theorem1::{laplacian_spectrum, theorem1_from_eigenvalues, Theorem1};
 use super::{error_system, LyapunovReport};
 use crate::graph::Topology;
 use crate::protocol::Gains;
@@ -74,7 +88,8 @@ impl GainBounds {
 pub enum DesignObjective {
     /// Largest certified rate α of a common Lyapunov function (else smallest τ*).
     MaxAlpha,
-    /// Smallest certified dwell time τ* (0 with a common P).
+    /// Smallest certified dwell time τ* (0 with a common P; ties at 0 are broken by the
+    /// certified α, module docs).
     MinDwell,
 }
 
@@ -172,12 +187,30 @@ pub struct DesignReport {
     pub best: Option<Candidate>,
     /// Every LMI-scored candidate, in evaluation order.
     pub history: Vec<Candidate>,
+    /// True when the bounds allow k3 > 0 or k4 > 0: then no candidate with k3 = k4 = 0 (no
+    /// neighbour coupling) was scored or proposed (module docs).
+    pub coupling_required: bool,
+    /// Set when the objective could not rank the proposal (module docs): what was degenerate
+    /// and what the design did instead.
+    pub degenerate: Option<Degeneracy>,
+}
+
+/// A degenerate objective, and the tie-break used instead (module docs).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Degeneracy {
+    /// Why the objective cannot rank the candidates.
+    pub reason: String,
+    /// What the design ranked them by instead.
+    pub instead: String,
+    /// LMI-scored candidates with τ* = 0 (a common Lyapunov function), of `scored`.
+    pub tied: usize,
+    /// LMI-scored candidates.
+    pub scored: usize,
 }
 
 struct Evaluator<'a> {
     topologies: &'a [Topology],
     spectra: Vec<(Vec<Complex<f64>>, bool)>,
-    objective: DesignObjective,
     settings: &'a DesignSettings,
     lmi_evaluations: usize,
     history: Vec<Candidate>,
@@ -218,27 +251,21 @@ impl Evaluator<'_> {
         }
         let f = error_system(self.topologies, &g).matrices;
         let lmi = &self.settings.search_lmi;
-        if self.objective == DesignObjective::MaxAlpha {
-            if let Some(inc) = incumbent {
-                if inc.tier == 3 && alpha_cap(&f, lmi) <= inc.value {
-                    return c;
-                }
+        // Both objectives rank tier 3 by the common α (module docs), and α ≤ 2·decay always.
+        if let Some(inc) = incumbent {
+            if inc.tier == 3 && alpha_cap(&f, lmi) <= inc.value {
+                return c;
             }
         }
         self.lmi_evaluations += 1;
         c.lmi_scored = true;
-        let common = match self.objective {
-            DesignObjective::MaxAlpha => {
-                let r = best_common_alpha(&f, lmi);
-                c.common_alpha = r.exists.then_some(r.alpha);
-                r.exists
-            }
-            DesignObjective::MinDwell => common_exists(&f, lmi).0.is_some(),
-        };
+        let r = best_common_alpha(&f, lmi);
+        c.common_alpha = r.exists.then_some(r.alpha);
+        let common = r.exists;
         c.common_exists = Some(common);
         if common {
             c.tier = 3;
-            c.value = c.common_alpha.unwrap_or(c.min_decay_rate);
+            c.value = r.alpha;
             c.min_dwell_s = Some(0.0);
         } else if incumbent.is_some_and(|inc| inc.tier == 3) {
             // Cannot beat an incumbent with a common P: skip the (costly) dwell-time search.
@@ -273,15 +300,23 @@ pub fn design_gains(
         lmi_evaluations: 0,
         best: None,
         history: Vec::new(),
+        coupling_required: bounds.k3.1 > 0.0 || bounds.k4.1 > 0.0,
+        degenerate: None,
     };
+    // Candidates without neighbour terms are out unless the bounds force them (module docs).
+    let coupling_required = report.coupling_required;
+    let admissible = |g: &Gains| !coupling_required || g.k3 > 0.0 || g.k4 > 0.0;
     let same_size = topologies.windows(2).all(|w| w[0].agents() == w[1].agents());
     if topologies.is_empty() || !same_size || !bounds.valid() {
         return report;
     }
     let mut ev = Evaluator {
         topologies,
-        spectra: topologies.iter().map(|t| (laplacian_eigenvalues(t), t.has_spanning_tree())).collect(),
-        objective,
+        // Exact from structure where it applies (no size limit: the caller bounds N).
+        spectra: topologies
+            .iter()
+            .map(|t| (laplacian_spectrum(t, usize::MAX).eigenvalues, t.has_spanning_tree()))
+            .collect(),
         settings,
         lmi_evaluations: 0,
         history: Vec::new(),
@@ -296,6 +331,9 @@ pub fn design_gains(
             for &c in &axis {
                 for &d in &axis {
                     let u = [a, b, c, d];
+                    if !admissible(&bounds.gains(&u)) {
+                        continue;
+                    }
                     report.grid_points += 1;
                     let cand = ev.cheap(bounds.gains(&u));
                     if cand.theorem1_holds {
@@ -329,7 +367,7 @@ pub fn design_gains(
                 for sign in [1.0, -1.0] {
                     let mut v = u;
                     v[i] = (v[i] + sign * step).clamp(0.0, 1.0);
-                    if v == u || seen.iter().any(|s| s == &v) {
+                    if v == u || seen.iter().any(|s| s == &v) || !admissible(&bounds.gains(&v)) {
                         continue;
                     }
                     seen.push(v);
@@ -358,6 +396,22 @@ pub fn design_gains(
 
     report.lmi_evaluations = ev.lmi_evaluations;
     report.history = ev.history;
+    if objective == DesignObjective::MinDwell && best.as_ref().is_some_and(|b| b.1.tier == 3) {
+        let tied = report.history.iter().filter(|c| c.tier == 3).count();
+        report.degenerate = Some(Degeneracy {
+            reason: format!(
+                "the dwell time cannot rank these gains: {tied} of the {} scored candidates have a common Lyapunov \
+                 function, so τ* = 0 for all of them",
+                report.history.len()
+            ),
+            instead: format!(
+                "ranked them by the certified rate α of the common Lyapunov function (as --objective max-alpha){}",
+                if report.coupling_required { ", keeping neighbour coupling (k3 = k4 = 0 excluded)" } else { "" }
+            ),
+            tied,
+            scored: report.history.len(),
+        });
+    }
     if let Some((_, cand)) = best {
         report.gains = cand.gains;
         report.theorem1 =
@@ -431,5 +485,39 @@ mod tests {
         // Invalid boxes are refused.
         let inverted = GainBounds { k1: (2.0, 1.0), ..ok };
         assert!(!design_gains(&topo, inverted, DesignObjective::MaxAlpha, &settings).found);
+    }
+
+    /// The CLI's default box (`skein design`).
+    const CLI_BOUNDS: GainBounds = GainBounds { k1: (0.1, 4.0), k2: (0.1, 6.0), k3: (0.0, 2.0), k4: (0.0, 3.0) };
+
+    /// Regression (issue 11): `skein design paper --objective min-dwell` proposed
+    /// k3 = k4 = 0, because every candidate had τ* = 0 and the tie-break (Theorem-1 decay)
+    /// preferred no neighbour terms. Now the coupling is kept, the degeneracy is reported and
+    /// the tie-break is the certified α.
+    #[test]
+    fn min_dwell_keeps_neighbour_coupling_and_reports_the_degeneracy() {
+        let topo = paper_topologies();
+        let settings = DesignSettings { grid_per_axis: 3, max_lmi_evaluations: 12, ..DesignSettings::default() };
+        let r = design_gains(&topo, CLI_BOUNDS, DesignObjective::MinDwell, &settings);
+        assert!(r.found, "{r:?}");
+        assert!(r.gains.k3 > 0.0 || r.gains.k4 > 0.0, "dropped the neighbour terms: {:?}", r.gains);
+        assert!(r.coupling_required);
+        assert!(r.history.iter().all(|c| c.gains.k3 > 0.0 || c.gains.k4 > 0.0));
+        let ly = r.lyapunov.as_ref().unwrap();
+        assert_eq!(ly.min_dwell_s, Some(0.0));
+        let d = r.degenerate.as_ref().expect("τ* = 0 everywhere is reported");
+        assert!(d.tied >= 1 && d.tied <= d.scored && d.scored == r.history.len());
+        // The fallback ranks like max-alpha, so it does at least as well as the paper's gains
+        // (inside this box) on the certified α.
+        let paper = analyse_topologies(&topo, &Gains::PAPER, &LmiSettings::default());
+        assert!(ly.alpha >= paper.alpha * (1.0 - 2e-3), "{} vs paper {}", ly.alpha, paper.alpha);
+        // max-alpha reports no degeneracy, and keeps the coupling too.
+        let m = design_gains(&topo, CLI_BOUNDS, DesignObjective::MaxAlpha, &settings);
+        assert!(m.degenerate.is_none() && (m.gains.k3 > 0.0 || m.gains.k4 > 0.0));
+        // Bounds that force k3 = k4 = 0 are obeyed (and the degeneracy is still reported).
+        let forced = GainBounds { k3: (0.0, 0.0), k4: (0.0, 0.0), ..CLI_BOUNDS };
+        let f = design_gains(&topo, forced, DesignObjective::MinDwell, &settings);
+        assert!(f.found && !f.coupling_required && f.degenerate.is_some());
+        assert_eq!((f.gains.k3, f.gains.k4), (0.0, 0.0));
     }
 }
