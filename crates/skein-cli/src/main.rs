@@ -210,6 +210,18 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Design { scenario, k1, k2, k3, k4, objective, json } => {
             let (_, sc) = load_with(&scenario, None)?;
             let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
+            // Every candidate is scored with Theorem 3's SDP, whose cost grows like N⁶: refuse
+            // rather than run for hours (the same limit as `skein analyze`).
+            let limit = skein::analysis::MAX_SDP_DIMENSION;
+            if 2 * system.agents() > limit {
+                anyhow::bail!(
+                    "not designing: every candidate is scored with Theorem 3's SDP on {n2}×{n2} blocks (N = {}), past \
+                     the limit of {limit}×{limit} (N ≤ {}) that `skein analyze` uses; its cost grows like N⁶",
+                    system.agents(),
+                    limit / 2,
+                    n2 = 2 * system.agents()
+                );
+            }
             let bounds = skein::stability::GainBounds { k1, k2, k3, k4 };
             let objective = match objective {
                 Objective::MaxAlpha => skein::stability::DesignObjective::MaxAlpha,

@@ -232,3 +232,20 @@ fn min_dwell_design_on_the_paper_reports_the_degeneracy_and_keeps_coupling() {
     assert!(text.contains("objective degenerate") && text.contains("the bounds force k3 = k4 = 0"), "{text}");
     assert!(text.contains("k3 = 0.0000, k4 = 0.0000"), "{text}");
 }
+
+/// Design scores every candidate with the SDP; past its size it refuses instead of hanging.
+#[test]
+fn design_refuses_swarms_past_the_sdp_limit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let big = tmp.path().join("big.toml");
+    let mut toml = String::from("name = \"big\"\n[gains]\nk1 = 1.0\nk2 = 2.0\nk3 = 0.5\nk4 = 1.0\n");
+    for i in 0..21 {
+        toml += &format!("[[agents]]\np = [{}.0, 0.0, 2.0]\n", 5 * i);
+    }
+    toml += "[[topologies]]\nkind = \"ring\"\nname = \"ring\"\n[[phases]]\nstart_s = 0.0\ncentre = { x = { poly = [0.0] } }\nshape = { kind = \"line\", spacing = 5.0 }\n[simulation]\ndt_s = 0.01\nduration_s = 10.0\n";
+    std::fs::write(&big, toml).unwrap();
+    let out = skein(tmp.path(), &["design", "big.toml"]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("not designing") && err.contains("42×42") && err.contains("N ≤ 20"), "{err}");
+}
