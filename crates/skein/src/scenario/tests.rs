@@ -408,3 +408,69 @@ fn brake_shares_with_an_acceleration_box_warn() {
     sc.safety.speed_max_mps = Some(-1.0);
     assert!(errors(&sc).iter().any(|e| e.starts_with("safety.speed_max_mps")), "{:?}", errors(&sc));
 }
+
+fn dt_warnings(sc: &Scenario) -> Vec<String> {
+    warnings(sc).into_iter().filter(|w| w.starts_with("simulation.dt_s: the discrete closed loop")).collect()
+}
+
+/// ρ of the stacked 2N×2N sampled error matrix of one topology: an independent check of what
+/// the warning claims.
+fn stacked_radius(sc: &Scenario, k: usize) -> f64 {
+    use crate::stability::sampled::sampled_error_matrix;
+    let t = sc.topologies[k].build(&sc.initial_positions()).unwrap();
+    let phi = sampled_error_matrix(&t.laplacian(), &sc.gains, sc.simulation.dt_s);
+    crate::stability::theorem1::matrix_eigenvalues(&phi).iter().map(|z| z.norm()).fold(0.0, f64::max)
+}
+
+/// Regression (issue 11, repro nan_lie_k1_1e4_paper): with k1 = 1e4 the paper's state turned
+/// NaN at 36 s while validation said nothing. At dt = 0.01 s the discrete closed loop is
+/// unstable on every topology; the λ = 0 mode alone needs dt < 2k2/k1 = 4e-4 s.
+#[test]
+fn stiff_gains_warn_that_dt_is_too_large() {
+    let mut sc = paper();
+    sc.gains.k1 = 1e4;
+    assert!(errors(&sc).is_empty());
+    let w = dt_warnings(&sc);
+    assert_eq!(w.len(), 1, "{:?}", warnings(&sc));
+    let w = &w[0];
+    for needle in ["unstable at this dt", "`G1`", "`G2`", "`G3`", "spectral radius", "at eigenvalue λ =", "4.000e-4 s"]
+    {
+        assert!(w.contains(needle), "missing `{needle}` in {w}");
+    }
+    // What it claims holds on the stacked matrices.
+    for k in 0..3 {
+        assert!(stacked_radius(&sc, k) > 1.0);
+    }
+    // k1 = 1e6 too, with a smaller limit (2k2/k1 = 4e-6 s).
+    sc.gains.k1 = 1e6;
+    assert!(dt_warnings(&sc)[0].contains("4.000e-6 s"), "{:?}", dt_warnings(&sc));
+    // Below the limit the same gains are stable and nothing is said.
+    sc.gains.k1 = 1e4;
+    sc.simulation.dt_s = 2e-4;
+    assert!(dt_warnings(&sc).is_empty(), "{:?}", dt_warnings(&sc));
+    assert!((0..3).all(|k| stacked_radius(&sc, k) < 1.0));
+}
+
+#[test]
+fn the_paper_gets_no_dt_warning() {
+    let sc = paper();
+    assert!(dt_warnings(&sc).is_empty());
+    assert!((0..3).all(|k| stacked_radius(&sc, k) < 1.0));
+}
+
+/// Past the dense size and without structure only λ = 0 is checked: it still catches stiff
+/// own gains (and says the limit is an upper bound) and says nothing about the paper's.
+#[test]
+fn dt_check_on_a_large_unstructured_graph_uses_lambda_zero_only() {
+    let mut sc = crate::builtin::sphere_swap(100);
+    sc.topologies = vec![TopologySpec::KNearest { name: "kn".into(), k: 3, weight: 1.0, mutual: false }];
+    assert!(dt_warnings(&sc).is_empty(), "{:?}", dt_warnings(&sc));
+    sc.gains.k1 = 1e4;
+    let w = dt_warnings(&sc);
+    assert_eq!(w.len(), 1);
+    assert!(w[0].contains("spectral radius at least") && w[0].contains("only λ = 0 was checked"), "{}", w[0]);
+    // A ring of the same size has an exact spectrum, so nothing is "at least" there.
+    sc.topologies = vec![TopologySpec::Ring { name: "ring".into(), weight: 1.0, bidirectional: false }];
+    let w = dt_warnings(&sc);
+    assert!(w.len() == 1 && !w[0].contains("at least"), "{w:?}");
+}

@@ -593,6 +593,7 @@ pub fn validate(sc: &Scenario, limits: &Limits) -> Validation {
     if sizes_ok {
         c.check_initial_states();
         c.check_topology_graphs();
+        c.check_sampled_stability();
         if plan_ok {
             c.check_plan();
         }
@@ -1552,6 +1553,114 @@ impl Checker<'_> {
                 ));
             }
         }
+    }
+
+    /// Warns when the protocol's discrete closed loop (sample-and-hold at dt,
+    /// [`crate::stability::sampled`]) is unstable on a topology the switching signal uses,
+    /// although small enough steps would be stable. Cheap at any N: structured spectra (acyclic,
+    /// circulant) at any size, dense ones up to
+    /// [`crate::stability::sampled::VALIDATION_MAX_DENSE_AGENTS`] agents, and otherwise only
+    /// λ = 0, an eigenvalue of every Laplacian — so it never warns on a guess. Gains for which no
+    /// dt is stable (Theorem 1 fails in continuous time) are not a dt problem and are left to
+    /// `skein analyze`.
+    fn check_sampled_stability(&mut self) {
+        use crate::stability::sampled::VALIDATION_MAX_DENSE_AGENTS as MAX_DENSE;
+        use crate::stability::sampled::{included_eigenvalues, max_stable_dt, spectral_radius, zero_mode};
+        use crate::stability::{laplacian_spectrum, SpectrumMethod};
+        let Some(dt) = self.dt else { return };
+        let g = self.sc.gains;
+        if !g.as_array().iter().all(|k| k.is_finite() && *k >= 0.0) {
+            return;
+        }
+        let initial = self.sc.initial_positions();
+        if !initial.iter().all(|q| q.iter().all(|c| c.is_finite())) {
+            return;
+        }
+        // The topologies the signal can activate (without a signal, the first one).
+        let all: Vec<&str> = self.sc.topologies.iter().map(|t| t.name()).collect();
+        let used: Vec<&str> = match &self.sc.switching {
+            None => all.iter().take(1).copied().collect(),
+            Some(SwitchingSpec::Periodic { cycle, .. }) => cycle.iter().map(String::as_str).collect(),
+            Some(SwitchingSpec::Table { entries }) => entries.iter().map(|e| e.topology.as_str()).collect(),
+            Some(SwitchingSpec::Random { topologies, .. }) if topologies.is_empty() => all.clone(),
+            Some(SwitchingSpec::Random { topologies, .. }) => topologies.iter().map(String::as_str).collect(),
+        };
+        let n = initial.len();
+        // (name, ρ, λ at ρ, largest stable dt, whether every eigenvalue was checked)
+        let mut unstable: Vec<(String, f64, nalgebra::Complex<f64>, f64, bool)> = Vec::new();
+        for spec in self.sc.topologies.iter().filter(|t| used.contains(&t.name())) {
+            // k-nearest graphs have no structure to exploit, and building one is O(N² log N).
+            let skip_build = n > MAX_DENSE && matches!(spec, TopologySpec::KNearest { .. });
+            let spectrum =
+                if skip_build { None } else { spec.build(&initial).ok().map(|t| laplacian_spectrum(&t, MAX_DENSE)) };
+            let (eig, complete) = match spectrum {
+                Some(s) if s.method != SpectrumMethod::Skipped => (included_eigenvalues(&s.eigenvalues, &g), true),
+                _ => (zero_mode(&g), false),
+            };
+            let (rho, at) = spectral_radius(&eig, &g, dt);
+            let Some(at) = at else { continue };
+            if rho < 1.0 {
+                continue;
+            }
+            // Only when unstable: the limit costs a few hundred root evaluations per eigenvalue.
+            if let Some((limit, _)) = max_stable_dt(&eig, &g) {
+                unstable.push((spec.name().to_string(), rho, at, limit, complete));
+            }
+        }
+        if unstable.is_empty() {
+            return;
+        }
+        let lam = |z: nalgebra::Complex<f64>| {
+            let clean = |v: f64| if v.abs() < 5e-13 { 0.0 } else { v };
+            let (re, im) = (clean(z.re), clean(z.im));
+            if im == 0.0 {
+                format!("{re:.4}")
+            } else {
+                format!("{re:.4} {} {:.4}i", if im < 0.0 { '−' } else { '+' }, im.abs())
+            }
+        };
+        let secs = |v: f64| if v < 1e-3 { format!("{v:.3e} s") } else { format!("{v:.4} s") };
+        let each: Vec<String> = unstable
+            .iter()
+            .map(|(name, rho, at, _, complete)| {
+                let bound = if *complete { "" } else { "at least " };
+                format!("`{name}` (spectral radius {bound}{rho:.4}, at eigenvalue λ = {} of its Laplacian)", lam(*at))
+            })
+            .collect();
+        let limit = unstable.iter().map(|u| u.3).fold(f64::INFINITY, f64::min);
+        let partial = unstable.iter().any(|u| !u.4);
+        let which = if unstable.len() == 1 { "topology" } else { "topologies" };
+        let mut help = format!(
+            "under sample-and-hold the errors grow by the spectral radius every step; lower dt_s below {}, or lower the gains (k1 = {}, k2 = {}, k3 = {}, k4 = {})",
+            secs(limit),
+            g.k1,
+            g.k2,
+            g.k3,
+            g.k4
+        );
+        if partial {
+            help += &format!(
+                "; for N = {n} > {MAX_DENSE} without graph structure only λ = 0 was checked, so the largest stable dt is at most this"
+            );
+        }
+        self.push(
+            Diagnostic::warning(
+                KeyPath::root().key("simulation").key("dt_s"),
+                format!(
+                    "the discrete closed loop of the protocol is unstable at this dt for {which} {}",
+                    each.join(", ")
+                ),
+            )
+            .expected_found(
+                format!(
+                    "dt_s < {}, the largest stable step for these gains{}",
+                    secs(limit),
+                    if partial { " (at most)" } else { "" }
+                ),
+                secs(dt),
+            )
+            .help(help),
+        );
     }
 
     /// Checks on the assembled plan: reference magnitudes, jumps, shape spacing.
