@@ -91,14 +91,18 @@ enum Command {
         #[arg(long)]
         list: bool,
     },
-    /// Stability analysis (SPEC §5): Theorem 1 per topology, the references, Theorem 3's
-    /// Lyapunov certificate and dwell time.
+    /// Stability analysis (SPEC §5): Theorem 1 per topology, the sampled-data check at the
+    /// scenario's dt, the references, Theorem 3's Lyapunov certificate and dwell time. Sized
+    /// to N: parts past their size limit are skipped and listed in the report (README).
     Analyze {
         /// Scenario file or built-in name.
         scenario: String,
         /// Print the full report as JSON instead of tables.
         #[arg(long)]
         json: bool,
+        /// Number of agents of a generated built-in (sphere-swap; default 1000).
+        #[arg(long)]
+        agents: Option<usize>,
     },
     /// Propose gains k1..k4 satisfying Theorem 1 on every topology with the best certified
     /// rate α (or the smallest dwell time τ*), within bounds.
@@ -159,7 +163,7 @@ enum Command {
 enum Objective {
     /// Largest certified rate α.
     MaxAlpha,
-    /// Smallest certified dwell time τ*.
+    /// Smallest certified dwell time τ* (when every candidate has τ* = 0, ranked by α instead).
     MinDwell,
 }
 
@@ -199,10 +203,12 @@ fn dispatch(cli: Cli) -> Result<()> {
             skein_cli::validate::run(&scenarios, &skein_cli::validate::ValidateOptions { strict, quiet })
         }
         Command::Init { path, template, force, list } => skein_cli::init::run(path.as_deref(), &template, force, list),
-        Command::Analyze { scenario, json } => {
-            let (_, sc) = load_with(&scenario, None)?;
+        Command::Analyze { scenario, json, agents } => {
+            // Analysis never writes trajectory.csv, so its size is no concern here.
+            let overrides = load::Overrides { no_trajectory: true, ..Default::default() };
+            let (_, sc) = load::load_sized(&scenario, agents, overrides)?;
             let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
-            let report = skein::analysis::analyze(&system, &skein::stability::LmiSettings::default());
+            let report = analyze::run_analysis(&system, &skein::analysis::AnalysisSettings::default());
             if json {
                 outln!("{}", serde_json::to_string_pretty(&report)?)?;
             } else {
@@ -213,6 +219,18 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Design { scenario, k1, k2, k3, k4, objective, json } => {
             let (_, sc) = load_with(&scenario, None)?;
             let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
+            // Every candidate is scored with Theorem 3's SDP, whose cost grows like N⁶: refuse
+            // rather than run for hours (the same limit as `skein analyze`).
+            let limit = skein::analysis::MAX_SDP_DIMENSION;
+            if 2 * system.agents() > limit {
+                anyhow::bail!(
+                    "not designing: every candidate is scored with Theorem 3's SDP on {n2}×{n2} blocks (N = {}), past \
+                     the limit of {limit}×{limit} (N ≤ {}) that `skein analyze` uses; its cost grows like N⁶",
+                    system.agents(),
+                    limit / 2,
+                    n2 = 2 * system.agents()
+                );
+            }
             let bounds = skein::stability::GainBounds { k1, k2, k3, k4 };
             let objective = match objective {
                 Objective::MaxAlpha => skein::stability::DesignObjective::MaxAlpha,

@@ -154,3 +154,98 @@ fn design_proposes_gains_that_pass_the_analysis() {
     let bad = skein(tmp.path(), &["design", "paper", "--k1", "3,1"]);
     assert_eq!(bad.status.code(), Some(2));
 }
+
+/// Regression (issue 11): `skein analyze sphere-swap` (1000 agents) ran for more than ten
+/// minutes inside Theorem 3's SDP on 2000×2000 blocks. It must finish, decide Theorem 1 on the
+/// ring from its exact spectrum, and say in the JSON that the SDP was skipped and why.
+#[test]
+fn sphere_swap_analysis_finishes_and_reports_the_skipped_sdp() {
+    let tmp = tempfile::tempdir().unwrap();
+    let r = json(&skein(tmp.path(), &["analyze", "sphere-swap", "--json"]));
+    assert_eq!(r["agents"], 1000);
+    let t = &r["topologies"][0];
+    assert_eq!(t["spectrum"], "circulant");
+    assert_eq!(t["eigenvalues"].as_array().unwrap().len(), 1000);
+    assert_eq!(t["theorem1"]["holds"], true);
+    assert!(r["lyapunov"].is_null());
+    let skipped = r["skipped"].as_array().unwrap();
+    assert_eq!(skipped.len(), 1, "{skipped:?}");
+    assert_eq!(skipped[0]["part"], "theorem3");
+    assert_eq!(skipped[0]["topologies"], serde_json::json!(["ring"]));
+    let reason = skipped[0]["reason"].as_str().unwrap();
+    assert!(reason.contains("2000×2000") && reason.contains("N ≤ 20"), "{reason}");
+    // The sampled-data check at the scenario's dt is there too.
+    assert_eq!(r["sampled"][0]["stable"], true);
+    assert_eq!(r["sampled"][0]["complete"], true);
+}
+
+/// `--agents` sizes the generated built-in, as for `skein run`; the text names what was
+/// skipped and still gives a verdict (a fixed topology needs only Theorem 1).
+#[test]
+fn analyze_agents_flag_and_skipped_text() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = skein(tmp.path(), &["analyze", "sphere-swap", "--agents", "40"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    for needle in [
+        "sphere-swap — 40 agents",
+        "spectrum: exact: circulant graph",
+        "Theorem 1(b): holds",
+        "Theorem 3 on ring: NOT COMPUTED",
+        "Skipped (not computed, or only in part):",
+        "80×80 blocks",
+        "Verdict: exponentially stable",
+    ] {
+        assert!(text.contains(needle), "missing `{needle}` in\n{text}");
+    }
+    // A small swarm gets the SDP.
+    let small = json(&skein(tmp.path(), &["analyze", "sphere-swap", "--agents", "4", "--json"]));
+    assert_eq!(small["agents"], 4);
+    assert_eq!(small["skipped"], serde_json::json!([]));
+    assert_eq!(small["lyapunov"]["certified"], true);
+    // `--agents` only applies to generated built-ins.
+    let bad = skein(tmp.path(), &["analyze", "paper", "--agents", "10"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--agents applies only to"));
+}
+
+/// Regression (issue 11): `skein design paper --objective min-dwell` proposed k3 = k4 = 0.
+/// Every candidate has τ* = 0 there; the report must say the objective is degenerate and what
+/// was done instead, and keep the neighbour terms unless the bounds force them off.
+#[test]
+fn min_dwell_design_on_the_paper_reports_the_degeneracy_and_keeps_coupling() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = json(&skein(tmp.path(), &["design", "paper", "--objective", "min-dwell", "--json"]));
+    assert_eq!(d["found"], true);
+    let (k3, k4) = (d["gains"]["k3"].as_f64().unwrap(), d["gains"]["k4"].as_f64().unwrap());
+    assert!(k3 > 0.0 || k4 > 0.0, "neighbour terms dropped: k3 = {k3}, k4 = {k4}");
+    assert_eq!(d["coupling_required"], true);
+    assert_eq!(d["lyapunov"]["min_dwell_s"], 0.0);
+    let dg = &d["degenerate"];
+    assert!(dg["reason"].as_str().unwrap().contains("τ* = 0"), "{dg}");
+    assert!(dg["instead"].as_str().unwrap().contains("certified rate α"), "{dg}");
+    // The proposal passes `skein analyze` (Theorem 1 everywhere, certified).
+    assert!(d["theorem1"].as_array().unwrap().iter().all(|t| t["holds"] == true));
+    let out = skein(tmp.path(), &["design", "paper", "--objective", "min-dwell", "--k3", "0,0", "--k4", "0,0"]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("objective degenerate") && text.contains("the bounds force k3 = k4 = 0"), "{text}");
+    assert!(text.contains("k3 = 0.0000, k4 = 0.0000"), "{text}");
+}
+
+/// Design scores every candidate with the SDP; past its size it refuses instead of hanging.
+#[test]
+fn design_refuses_swarms_past_the_sdp_limit() {
+    let tmp = tempfile::tempdir().unwrap();
+    let big = tmp.path().join("big.toml");
+    let mut toml = String::from("name = \"big\"\n[gains]\nk1 = 1.0\nk2 = 2.0\nk3 = 0.5\nk4 = 1.0\n");
+    for i in 0..21 {
+        toml += &format!("[[agents]]\np = [{}.0, 0.0, 2.0]\n", 5 * i);
+    }
+    toml += "[[topologies]]\nkind = \"ring\"\nname = \"ring\"\n[[phases]]\nstart_s = 0.0\ncentre = { x = { poly = [0.0] } }\nshape = { kind = \"line\", spacing = 5.0 }\n[simulation]\ndt_s = 0.01\nduration_s = 10.0\n";
+    std::fs::write(&big, toml).unwrap();
+    let out = skein(tmp.path(), &["design", "big.toml"]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("not designing") && err.contains("42×42") && err.contains("N ≤ 20"), "{err}");
+}

@@ -9,6 +9,8 @@
 //!   an independent eigenvalue check of every certificate;
 //! - [`design`]: a gain search that keeps Theorem 1 on every topology and maximises the
 //!   certified rate;
+//! - [`sampled`]: the protocol under sample-and-hold at step dt — the spectral radius of the
+//!   discrete error system per topology and the largest stable dt;
 //! - `oracle` (feature `sdp-oracle`): the same SDPs solved by Clarabel, to test [`lmi`].
 //!
 //! # Error coordinates
@@ -42,15 +44,19 @@ pub mod lmi;
 pub mod lyapunov;
 #[cfg(feature = "sdp-oracle")]
 pub mod oracle;
+pub mod sampled;
 pub mod theorem1;
 
 pub use design::{design_gains, DesignObjective, DesignReport, DesignSettings, GainBounds};
 pub use lemma2::{hurwitz_margins, is_hurwitz, quadratic_roots, Cplx};
 pub use lyapunov::{
-    analyse_switching, analyse_topologies, find_certificate, verify_certificate, CertificateCheck, LmiOutcome,
-    LmiSettings, LyapunovReport,
+    analyse_switching, analyse_topologies, analyse_topologies_observed, find_certificate, verify_certificate,
+    CertificateCheck, LmiOutcome, LmiSettings, LyapunovReport, Work,
 };
-pub use theorem1::{check_topology, laplacian_eigenvalues, EigenCheck, Theorem1, TopologyReport};
+pub use theorem1::{
+    check_topology, check_topology_sized, laplacian_eigenvalues, laplacian_spectrum, EigenCheck, Spectrum,
+    SpectrumMethod, Theorem1, TopologyReport, MAX_DENSE_AGENTS,
+};
 
 use crate::graph::Topology;
 use crate::protocol::Gains;
