@@ -13,6 +13,7 @@ use std::path::Path;
 /// Built-in scenarios: (name, TOML text). The files under scenarios/ are these very texts.
 pub const BUILTINS: &[(&str, &str)] = &[
     ("paper", include_str!("../../../scenarios/paper.toml")),
+    ("paper-plus", include_str!("../../../scenarios/paper-plus.toml")),
     ("head-on", include_str!("../../../scenarios/head-on.toml")),
     ("sphere-swap-20", include_str!("../../../scenarios/sphere-swap-20.toml")),
     ("hard-switch", include_str!("../../../scenarios/hard-switch.toml")),

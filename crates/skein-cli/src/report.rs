@@ -119,7 +119,11 @@ pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>, figures: 
             "  QP ({})   {} solves, {} active steps, {} infeasible, {} failed; mean {:.1} µs, max {:.1} µs",
             q.solver, q.solves, q.active_steps, q.infeasible_steps, q.failed_steps, q.mean_solve_us, q.max_solve_us
         );
-        let _ = writeln!(o, "  deadlocks       {} resolved stall events", s.deadlock_events);
+        if sc.safety.deadlock.enabled {
+            let _ = writeln!(o, "  deadlocks       {} resolved stall events", s.deadlock_events);
+        } else {
+            let _ = writeln!(o, "  deadlocks       rule off (safety.deadlock.enabled = false)");
+        }
     }
     let _ = writeln!(o, "  switches        {} topology, {} formation", s.topology_switches, s.formation_switches);
     let _ = writeln!(o, "  wall time       {:.3} s", s.wall_time_s);

@@ -70,6 +70,30 @@ fn paper_run_is_safe_and_tracks() {
 }
 
 /// Must show (issue 2): without the filter the formation switch brings UAVs into conflict.
+/// `paper` is the paper's method alone (no deadlock rule: no stall events, and the summary
+/// says the rule is off); `paper-plus` adds skein's rule, which resolves the stall in the
+/// crossing: stall events, the same safety, and the pentagon formed by [40, 50) s.
+#[test]
+fn paper_is_the_papers_method_and_paper_plus_adds_the_deadlock_rule() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = skein(tmp.path(), &["run", "paper", "--out", "a", "--no-figures", "--no-trajectory"]);
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("deadlocks       rule off"));
+    let plain = summary(&tmp.path().join("a"));
+    let out = skein(tmp.path(), &["run", "paper-plus", "--out", "b", "--no-figures", "--no-trajectory", "--quiet"]);
+    assert!(out.status.success());
+    let plus = summary(&tmp.path().join("b"));
+    assert_eq!(plain["deadlock_events"], 0);
+    assert!(plus["deadlock_events"].as_u64().unwrap() > 0, "{plus}");
+    for s in [&plain, &plus] {
+        assert_eq!(s["violations"], 0);
+        assert_eq!(s["qp"]["infeasible_steps"], 0);
+        assert!(f(s, "min_distance_m") >= 2.0 - 1e-6);
+    }
+    let late = |s: &Value| f(&s["tracking_windows"][1], "max_error_m");
+    assert!(late(&plus) < late(&plain), "the rule forms the pentagon sooner: {} vs {}", late(&plus), late(&plain));
+}
+
 #[test]
 fn paper_without_filter_collides() {
     let tmp = tempfile::tempdir().unwrap();
