@@ -100,6 +100,7 @@ pub const DEADLOCK_KEYS: &[KeyDoc] = &[
     key("lateral_gain", "lateral acceleration as a multiple of ‖û‖"),
     key("max_accel_mps2", "largest lateral acceleration (m/s²)"),
     key("max_s", "longest one resolution pushes (s)"),
+    key("proximity", "a stall counts only while the blocker is within (1 + proximity)·D_s"),
 ];
 
 /// The comments of `[simulation]` ([`SimSettings`]).

@@ -72,7 +72,9 @@ fn every_reproducer_is_honest() {
 }
 
 /// The deadlock rule drove three scenarios millions of metres away (final errors 1e6, 117
-/// and 7e11 m); bounded, it converges where the filter without it does.
+/// and 7e11 m); now it converges where the filter without it does. (The rule's own bounds —
+/// a push fixed per event, capped, timed — are unit-tested in safety/deadlock.rs, and the
+/// random-scenario property test compares runs with and without it.)
 #[test]
 fn flyaway_deadlock_rule_is_bounded() {
     let (_, off) = run("ctrl_flyaway_n3_deadlock_off", as_is);
@@ -80,7 +82,9 @@ fn flyaway_deadlock_rule_is_bounded() {
     for (name, converged) in [("flyaway_deadlock_n3", 0.05), ("flyaway_deadlock_n8", 0.01)] {
         let (out, s) = run(name, rule_on);
         assert!(out.status.success());
-        assert!(s["deadlock_events"].as_u64().unwrap() > 0, "{name}: the rule acted");
+        // The agents never come within 1.5·D_s of each other: the filter brakes them from
+        // afar, which is no deadlock, so the rule (its proximity test) stays out of it.
+        assert_eq!(s["deadlock_events"], 0, "{name}");
         assert_eq!(s["violations"], 0, "{name}");
         assert!(f(&s["final_tracking_error_m"]) < converged, "{name}: {s}");
     }

@@ -111,6 +111,15 @@ impl SphereSwap {
         tidy(steps * self.dt_s)
     }
 
+    /// Start of the steady-state window (s): the last third of the settle time. The reference
+    /// is still at the end of the swap, but a crowd that jammed in the middle needs the first
+    /// part of the hold to untangle, and a window that opened when the reference stopped
+    /// would measure the jam, not the formation.
+    pub fn window_start_s(&self) -> f64 {
+        let start = Self::START_S + self.swap_s() + self.settle_s * 2.0 / 3.0;
+        tidy((start / self.dt_s).round() * self.dt_s)
+    }
+
     /// The scenario.
     pub fn scenario(&self) -> Scenario {
         let n = self.agents;
@@ -149,7 +158,7 @@ impl SphereSwap {
                 dt_s: self.dt_s,
                 duration_s: self.duration_s(),
                 record_every: 10,
-                windows: vec![[tidy(Self::START_S + swap), self.duration_s()]],
+                windows: vec![[self.window_start_s(), self.duration_s()]],
                 seed: 0,
             },
         }

@@ -6,11 +6,15 @@
 //! is general, not tuned to one scenario:
 //!
 //! - **Detect.** Agent i is *stalled* at a step when its tracking error ‖e_i^p‖ exceeds
-//!   `error_m`, it is not closing on its reference (d‖e_i^p‖/dt > −`progress_mps`) and the
-//!   filter is modifying its input (‖u*_i − û_i‖ > `modification_mps2`). Stalled for `hold_s`
-//!   in a row, it is *deadlocked*.
+//!   `error_m`, it is not closing on its reference (d‖e_i^p‖/dt > −`progress_mps`), the
+//!   filter is modifying its input (‖u*_i − û_i‖ > `modification_mps2`) and what holds it — its
+//!   most binding constraint — is near: another agent within (1 + `proximity`)·D_s, or an
+//!   obstacle, the floor or the ceiling within `proximity`·D_s. Stalled for `hold_s` in a row,
+//!   it is *deadlocked*. (A speed limit or the acceleration box is never a deadlock, and the
+//!   proximity test keeps the rule out of fast encounters that the filter brakes from afar.)
 //! - **Resolve.** A deadlocked agent adds to its nominal input a lateral acceleration of
-//!   magnitude a = min(`lateral_gain`·max(‖û_i‖, 0.5 m/s²), `max_accel_mps2`) along ẑ × b̂, b̂
+//!   magnitude a = min(`lateral_gain`·max(‖û_i‖, 0.5 m/s²), 2·a₀, `max_accel_mps2`), a₀ the
+//!   first term when the deadlock was detected, along ẑ × b̂, b̂
 //!   the unit direction towards its most binding constraint (largest QP multiplier; x̂ × b̂
 //!   when b̂ is vertical). Every agent turns the same way about what blocks it — a roundabout
 //!   rule — so a symmetric pair circulates past each other instead of pushing head-on. The
@@ -20,13 +24,15 @@
 //!   longer modifying its input — and in any case after `max_s` of pushing. Either way the
 //!   agent must then stall for a full `hold_s` again before it is pushed again.
 //!
-//! **Why it cannot drive agents away.** The push is bounded by `max_accel_mps2` and, per
-//! event, by `max_s`; between events lies at least `hold_s` without it. It therefore acts on
+//! **Why it cannot drive agents away.** The push is bounded for an event when it starts: at
+//! most twice the push the stall called for then, itself at most `max_accel_mps2`; it lasts
+//! at most `max_s`, and between events lies at least `hold_s` without it. It therefore acts on
 //! the protocol as a bounded disturbance, and the protocol's error system (exponentially
-//! stable under Theorem 1 / Theorem 3) keeps the tracking error bounded by a multiple of
-//! `max_accel_mps2` divided by its decay rate — it cannot feed itself. An earlier rule scaled
-//! the push with ‖û‖ alone, which grows with the very error the push creates, and drove agents
-//! millions of metres away; the regression tests replay those scenarios.
+//! stable under Theorem 1 / Theorem 3) keeps the tracking error within a multiple of the push
+//! divided by its decay rate — it cannot feed itself. An earlier rule scaled the push with the
+//! current ‖û‖, which grows with the very error the push creates, and drove agents millions of
+//! metres away; the regression tests replay those scenarios. The proximity test keeps it out
+//! of encounters that the filter brakes from afar, where there is no deadlock to resolve.
 
 use crate::Vec3;
 use serde::{Deserialize, Serialize};
@@ -47,10 +53,13 @@ pub struct DeadlockSettings {
     pub hold_s: f64,
     /// Lateral acceleration as a multiple of ‖û‖ (default: 1.0).
     pub lateral_gain: f64,
-    /// Largest lateral acceleration (m/s²) (default: 10.0).
+    /// Largest lateral acceleration (m/s²) (default: 100.0).
     pub max_accel_mps2: f64,
     /// Longest one resolution lasts before the push stops (s) (default: 5.0).
     pub max_s: f64,
+    /// How near what holds an agent must be for a stall, as a fraction of D_s beyond the
+    /// keep-out distance (default: 0.5).
+    pub proximity: f64,
 }
 
 impl Default for DeadlockSettings {
@@ -62,8 +71,9 @@ impl Default for DeadlockSettings {
             modification_mps2: 0.01,
             hold_s: 1.0,
             lateral_gain: 1.0,
-            max_accel_mps2: 10.0,
+            max_accel_mps2: 100.0,
             max_s: 5.0,
+            proximity: 0.5,
         }
     }
 }
@@ -75,7 +85,7 @@ impl DeadlockSettings {
     }
 
     /// The parameters by name, as scenario files spell them (`deadlock.<name>`).
-    pub fn parameters(&self) -> [(&'static str, f64); 7] {
+    pub fn parameters(&self) -> [(&'static str, f64); 8] {
         [
             ("error_m", self.error_m),
             ("progress_mps", self.progress_mps),
@@ -84,6 +94,7 @@ impl DeadlockSettings {
             ("lateral_gain", self.lateral_gain),
             ("max_accel_mps2", self.max_accel_mps2),
             ("max_s", self.max_s),
+            ("proximity", self.proximity),
         ]
     }
 
@@ -98,7 +109,8 @@ impl DeadlockSettings {
                     "hold_s" => "deadlock.hold_s",
                     "lateral_gain" => "deadlock.lateral_gain",
                     "max_accel_mps2" => "deadlock.max_accel_mps2",
-                    _ => "deadlock.max_s",
+                    "max_s" => "deadlock.max_s",
+                    _ => "deadlock.proximity",
                 };
                 return Err(super::SafetyError::Bad { name, value: v, why: "must be finite and ≥ 0" });
             }
@@ -114,6 +126,8 @@ pub struct DeadlockState {
     timer: Vec<f64>,
     /// Time pushed in the current event (s).
     pushed: Vec<f64>,
+    /// The current event's push (m/s²), fixed when it starts.
+    push: Vec<f64>,
     active: Vec<bool>,
     towards: Vec<Option<Vec3>>,
     /// How many times an agent entered deadlock.
@@ -130,6 +144,7 @@ impl DeadlockState {
         Self {
             timer: vec![0.0; n],
             pushed: vec![0.0; n],
+            push: vec![0.0; n],
             active: vec![false; n],
             towards: vec![None; n],
             events: 0,
@@ -146,7 +161,8 @@ impl DeadlockState {
     /// Updates the timers from the last step and perturbs `u_hat` of deadlocked agents.
     ///
     /// `ep`, `ev`: tracking errors now; `modification[i]` = ‖u*_i − û_i‖ of the last step;
-    /// `blockers[i]`: agent i's most binding constraint last step.
+    /// `blockers[i]`: agent i's most binding constraint last step, and `near[i]` whether it is
+    /// within the proximity of the rule (see the module docs; [`super::SafetySettings::gap`]).
     #[allow(clippy::too_many_arguments)]
     pub fn resolve(
         &mut self,
@@ -155,6 +171,7 @@ impl DeadlockState {
         ev: &[Vec3],
         modification: &[f64],
         blockers: &[Option<super::Blocker>],
+        near: &[bool],
         dt: f64,
         u_hat: &mut [Vec3],
     ) {
@@ -179,12 +196,13 @@ impl DeadlockState {
                     self.expired += !released as usize;
                 }
             } else {
-                let stalled = err > s.error_m && closing > -s.progress_mps && blocked;
+                let stalled = err > s.error_m && closing > -s.progress_mps && blocked && near[i];
                 self.timer[i] = if stalled { self.timer[i] + dt } else { 0.0 };
                 if self.timer[i] >= s.hold_s {
                     self.active[i] = true;
                     self.timer[i] = 0.0;
                     self.pushed[i] = 0.0;
+                    self.push[i] = (s.lateral_gain * u_hat[i].norm().max(0.5)).min(s.max_accel_mps2);
                     self.events += 1;
                 }
             }
@@ -195,8 +213,11 @@ impl DeadlockState {
                         side = Vec3::x().cross(&b);
                     }
                     let side = side.normalize();
-                    let push = (s.lateral_gain * u_hat[i].norm().max(0.5)).min(s.max_accel_mps2);
-                    // A non-finite û is left to the simulator to report, not turned into a push.
+                    // It follows ‖û‖ but never past twice its size when the event began, so the
+                    // error it causes cannot feed it. A non-finite û is left to the simulator
+                    // to report, not turned into a push.
+                    let push =
+                        (s.lateral_gain * u_hat[i].norm().max(0.5)).min(2.0 * self.push[i]).min(s.max_accel_mps2);
                     if push.is_finite() {
                         u_hat[i] += side * push;
                     }
@@ -227,7 +248,7 @@ mod tests {
         let mut steps = 0;
         loop {
             let mut u = [Vec3::new(1.0, 0.0, 0.0), Vec3::new(-1.0, 0.0, 0.0)];
-            st.resolve(&s, &ep, &ev, &[1.0, 1.0], &blockers, 0.01, &mut u);
+            st.resolve(&s, &ep, &ev, &[1.0, 1.0], &blockers, &[true, true], 0.01, &mut u);
             steps += 1;
             if st.is_active(0) {
                 // Opposite lateral pushes: they circulate about each other.
@@ -247,7 +268,7 @@ mod tests {
         for _ in 0..500 {
             let mut u = [Vec3::x()];
             let (ep, ev) = ([Vec3::new(-2.0, 0.0, 0.0)], [Vec3::zeros()]);
-            st.resolve(&DeadlockSettings::default(), &ep, &ev, &[1.0], &[blocker(Vec3::x())], 0.01, &mut u);
+            st.resolve(&DeadlockSettings::default(), &ep, &ev, &[1.0], &[blocker(Vec3::x())], &[true], 0.01, &mut u);
             assert_eq!(u[0], Vec3::x());
         }
         assert_eq!(st.events, 0);
@@ -266,11 +287,34 @@ mod tests {
                 &[Vec3::new(0.5, 0.0, 0.0)],
                 &[1.0],
                 &[blocker(Vec3::x())],
+                &[true],
                 0.01,
                 &mut u,
             );
             // Not blocked: not stalled either.
-            st.resolve(&s, &[Vec3::new(-2.0, 0.0, 0.0)], &[Vec3::zeros()], &[0.0], &[None], 0.01, &mut u);
+            st.resolve(&s, &[Vec3::new(-2.0, 0.0, 0.0)], &[Vec3::zeros()], &[0.0], &[None], &[true], 0.01, &mut u);
+        }
+        assert_eq!(st.events, 0);
+    }
+
+    /// A blocker far away (a fast encounter the filter brakes from afar) is no stall.
+    #[test]
+    fn a_far_blocker_is_no_stall() {
+        let s = DeadlockSettings::on();
+        let mut st = DeadlockState::new(1);
+        for _ in 0..500 {
+            let mut u = [Vec3::x()];
+            st.resolve(
+                &s,
+                &[Vec3::new(-2.0, 0.0, 0.0)],
+                &[Vec3::zeros()],
+                &[1.0],
+                &[blocker(Vec3::x())],
+                &[false],
+                0.01,
+                &mut u,
+            );
+            assert_eq!(u[0], Vec3::x());
         }
         assert_eq!(st.events, 0);
     }
@@ -285,13 +329,28 @@ mod tests {
         let mut st = DeadlockState::new(1);
         let (mut pushing, mut longest, mut run, mut gap, mut shortest_gap) =
             (0usize, 0usize, 0usize, 0usize, usize::MAX);
+        let mut first = 0.0f64;
         for k in 0..5000 {
             // A stall that never resolves, with a nominal input growing without bound.
             let big = 10f64.powi(k / 500);
             let mut u = [Vec3::x() * big];
-            st.resolve(&s, &[Vec3::new(-big, 0.0, 0.0)], &[Vec3::zeros()], &[1.0], &[blocker(Vec3::x())], dt, &mut u);
+            st.resolve(
+                &s,
+                &[Vec3::new(-big, 0.0, 0.0)],
+                &[Vec3::zeros()],
+                &[1.0],
+                &[blocker(Vec3::x())],
+                &[true],
+                dt,
+                &mut u,
+            );
             let push = (u[0] - Vec3::x() * big).norm();
             assert!(push <= s.max_accel_mps2 * (1.0 + 1e-12) + 1e-9 * big, "step {k}: push {push}");
+            if st.is_active(0) && run == 0 {
+                first = push;
+            }
+            // Within an event the push never outgrows twice where it began.
+            assert!(push <= 2.0 * first * (1.0 + 1e-12) + 1e-9 * big, "step {k}: push {push} from {first}");
             if st.is_active(0) {
                 pushing += 1;
                 run += 1;
@@ -318,7 +377,7 @@ mod tests {
         let mut st = DeadlockState::new(1);
         let stalled = |st: &mut DeadlockState, ev: Vec3| {
             let mut u = [Vec3::x()];
-            st.resolve(&s, &[Vec3::new(-2.0, 0.0, 0.0)], &[ev], &[1.0], &[blocker(Vec3::x())], 0.01, &mut u);
+            st.resolve(&s, &[Vec3::new(-2.0, 0.0, 0.0)], &[ev], &[1.0], &[blocker(Vec3::x())], &[true], 0.01, &mut u);
         };
         while !st.is_active(0) {
             stalled(&mut st, Vec3::zeros());

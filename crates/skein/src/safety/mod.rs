@@ -300,6 +300,23 @@ impl SafetySettings {
         }
     }
 
+    /// How far agent `i` at positions `p` (m) is from the keep-out set of `what`, a
+    /// constraint that holds it (m; negative inside): ‖p_i − p_j‖ − D_s for another agent, the
+    /// clearance to an obstacle, the floor or the ceiling; +∞ for the speed limit and the box,
+    /// which have no geometry.
+    pub fn gap(&self, p: &[Vec3], i: usize, what: Constraint) -> f64 {
+        match what {
+            Constraint::Agent { index } => (p[i] - p[index]).norm() - self.safety_distance_m,
+            Constraint::Obstacle { index } => {
+                let o = &self.obstacles[index];
+                (p[i] - Vec3::from(o.centre)).norm() - o.radius
+            }
+            Constraint::Floor => self.altitude_min_m.map_or(f64::INFINITY, |z| p[i].z - z),
+            Constraint::Ceiling => self.altitude_max_m.map_or(f64::INFINITY, |z| z - p[i].z),
+            Constraint::SpeedLimit | Constraint::AccelBox => f64::INFINITY,
+        }
+    }
+
     /// The barrier this configuration enforces.
     pub fn barrier(&self) -> Box<dyn Barrier> {
         match self.cbf {

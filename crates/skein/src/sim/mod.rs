@@ -298,6 +298,7 @@ impl System {
         let mut u = vec![Vec3::zeros(); n];
         let mut ep = vec![Vec3::zeros(); n];
         let mut ev = vec![Vec3::zeros(); n];
+        let mut near = vec![false; n];
         let mut m = Metrics::new(&self.sim.windows, safety, cbf, n);
         let mut qp = QpStats::default();
         qp.solver = if cbf { st.filter.solver_name().to_string() } else { "none".into() };
@@ -329,7 +330,25 @@ impl System {
             let mut bad = Divergence::find(k, t, &[(Quantity::ProtocolInput, &u_hat)]);
             let mut report = FilterStep::default();
             if bad.is_none() && cbf {
-                st.deadlock.resolve(&safety.deadlock, &ep, &ev, &st.modification, &st.filter.blockers, dt, &mut u_hat);
+                if safety.deadlock.enabled {
+                    let reach = safety.deadlock.proximity * ds;
+                    for (i, b) in st.filter.blockers.iter().enumerate() {
+                        near[i] = b.is_some_and(|b| {
+                            let gap = safety.gap(&st.p, i, b.what);
+                            gap < reach
+                        });
+                    }
+                }
+                st.deadlock.resolve(
+                    &safety.deadlock,
+                    &ep,
+                    &ev,
+                    &st.modification,
+                    &st.filter.blockers,
+                    &near,
+                    dt,
+                    &mut u_hat,
+                );
                 report = self.filter.apply(&st.p, &st.v, &u_hat, dt, &mut st.filter, &mut u);
                 qp.add(&report);
                 for i in 0..n {
