@@ -6,6 +6,7 @@
 //! An infeasible QP is never hidden: the filter re-solves with one slack on every barrier row
 //! (weight `slack_weight`), keeps the acceleration box hard, and counts the step.
 
+pub mod backup;
 pub mod cbf;
 pub mod deadlock;
 pub mod grid;
