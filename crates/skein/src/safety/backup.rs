@@ -30,8 +30,8 @@
 //! ```
 //!
 //! h ≥ 0 exactly when the pair stays at least D apart if both start braking now. With
-//! T_< ≤ T_> the sorted stop times, Δ is a quadratic in τ on [0, T_<] (both braking) and on
-//! [T_<, T_>] (one stopped), and constant on [T_>, ∞) (both stopped). Each agent's velocity is
+//! T_< ≤ T_> the sorted stop times, Δ is a quadratic in τ on \[0, T_<\] (both braking) and on
+//! \[T_<, T_>\] (one stopped), and constant on \[T_>, ∞) (both stopped). Each agent's velocity is
 //! continuous (it reaches 0 at its stop), so Δ and F are C¹ in τ. On a finite piece starting at
 //! τ₀, Δ(τ₀ + σ) = Δ₀ + Wσ + ½Aσ² (W, A the relative velocity and deceleration there) and
 //!
@@ -66,7 +66,7 @@
 //!
 //! (from ∂v̂/∂v = (I − v̂v̂ᵀ)/s and ∂(s v)/∂v = s(I + v̂v̂ᵀ)); the two agree at τ = T_i, and
 //! ‖J_i‖ ≤ s_i/a_i → 0 as v_i → 0, so p^b is C¹ in the state with J_i = 0 at v_i = 0 (units s).
-//! F is C¹ in (x, τ) and constant for τ ≥ T_>, so Danskin's theorem applies on [0, T_>]: where
+//! F is C¹ in (x, τ) and constant for τ ≥ T_>, so Danskin's theorem applies on \[0, T_>\]: where
 //! the argmin τ* is unique, with Δ* = Δ(τ*),
 //!
 //! ```text
@@ -134,10 +134,10 @@
 //! ‖u‖₂ ≤ √3‖u‖∞. The barrier is therefore evaluated with the inflated distance
 //!
 //! ```text
-//!   D' = D + ‖v_i − v_j‖ dt + ½ √3 (a_i + a_j) dt²                    ([`hold_distance`]),
+//!   D' = D + ‖v_i − v_j‖ dt + ½ √3 (a_i + a_j) dt²,
 //! ```
 //!
-//! and h(x; D') ≥ 0 at a sample ⇒ ‖p_i − p_j‖ ≥ D' at the sample (τ = 0 is one of the τ of the
+//! ([`hold_distance`]), and h(x; D') ≥ 0 at a sample ⇒ ‖p_i − p_j‖ ≥ D' at the sample (τ = 0 is one of the τ of the
 //! minimum) ⇒ ‖p_i(t) − p_j(t)‖ ≥ D for the whole next hold. Likewise r' = r + ‖v_i‖dt +
 //! ½√3 a_i dt² for spheres ([`hold_radius`]) and c' = c + max(0, −nᵀv)dt + ½‖n‖₁ a_i dt² for
 //! half-spaces ([`hold_offset`]). This matches the braking barrier's `inflated` distance.
@@ -471,7 +471,7 @@ fn piece_roots(d0: Vec3, w: Vec3, acc: Vec3, len: f64, mut found: impl FnMut(f64
     }
 }
 
-/// Real roots of q2σ² + q1σ + q0 (any number of them may be NaN-free duplicates).
+/// The real roots of q2σ² + q1σ + q0 (stable form), NaN in place of a missing root.
 fn quadratic_roots(q2: f64, q1: f64, q0: f64) -> [f64; 2] {
     const NONE: f64 = f64::NAN;
     if q2 == 0.0 {
