@@ -567,14 +567,19 @@ impl BackupBarrier {
     /// [`Self::pair_row`]) first, each with its own value h_c ≥ h; returns the global minimum.
     /// u^b meets every one of them with slack ≥ γh_c (module docs).
     pub fn pair_rows(&self, i: &BackupAgent, j: &BackupAgent, dist: f64, out: &mut Vec<PairRow>) -> PairMin {
+        self.each_row(i, j, dist, |r| out.push(r))
+    }
+
+    /// Calls `row` for the row of every local minimiser, the global one first.
+    fn each_row(&self, i: &BackupAgent, j: &BackupAgent, dist: f64, mut row: impl FnMut(PairRow)) -> PairMin {
         debug_assert!(dist.is_finite() && dist >= 0.0);
         let c = candidates(i, j, dist);
         let best = Self::pair_min_at(i, j, dist, &c.slice()[c.best]);
-        out.push(self.row_at(i, j, &best));
+        row(self.row_at(i, j, &best));
         for k in 0..c.len {
             if k != c.best && c.is_local_min(k) {
                 let m = Self::pair_min_at(i, j, dist, &c.slice()[k]);
-                out.push(self.row_at(i, j, &m));
+                row(self.row_at(i, j, &m));
             }
         }
         best
@@ -594,10 +599,7 @@ impl BackupBarrier {
 
     /// Appends the sphere's row at every local minimiser (as [`Self::pair_rows`]).
     pub fn sphere_rows(&self, i: &BackupAgent, centre: Vec3, radius: f64, out: &mut Vec<CbfRow>) -> PairMin {
-        let mut rows = Vec::with_capacity(2);
-        let m = self.pair_rows(i, &BackupAgent::fixed(centre), radius, &mut rows);
-        out.extend(rows.iter().map(|r| CbfRow { coeff: r.coeff_i, bound: r.bound }));
-        m
+        self.each_row(i, &BackupAgent::fixed(centre), radius, |r| out.push(CbfRow { coeff: r.coeff_i, bound: r.bound }))
     }
 
     /// h = min_τ nᵀp^b(τ) − c (m) for the half-space nᵀp ≥ c (n dimensionless, c in m).
