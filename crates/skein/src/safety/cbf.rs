@@ -175,18 +175,45 @@ impl Barrier for BrakingCbf {
 
 /// Rows of a half-space constraint nᵀp ≥ c (a floor or ceiling; SPEC §6) with the second-order
 /// form on the linear barrier h = nᵀp − c. Under a held input,
-/// ψ₂(τ) = nᵀu·(1 + 2γτ + ½γ²τ²) + 2γnᵀv + γ²(nᵀ(p + vτ) − c) is exactly linear in u, and the
-/// rows enforce it at τ = 0 and τ = dt.
+/// ψ₂(τ) = nᵀu·q(τ) + a₀ + a₁τ, q(τ) = 1 + 2γτ + ½γ²τ², a₀ = 2γnᵀv + γ²h, a₁ = γ²nᵀv,
+/// is exactly linear in u for each τ, so ψ₂ ≥ 0 over the whole hold is the single condition
+/// nᵀu ≥ max over τ ∈ [0, dt] of −(a₀ + a₁τ)/q(τ). The rows are that condition at τ = 0 (the
+/// paper's row at the sample) and at the τ ∈ (0, dt] where the maximum is attained — dt, or an
+/// interior root of ½a₁γ²τ² + γ²a₀τ + (2γa₀ − a₁) = 0 (where the ratio's derivative vanishes).
+/// Then ψ₂ ≥ 0 for the whole hold, hence ψ₁ and h stay ≥ 0 exactly, not only at the samples.
 pub fn halfspace_rows(gamma: f64, n: Vec3, c: f64, p: Vec3, v: Vec3, dt: f64, out: &mut Vec<CbfRow>) {
-    for tau in [0.0, dt] {
-        let coeff_u = 1.0 + 2.0 * gamma * tau + 0.5 * gamma * gamma * tau * tau;
-        let rest = 2.0 * gamma * n.dot(&v) + gamma * gamma * (n.dot(&(p + v * tau)) - c);
-        // ψ₂ ≥ 0  ⇔  −coeff·nᵀu ≤ rest.
-        out.push(CbfRow { coeff: -n * coeff_u, bound: rest });
-        if dt == 0.0 {
-            break;
+    let (g, nv) = (gamma, n.dot(&v));
+    let h = n.dot(&p) - c;
+    let (a0, a1) = (2.0 * g * nv + g * g * h, g * g * nv);
+    let q = |t: f64| 1.0 + 2.0 * g * t + 0.5 * g * g * t * t;
+    // ψ₂(τ) ≥ 0  ⇔  −q(τ)·nᵀu ≤ a₀ + a₁τ.
+    let row = |t: f64| CbfRow { coeff: -n * q(t), bound: a0 + a1 * t };
+    out.push(row(0.0));
+    if dt <= 0.0 {
+        return;
+    }
+    let need = |t: f64| -(a0 + a1 * t) / q(t);
+    let mut tau = dt;
+    let (qa, qb, qc) = (0.5 * a1 * g * g, g * g * a0, 2.0 * g * a0 - a1);
+    let roots: [f64; 2] = if qa.abs() > 1e-300 {
+        let disc = qb * qb - 4.0 * qa * qc;
+        if disc >= 0.0 {
+            let r = -0.5 * (qb + disc.sqrt().copysign(qb));
+            [r / qa, if r != 0.0 { qc / r } else { f64::NAN }]
+        } else {
+            [f64::NAN; 2]
+        }
+    } else if qb.abs() > 1e-300 {
+        [-qc / qb, f64::NAN]
+    } else {
+        [f64::NAN; 2]
+    };
+    for t in roots {
+        if t > 0.0 && t < dt && need(t) > need(tau) {
+            tau = t;
         }
     }
+    out.push(row(tau));
 }
 
 #[cfg(test)]
@@ -275,13 +302,46 @@ mod tests {
         let (p, v, u) = (Vec3::new(0.0, 0.0, 1.3), Vec3::new(0.0, 0.0, -0.8), Vec3::new(0.1, 0.0, 0.4));
         let mut rows = Vec::new();
         halfspace_rows(2.0, n, 0.5, p, v, 0.1, &mut rows);
-        for (row, tau) in rows.iter().zip([0.0, 0.1]) {
-            let z = |t: f64| (p + v * t + u * (0.5 * t * t)).z - 0.5;
-            let e = 1e-4;
-            let psi2 = (z(tau + e) - 2.0 * z(tau) + z(tau - e)) / (e * e)
+        let z = |t: f64| (p + v * t + u * (0.5 * t * t)).z - 0.5;
+        let e = 1e-4;
+        let psi2 = |tau: f64| {
+            (z(tau + e) - 2.0 * z(tau) + z(tau - e)) / (e * e)
                 + 4.0 * (z(tau + e) - z(tau - e)) / (2.0 * e)
-                + 4.0 * z(tau);
-            assert!((row.bound - row.coeff.dot(&u) - psi2).abs() < 1e-5);
+                + 4.0 * z(tau)
+        };
+        // The sample row is ψ₂(0) exactly.
+        assert!((rows[0].bound - rows[0].coeff.dot(&u) - psi2(0.0)).abs() < 1e-5);
+        // The hold row is ψ₂ at some τ in (0, dt], and the tightest of them.
+        assert_eq!(rows.len(), 2);
+        let row = rows[1];
+        let found = (1..=1000).map(|k| k as f64 * 1e-4).any(|t| (row.bound - row.coeff.dot(&u) - psi2(t)).abs() < 1e-5);
+        assert!(found, "the hold row is ψ₂ at a τ of the hold");
+    }
+
+    /// Any input that meets both rows keeps ψ₂ ≥ 0 over the whole hold, hence h ≥ 0 between
+    /// the samples too — on random states, with the tightest inputs the rows allow.
+    #[test]
+    fn halfspace_rows_hold_over_the_whole_hold() {
+        let mut seed = 11u64;
+        let mut next = move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for case in 0..3000 {
+            let (g, dt) = (0.3 + 10.0 * next(), [0.01, 0.02, 0.1][case % 3]);
+            let (h0, nv) = (3.0 * next(), 6.0 * (next() - 0.5));
+            let n = Vec3::z();
+            let (p, v) = (Vec3::new(0.0, 0.0, h0), Vec3::new(0.0, 0.0, nv));
+            let mut rows = Vec::new();
+            halfspace_rows(g, n, 0.0, p, v, dt, &mut rows);
+            // The smallest nᵀu the rows allow (coeff = −n·q, so nᵀu ≥ −bound/q).
+            let w = rows.iter().map(|r| -r.bound / (-r.coeff.z)).fold(f64::NEG_INFINITY, f64::max);
+            for k in 0..=200 {
+                let t = dt * k as f64 / 200.0;
+                let q = 1.0 + 2.0 * g * t + 0.5 * g * g * t * t;
+                let psi2 = w * q + 2.0 * g * nv + g * g * h0 + g * g * nv * t;
+                assert!(psi2 >= -1e-9 * (1.0 + g * g * (h0 + nv.abs())), "case {case} τ = {t}: ψ₂ = {psi2}");
+            }
         }
     }
 }
