@@ -187,6 +187,7 @@ fn episodes_text(count: usize, listed: &[skein::sim::Episode]) -> String {
         C::InfeasibleQp => "infeasible QP",
         C::SensedTooLate => "sensed too late (sensing_speed_limit = false)",
         C::Diverging => "the run diverged",
+        C::HoldDrift => "sample-and-hold drift of the backup barrier",
         C::Unexplained => "UNEXPLAINED",
     };
     let list: Vec<String> = causes.iter().map(|(c, k)| format!("{} ×{k}", name(*c))).collect();
@@ -195,8 +196,5 @@ fn episodes_text(count: usize, listed: &[skein::sim::Episode]) -> String {
 }
 
 fn cbf_name(k: skein::safety::CbfKind) -> &'static str {
-    match k {
-        skein::safety::CbfKind::SecondOrder => "second-order",
-        skein::safety::CbfKind::Braking => "braking-distance",
-    }
+    k.name()
 }

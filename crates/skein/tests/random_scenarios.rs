@@ -264,10 +264,14 @@ fn scenario(seed: u64) -> Scenario {
         let spacing = ds * uniform(rng, 1.2, 3.0);
         phases.push(PhaseSpec { start_s: start, centre: c, shape: shape(rng, n, spacing), transition });
     }
-    let cbf = if rng.random_bool(0.7) { CbfKind::SecondOrder } else { CbfKind::Braking };
+    let cbf = match rng.random_range(0..10) {
+        0..=5 => CbfKind::SecondOrder,
+        6 | 7 => CbfKind::Braking,
+        _ => CbfKind::Backup,
+    };
     let mode = if rng.random_bool(0.5) { FilterMode::Centralized } else { FilterMode::Decentralized };
-    let accel_max = (cbf == CbfKind::Braking || rng.random_bool(0.25)).then(|| round(uniform(rng, 1.0, 8.0), 3));
-    if accel_max.is_some() && cbf == CbfKind::SecondOrder && rng.random_bool(0.3) {
+    let accel_max = (cbf != CbfKind::SecondOrder || rng.random_bool(0.25)).then(|| round(uniform(rng, 1.0, 8.0), 3));
+    if accel_max.is_some() && cbf != CbfKind::Braking && rng.random_bool(0.3) {
         // Per-agent bounds, some tighter.
         for a in agents.iter_mut() {
             if rng.random_bool(0.5) {
@@ -297,7 +301,7 @@ fn scenario(seed: u64) -> Scenario {
     }
     let safety = SafetySettings {
         cbf,
-        gamma: round(if cbf == CbfKind::Braking { uniform(rng, 0.5, 8.0) } else { uniform(rng, 0.5, 10.0) }, 3),
+        gamma: round(if cbf == CbfKind::SecondOrder { uniform(rng, 0.5, 10.0) } else { uniform(rng, 0.5, 8.0) }, 3),
         safety_distance_m: ds,
         sensing_range_m: rng.random_bool(0.3).then(|| round(ds * uniform(rng, 1.5, 5.0), 3)),
         accel_max,
@@ -340,12 +344,12 @@ fn scenario(seed: u64) -> Scenario {
 fn guaranteed(sc: &Scenario) -> Option<&'static str> {
     let s = &sc.safety;
     let boxed = s.accel_max.is_some() || sc.agents.iter().any(|a| a.accel_max.is_some());
-    if !s.enabled || s.cbf != CbfKind::SecondOrder || boxed {
-        return None;
-    }
     let at_rest = sc.agents.iter().all(|a| a.v == [0.0; 3]);
     let range_ok = s.sensing_range_m.is_none() || s.sensing_speed_limit;
-    if !(at_rest && range_ok) {
+    if !(s.enabled && at_rest && range_ok) {
+        return None;
+    }
+    if s.cbf != CbfKind::SecondOrder || boxed {
         return None;
     }
     match (s.mode, s.share_rule) {
@@ -360,6 +364,13 @@ fn guaranteed(sc: &Scenario) -> Option<&'static str> {
         }
         _ => None,
     }
+}
+
+/// Agents at rest and, with a sensing range, the sensing-speed limit on: the initial states
+/// every guarantee assumes.
+fn guaranteed_inputs(sc: &Scenario) -> bool {
+    let s = &sc.safety;
+    s.enabled && sc.agents.iter().all(|a| a.v == [0.0; 3]) && (s.sensing_range_m.is_none() || s.sensing_speed_limit)
 }
 
 fn describe(sc: &Scenario) -> String {
@@ -392,6 +403,24 @@ fn check(seed: u64, sc: &Scenario) -> Option<Vec<String>> {
     let without = system.run(false, &mut NoObserver);
     let mut wrong = Vec::new();
     let breaches: u64 = with.environment.iter().map(|e| e.breach_samples).sum();
+    // The backup barrier: never infeasible while every pair and obstacle is outside its
+    // keep-out set (its backup inputs serve every row at once), and what its first-order rows
+    // let slip between samples is small; only a pair that slipped inside can make it infeasible.
+    if sc.safety.cbf == CbfKind::Backup && guaranteed_inputs(sc) {
+        let depth = (with.safety_distance_m - with.min_distance_m).max(0.0);
+        let env_depth = with.environment.iter().map(|e| e.max_depth_m).fold(0.0, f64::max);
+        let slipped = with.violations > 0 || breaches > 0;
+        if (with.qp.infeasible_steps > 0 && !slipped) || with.qp.failed_steps > 0 {
+            wrong.push(format!(
+                "backup barrier, but {} infeasible and {} failed steps with nothing inside a keep-out set",
+                with.qp.infeasible_steps, with.qp.failed_steps
+            ));
+        }
+        if depth > 0.01 * with.safety_distance_m || env_depth > 0.01 * with.safety_distance_m {
+            wrong
+                .push(format!("backup barrier drifts {depth:.3e} m below D_s, {env_depth:.3e} m into the environment"));
+        }
+    }
     if let Some(class) = guaranteed(sc) {
         if with.violations > 0 || breaches > 0 || with.qp.infeasible_steps > 0 || with.qp.failed_steps > 0 {
             wrong.push(format!(
@@ -499,7 +528,7 @@ fn random_scenarios_keep_the_safety_promises() {
     }
     eprintln!("{valid} of {count} random scenarios valid, {guaranteed_runs} in guaranteed configurations");
     assert!(valid * 10 >= count as usize * 8, "only {valid} of {count} generated scenarios are valid");
-    assert!(guaranteed_runs * 5 >= valid, "too few guaranteed configurations to test: {guaranteed_runs}");
+    assert!(guaranteed_runs * 8 >= valid, "too few guaranteed configurations to test: {guaranteed_runs}");
     assert!(problems.is_empty(), "{} problems:\n{}", problems.len(), problems.join("\n"));
 }
 
@@ -508,5 +537,46 @@ fn random_scenarios_keep_the_safety_promises() {
 fn dump_one() {
     if let Some(seed) = std::env::var("SKEIN_DUMP_SEED").ok().and_then(|v| v.parse().ok()) {
         println!("{}", serde_json::to_string(&scenario(seed)).unwrap());
+    }
+}
+
+/// The braking-distance barrier against the backup barrier on the same random scenarios (every
+/// one that flies braking, re-flown with the backup): violations, infeasible steps, worst
+/// depth. A measurement, not an assertion; run with `cargo test --release --test
+/// random_scenarios braking_against_backup -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn braking_against_backup() {
+    let count = std::env::var("SKEIN_RANDOM_SCENARIOS").ok().and_then(|v| v.parse().ok()).unwrap_or(2000u64);
+    let mut rows = Vec::new();
+    for seed in 0..count {
+        let sc = scenario(seed);
+        // At rest, and the sensing-speed cap on with a range: what either barrier assumes.
+        if sc.safety.cbf != CbfKind::Braking || !guaranteed_inputs(&sc) {
+            continue;
+        }
+        let mut backup = sc.clone();
+        backup.safety.cbf = CbfKind::Backup;
+        let (Ok(a), Ok(b)) = (sc.build(), backup.build()) else { continue };
+        let (ra, rb) = (a.run(true, &mut NoObserver), b.run(true, &mut NoObserver));
+        rows.push((ra, rb));
+    }
+    let stat = |f: &dyn Fn(&RunSummary) -> f64, pick: usize| -> (f64, usize) {
+        let v: Vec<f64> = rows.iter().map(|(a, b)| f(if pick == 0 { a } else { b })).collect();
+        (v.iter().sum::<f64>(), v.iter().filter(|x| **x > 0.0).count())
+    };
+    let depth = |r: &RunSummary| (r.safety_distance_m - r.min_distance_m).max(0.0);
+    for (name, pick) in [("braking", 0), ("backup", 1)] {
+        let (viol, runs_v) = stat(&|r| r.violations as f64, pick);
+        let (inf, runs_i) = stat(&|r| r.qp.infeasible_steps as f64, pick);
+        let worst = rows.iter().map(|(a, b)| depth(if pick == 0 { a } else { b })).fold(0.0, f64::max);
+        let breach = stat(&|r| r.environment.iter().map(|e| e.breach_samples).sum::<u64>() as f64, pick);
+        eprintln!(
+            "{name:8} {} scenarios: {viol} violation samples in {runs_v} runs, {inf} infeasible steps in {runs_i} runs, \
+             worst depth {worst:.4} m, {} breach samples in {} runs",
+            rows.len(),
+            breach.0,
+            breach.1
+        );
     }
 }

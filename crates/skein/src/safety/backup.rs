@@ -556,6 +556,15 @@ impl BackupBarrier {
         }
     }
 
+    /// The row of the condition d/dt F(x, τ) ≥ −γ(F(x, τ) − D²) at a fixed `tau` (s), with Δ(τ):
+    /// one of the conditions whose minimum over τ is the barrier's, for covering a flat or
+    /// shifting minimum between its candidates.
+    pub fn row_at_tau(&self, i: &BackupAgent, j: &BackupAgent, dist: f64, tau: f64) -> (PairRow, Vec3) {
+        let delta = i.path(tau) - j.path(tau);
+        let m = PairMin { h: delta.norm_squared() - dist * dist, tau, delta, piece: Piece::BothBraking };
+        (self.row_at(i, j, &m), delta)
+    }
+
     /// The minimum and the Danskin row at τ* ([`PairRow`]; at a tie the smallest τ*, see the
     /// module docs — prefer [`Self::pair_rows`] in a filter).
     pub fn pair_row(&self, i: &BackupAgent, j: &BackupAgent, dist: f64) -> (PairMin, PairRow) {
@@ -568,6 +577,27 @@ impl BackupBarrier {
     /// u^b meets every one of them with slack ≥ γh_c (module docs).
     pub fn pair_rows(&self, i: &BackupAgent, j: &BackupAgent, dist: f64, out: &mut Vec<PairRow>) -> PairMin {
         self.each_row(i, j, dist, |r| out.push(r))
+    }
+
+    /// Calls `row` for the row of every local minimiser, the global one first (what
+    /// [`Self::pair_rows`] collects, without a vector), with Δ* of that minimiser.
+    pub fn each_pair_row(
+        &self,
+        i: &BackupAgent,
+        j: &BackupAgent,
+        dist: f64,
+        mut row: impl FnMut(PairRow, Vec3),
+    ) -> PairMin {
+        let c = candidates(i, j, dist);
+        let best = Self::pair_min_at(i, j, dist, &c.slice()[c.best]);
+        row(self.row_at(i, j, &best), best.delta);
+        for k in 0..c.len {
+            if k != c.best && c.is_local_min(k) {
+                let m = Self::pair_min_at(i, j, dist, &c.slice()[k]);
+                row(self.row_at(i, j, &m), m.delta);
+            }
+        }
+        best
     }
 
     /// Calls `row` for the row of every local minimiser, the global one first.
@@ -630,6 +660,16 @@ impl BackupBarrier {
     }
 }
 
+/// The row `row` of a pair with its hold term: the part of h's change over one hold that the
+/// held input makes through position. Along a held (u_i, u_j), h(x(dt)) = h + dt·ḣ + ½dt²·ḧ + …
+/// and ḧ holds 2Δ*ᵀ(u_i − u_j); so the condition h(x(dt)) ≥ (1 − γ·dt)·h, to second order in dt
+/// in the input, reads ḣ + dt·Δ*ᵀ(u_i − u_j) ≥ −γh: coeff_i − dt·Δ*, coeff_j + dt·Δ*. Without
+/// it a stopped agent's input would not enter its rows at all (J = 0 at v = 0) and it could
+/// creep into a neighbour one hold at a time. `delta` = Δ* at the row's τ (m), `dt` (s).
+pub fn with_hold_term(row: PairRow, delta: Vec3, dt: f64) -> PairRow {
+    PairRow { coeff_i: row.coeff_i - delta * dt, coeff_j: row.coeff_j + delta * dt, ..row }
+}
+
 /// The inflated distance D' = D + ‖v_i − v_j‖dt + ½√3(a_i + a_j)dt² (m) for keep-out `dist`
 /// = D (m) and hold `dt` (s): h(x; D') ≥ 0 at a sample ⇒ ‖p_i − p_j‖ ≥ D over the next hold,
 /// for any inputs in the boxes (module docs, "Sample-and-hold").
@@ -661,6 +701,38 @@ pub fn split(row: &PairRow, ub_i: Vec3, ub_j: Vec3, share: f64) -> (CbfRow, CbfR
         CbfRow { coeff: row.coeff_i, bound: row.coeff_i.dot(&ub_i) + share * m },
         CbfRow { coeff: row.coeff_j, bound: row.coeff_j.dot(&ub_j) + (1.0 - share) * m },
     )
+}
+
+/// The backup barrier against a fixed point — how the filter uses it for obstacles through
+/// [`super::Barrier`]: `rel` is the agent's position relative to the obstacle's centre and its
+/// own velocity, `dist` the obstacle's radius, `accel` the agent's own bound a_i. The rows are
+/// [`BackupBarrier::sphere_rows`] at the radius inflated for the hold ([`hold_radius`]), with
+/// the hold term ([`with_hold_term`]). Pairs
+/// of agents need both agents' velocities and bounds, so the filter builds them with
+/// [`BackupBarrier::pair_rows`] directly.
+impl super::Barrier for BackupBarrier {
+    fn name(&self) -> &'static str {
+        "backup"
+    }
+
+    fn h(&self, rel: &super::Relative, dist: f64, accel: f64) -> f64 {
+        match BackupAgent::new(rel.dp, rel.dv, accel) {
+            Ok(a) => Self::sphere_min(&a, Vec3::zeros(), dist).h,
+            Err(_) => f64::NAN,
+        }
+    }
+
+    fn rows(&self, rel: &super::Relative, dist: f64, accel: f64, dt: f64, out: &mut Vec<CbfRow>) {
+        // Settings validation guarantees a finite bound; a state that is not finite is the
+        // simulator's to report, and gets no rows.
+        if let Ok(a) = BackupAgent::new(rel.dp, rel.dv, accel) {
+            let radius = hold_radius(&a, dist, dt);
+            self.each_pair_row(&a, &BackupAgent::fixed(Vec3::zeros()), radius, |row, delta| {
+                let row = with_hold_term(row, delta, dt);
+                out.push(CbfRow { coeff: row.coeff_i, bound: row.bound });
+            });
+        }
+    }
 }
 
 #[cfg(test)]

@@ -31,6 +31,22 @@ pub enum CbfKind {
     SecondOrder,
     /// Braking-distance CBF; needs `accel_max`.
     Braking,
+    /// Backup-policy barrier ([`backup`]): every pair's straight-line braking paths stay D_s
+    /// apart. One backup input per agent serves every pair, obstacle, floor and ceiling at
+    /// once, so the QP is feasible in any crowd whenever every barrier is non-negative. Needs
+    /// an acceleration bound for every agent (`accel_max`, or each agent's own).
+    Backup,
+}
+
+impl CbfKind {
+    /// The name scenario files and reports use.
+    pub fn name(self) -> &'static str {
+        match self {
+            CbfKind::SecondOrder => "second-order",
+            CbfKind::Braking => "braking",
+            CbfKind::Backup => "backup",
+        }
+    }
 }
 
 /// One QP over all agents, or one small QP per agent with responsibility shares.
@@ -220,6 +236,16 @@ impl SafetySettings {
         if !(self.share.is_finite() && self.share > 0.0 && self.share < 1.0) {
             return Err(SafetyError::Bad { name: "share", value: self.share, why: "must be in (0, 1)" });
         }
+        if self.cbf == CbfKind::Backup
+            && self.accel_max.is_none()
+            && (self.agent_accel_max.is_empty() || self.agent_accel_max.iter().any(|a| a.is_none()))
+        {
+            return Err(SafetyError::Bad {
+                name: "accel_max",
+                value: f64::NAN,
+                why: "the backup barrier needs an acceleration bound for every agent",
+            });
+        }
         if self.cbf == CbfKind::Braking && self.accel_max.is_none() {
             return Err(SafetyError::Bad {
                 name: "accel_max",
@@ -255,31 +281,66 @@ impl SafetySettings {
         own.min(self.accel_max.unwrap_or(f64::INFINITY))
     }
 
+    /// The box of agent `i`'s QP for nominal input `ui` (m/s²): [`Self::accel_bound`], and
+    /// never beyond [`INPUT_LIMIT_MPS2`] or the nominal's own largest component, whichever is
+    /// larger — so the filter never invents an input far beyond what it was given.
+    pub fn qp_bound(&self, i: usize, ui: Vec3) -> f64 {
+        self.accel_bound(i).min(INPUT_LIMIT_MPS2.max(ui.amax()))
+    }
+
     /// The sensing-speed cap (m/s) for a finite sensing range R at step `dt` (s); `None` for
-    /// an unlimited range (or R ≤ D_s).
+    /// an unlimited range, or a range too short for any speed.
     ///
-    /// The CBF keeps h ≥ 0 for a pair only from a state with ψ₁ = ḣ + γh ≥ 0 (second-order:
-    /// h = ‖Δp‖² − D_s²). A pair is first sensed at a sample at distance d ∈ (R − w·dt·2, R],
-    /// w its closing speed (the factor 2 leaves room for the acceleration term of one step),
-    /// where ψ₁ ≥ −2dw + γ(d² − D_s²). So the guarantee holds if every pair closes no faster
-    /// than the largest w with w ≤ γ(R'² − D_s²)/(2R'), R' = R − 2w·dt; two agents each no
-    /// faster than w/2 close at most at w. The cap is 0.95·w/2: the speed row is itself a
-    /// first-order barrier under sample-and-hold, whose speed can exceed its limit by
-    /// O(dt²·‖u‖²/v), which the 5 % absorbs. Obstacles need less: an agent first sensing one
-    /// at clearance R closes on it at most at w/2 ≤ γR/4, below what its barrier allows.
+    /// A barrier keeps a pair safe only from a state inside its safe set, and a pair enters the
+    /// filter only once sensed — at a sample at distance d ∈ (R − 2w·dt, R], w its closing speed
+    /// (the factor 2 leaves room for the acceleration term of one step). The cap is the largest
+    /// closing speed w for which every such first-sensed state is safe for the barrier in use,
+    /// halved (two agents each no faster than w/2 close at most at w) and taken at 95 %: the
+    /// speed row is itself a first-order barrier under sample-and-hold, whose speed can exceed
+    /// its limit by O(dt²·‖u‖²/v), which the 5 % absorbs for accelerations up to about
+    /// √(0.1)·v/dt. With R' = R − 2w·dt:
+    /// - second-order: ψ₁ = ḣ + γh ≥ −2R'w + γ(R'² − D_s²) ≥ 0, i.e. w ≤ γ(R'² − D_s²)/(2R');
+    /// - braking (a = 2·a_max, D' its inflated distance D_s + w·dt + ½a·dt²):
+    ///   h ≥ √(2a(R' − D')) − w ≥ 0;
+    /// - backup (a the smallest bound of any agent, D' = D_s + w·dt + √3·a·dt²): the two braking
+    ///   paths, each at most (w/2)²/(2a) long, keep D' apart: R' − (w/2)²/a ≥ D'.
+    ///
+    /// Obstacles need less: an agent first sensing one at clearance R closes on it at most at
+    /// w/2, below what its barrier allows.
     pub fn sensing_speed_cap(&self, dt: f64) -> Option<f64> {
         let r = self.sensing_range_m?;
         let d = self.safety_distance_m;
         let g = self.gamma;
+        let smallest_bound = self
+            .agent_accel_max
+            .iter()
+            .map(|a| a.unwrap_or(f64::INFINITY))
+            .fold(self.accel_max.unwrap_or(f64::INFINITY), f64::min);
         let ok = |w: f64| {
             let re = r - 2.0 * w * dt;
-            re > d && w <= g * (re * re - d * d) / (2.0 * re)
+            match self.cbf {
+                CbfKind::SecondOrder => re > d && w <= g * (re * re - d * d) / (2.0 * re),
+                CbfKind::Braking => {
+                    let a = 2.0 * self.accel_max.unwrap_or(f64::INFINITY);
+                    let dd = d + w * dt + 0.5 * a * dt * dt;
+                    re > dd && w <= (2.0 * a * (re - dd)).sqrt()
+                }
+                CbfKind::Backup => {
+                    let a = smallest_bound;
+                    let dd = d + w * dt + 3f64.sqrt() * a * dt * dt;
+                    re - 0.25 * w * w / a >= dd
+                }
+            }
         };
         if !ok(0.0) {
             return None;
         }
-        // The condition holds on an interval [0, w*]: bisect for w*.
-        let (mut lo, mut hi) = (0.0, g * r);
+        // The condition holds on an interval [0, w*]: bracket, then bisect for w*.
+        let (mut lo, mut hi) = (0.0, 1.0);
+        while ok(hi) && hi < 1e9 {
+            lo = hi;
+            hi *= 2.0;
+        }
         for _ in 0..100 {
             let mid = 0.5 * (lo + hi);
             if ok(mid) {
@@ -323,6 +384,7 @@ impl SafetySettings {
         match self.cbf {
             CbfKind::SecondOrder => Box::new(SecondOrderCbf { gamma: self.gamma }),
             CbfKind::Braking => Box::new(BrakingCbf { gamma: self.gamma }),
+            CbfKind::Backup => Box::new(backup::BackupBarrier { gamma: self.gamma }),
         }
     }
 }
@@ -392,6 +454,14 @@ pub struct Blocker {
     /// Unit direction from the agent towards it (for the speed limit: along the velocity).
     pub towards: Vec3,
 }
+
+/// The filter never returns an input beyond this (m/s² per axis, about 1000 g) or beyond the
+/// nominal input it was given, whichever is larger ([`SafetySettings::qp_bound`]): without
+/// it, rows of agents at almost the same altitude (vertical coefficients ~1e-9) can make a QP
+/// "feasible" only at an input of 1e8 m/s², which the filter would then apply. With it, such a
+/// QP is infeasible, relaxed and counted like any other. A nominal input larger than this is
+/// passed on, never clipped (an unstable protocol diverges as it would without the filter).
+pub const INPUT_LIMIT_MPS2: f64 = 1e4;
 
 /// Who a QP row belongs to: agent `i`, held by `what`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -499,6 +569,9 @@ pub enum NeighbourSearch {
     BruteForce,
 }
 
+/// Interior braking-path times at which the backup barrier adds rows besides its minimisers.
+const BACKUP_SAMPLES: usize = 4;
+
 /// Largest swarm for which [`NeighbourSearch::Auto`] scans every pair: below this the grid's
 /// bookkeeping costs more than it saves.
 pub const BRUTE_FORCE_MAX_AGENTS: usize = 32;
@@ -510,6 +583,8 @@ pub struct FilterState {
     sol: QpSolution,
     owners: Vec<RowOwner>,
     rows: Vec<CbfRow>,
+    /// Centralized: each pair row's coefficient on u_j (−coeff for rows on Δa = u_i − u_j).
+    other: Vec<Vec3>,
     agents: Vec<AgentSlot>,
     grid: SpatialGrid,
     lists: verlet::NeighbourLists,
@@ -542,6 +617,7 @@ impl FilterState {
             sol: QpSolution::default(),
             owners: Vec::new(),
             rows: Vec::new(),
+            other: Vec::new(),
             agents,
             grid: SpatialGrid::new(),
             lists: verlet::NeighbourLists::new(),
@@ -632,6 +708,49 @@ impl SafetyFilter {
         self.barrier.as_ref()
     }
 
+    /// Agent `i` as the backup barrier sees it (`None` for a state that is not finite, which
+    /// the simulator reports).
+    fn backup_agent(&self, i: usize, p: &[Vec3], v: &[Vec3]) -> Option<backup::BackupAgent> {
+        backup::BackupAgent::new(p[i], v[i], self.settings.accel_bound(i)).ok()
+    }
+
+    /// Calls `take` with each row of the pair (`bi`, `bj`) under the backup barrier: one per
+    /// local minimiser of the pair's braking-path distance and [`BACKUP_SAMPLES`] more at
+    /// interior path times (which cover a flat or shifting minimum), with D_s inflated for the
+    /// hold and the hold term ([`backup::with_hold_term`]). While the pair is outside D_s, a
+    /// bound the backup inputs miss (the inflated h a little below 0 after a hold, the hold
+    /// term, an interior time where the distance still falls) is raised to what they achieve,
+    /// so the QP stays feasible; a pair already inside D_s keeps its rows as they are, so that
+    /// the relaxation, if needed, pulls it back out (and is counted).
+    fn backup_pair_rows(
+        &self,
+        bi: &backup::BackupAgent,
+        bj: &backup::BackupAgent,
+        dt: f64,
+        mut take: impl FnMut(backup::PairRow),
+    ) {
+        let s = &self.settings;
+        let bb = backup::BackupBarrier { gamma: s.gamma };
+        let dist = backup::hold_distance(bi, bj, s.safety_distance_m, dt);
+        let outside = (bi.p() - bj.p()).norm() >= s.safety_distance_m;
+        let (ub_i, ub_j) = (bi.backup_input(), bj.backup_input());
+        let mut each = |r: backup::PairRow, delta: Vec3| {
+            let mut r = backup::with_hold_term(r, delta, dt);
+            if outside {
+                r.bound = r.bound.max(r.coeff_i.dot(&ub_i) + r.coeff_j.dot(&ub_j));
+            }
+            take(r);
+        };
+        bb.each_pair_row(bi, bj, dist, &mut each);
+        let t_hi = bi.stop_time().max(bj.stop_time());
+        if t_hi > 0.0 {
+            for k in 1..=BACKUP_SAMPLES {
+                let (r, delta) = bb.row_at_tau(bi, bj, dist, t_hi * k as f64 / (BACKUP_SAMPLES + 1) as f64);
+                each(r, delta);
+            }
+        }
+    }
+
     /// Braking authority a_i + a_j of a pair (m/s²): the box guarantees a_max along any direction.
     fn braking_accel(&self) -> f64 {
         self.settings.accel_max.map_or(0.0, |a| 2.0 * a)
@@ -653,8 +772,12 @@ impl SafetyFilter {
         fallback: Option<(Vec3, f64)>,
         rows: &mut Vec<CbfRow>,
         owners: &mut Vec<RowOwner>,
+        unmet: &mut f64,
     ) {
         let s = &self.settings;
+        let start = rows.len();
+        // Rows before these may have no owners (decentralized pair rows): owners[k − offset].
+        let offset = rows.len() - owners.len();
         let relax = |rows: &mut [CbfRow]| {
             if let Some((fi, drift)) = fallback {
                 for (k, r) in rows.iter_mut().enumerate() {
@@ -665,6 +788,17 @@ impl SafetyFilter {
                 }
             }
         };
+        // The backup barrier: the agent's own braking path; while the agent is outside the
+        // real keep-out set its rows (for the hold-inflated one) are relaxed to what the backup
+        // input achieves, so that input stays feasible for every row.
+        let backup =
+            (s.cbf == CbfKind::Backup).then(|| backup::BackupAgent::new(p, v, s.accel_bound(i)).ok()).flatten();
+        let backup_relax = |rows: &mut [CbfRow], outside: bool| {
+            if let (Some(a), true) = (backup, outside) {
+                let ub = a.backup_input();
+                rows.iter_mut().for_each(|r| r.bound = r.bound.max(r.coeff.dot(&ub)));
+            }
+        };
         for (k, o) in s.obstacles.iter().enumerate() {
             let c = Vec3::from(o.centre);
             let rel = Relative { dp: p - c, dv: v };
@@ -672,23 +806,42 @@ impl SafetyFilter {
                 continue;
             }
             let before = rows.len();
-            self.barrier.rows(&rel, o.radius, self.braking_accel() * 0.5, dt, rows);
+            self.barrier.rows(&rel, o.radius, s.accel_bound(i), dt, rows);
             relax(&mut rows[before..]);
+            backup_relax(&mut rows[before..], rel.dp.norm() >= o.radius);
             let towards = (c - p).try_normalize(1e-12).unwrap_or(Vec3::x());
             let what = Constraint::Obstacle { index: k };
             owners.extend((before..rows.len()).map(|_| RowOwner { i, what, towards }));
         }
         let up = Vec3::z();
+        let bb = backup::BackupBarrier { gamma: s.gamma };
         if let Some(zmin) = s.altitude_min_m {
             let before = rows.len();
-            cbf::halfspace_rows(s.gamma, up, zmin, p, v, dt, rows);
+            match backup {
+                // With the hold term of a half-space nᵀp ≥ c: ½dt²·nᵀu over one hold.
+                Some(a) => {
+                    let mut r = bb.floor_row(&a, zmin + backup::hold_offset(&a, up, dt)).1;
+                    r.coeff -= up * (0.5 * dt);
+                    rows.push(r)
+                }
+                None => cbf::halfspace_rows(s.gamma, up, zmin, p, v, dt, rows),
+            }
             relax(&mut rows[before..]);
+            backup_relax(&mut rows[before..], p.z >= zmin);
             owners.extend((before..rows.len()).map(|_| RowOwner { i, what: Constraint::Floor, towards: -up }));
         }
         if let Some(zmax) = s.altitude_max_m {
             let before = rows.len();
-            cbf::halfspace_rows(s.gamma, -up, -zmax, p, v, dt, rows);
+            match backup {
+                Some(a) => {
+                    let mut r = bb.ceiling_row(&a, zmax - backup::hold_offset(&a, -up, dt)).1;
+                    r.coeff += up * (0.5 * dt);
+                    rows.push(r)
+                }
+                None => cbf::halfspace_rows(s.gamma, -up, -zmax, p, v, dt, rows),
+            }
             relax(&mut rows[before..]);
+            backup_relax(&mut rows[before..], p.z <= zmax);
             owners.extend((before..rows.len()).map(|_| RowOwner { i, what: Constraint::Ceiling, towards: up }));
         }
         if let Some(vm) = speed_limit {
@@ -698,6 +851,19 @@ impl SafetyFilter {
             rows.push(CbfRow { coeff: v * 2.0, bound: s.gamma * (vm * vm - v.norm_squared()) });
             let towards = v.try_normalize(1e-12).unwrap_or(Vec3::x());
             owners.push(RowOwner { i, what: Constraint::SpeedLimit, towards });
+        }
+        // A row no input enters (a stopped agent's speed row, the backup barrier of a stopped
+        // or receding agent) cannot go into a QP: it is left out if it holds, and its deficit
+        // is reported (as an infeasible step) if it does not.
+        let mut k = start;
+        while k < rows.len() {
+            if rows[k].coeff.norm_squared() == 0.0 {
+                *unmet = unmet.max(-rows[k].bound);
+                rows.remove(k);
+                owners.remove(k - offset);
+            } else {
+                k += 1;
+            }
         }
     }
 
@@ -733,9 +899,12 @@ impl SafetyFilter {
         let speed_limit = s.speed_limit(dt);
         st.rows.clear();
         st.owners.clear();
+        st.other.clear();
         // Largest violation of any row or bound at û, summed as `FilterQp::max_violation` sums
         // it (so the early exit below decides exactly as `solve_with_relaxation` would).
         let mut worst: f64 = 0.0;
+        // The largest deficit of a row that no input enters (backup barrier only).
+        let mut unmet: f64 = 0.0;
         let terms = PairTerms::new(s.gamma, s.safety_distance_m, dt);
         // Pair rows on Δa = u_i − u_j, i < j.
         for i in 0..n {
@@ -756,6 +925,29 @@ impl SafetyFilter {
                     CbfKind::Braking => {
                         self.barrier.rows(&rel, s.safety_distance_m, self.braking_accel(), dt, &mut st.rows)
                     }
+                    CbfKind::Backup => {
+                        // Rows on u_i and u_j separately; the coefficient on u_j goes to `other`.
+                        // A row no input enters (a pair already inside D_s, stopped or
+                        // separating) cannot go into the QP: if it fails, the step is infeasible.
+                        let (bi, bj) = (self.backup_agent(i, p, v), self.backup_agent(j, p, v));
+                        if let (Some(bi), Some(bj)) = (bi, bj) {
+                            self.backup_pair_rows(&bi, &bj, dt, |r| {
+                                if r.coeff_i.norm_squared() + r.coeff_j.norm_squared() > 0.0 {
+                                    st.rows.push(CbfRow { coeff: r.coeff_i, bound: r.bound });
+                                    st.other.push(r.coeff_j);
+                                } else {
+                                    unmet = unmet.max(-r.bound);
+                                }
+                            });
+                        }
+                        let towards = -rel.dp;
+                        let (ui, uj) = (u_hat[i], u_hat[j]);
+                        for (r, cj) in st.rows[before..].iter().zip(&st.other[before..]) {
+                            worst = worst.max(r.coeff.dot(&ui) + cj.dot(&uj) - r.bound);
+                            st.owners.push(RowOwner { i, what: Constraint::Agent { index: j }, towards });
+                        }
+                        continue;
+                    }
                 }
                 let towards = -rel.dp;
                 let (ui, uj) = (u_hat[i], u_hat[j]);
@@ -764,48 +956,51 @@ impl SafetyFilter {
                     let terms = [c.x * ui.x, c.y * ui.y, c.z * ui.z, -c.x * uj.x, -c.y * uj.y, -c.z * uj.z];
                     worst = worst.max(terms.iter().sum::<f64>() - r.bound);
                     st.owners.push(RowOwner { i, what: Constraint::Agent { index: j }, towards });
+                    st.other.push(-c);
                 }
             }
         }
         let pair_count = st.rows.len();
         for i in 0..n {
             let before = st.rows.len();
-            self.environment_rows(i, p[i], v[i], dt, speed_limit, None, &mut st.rows, &mut st.owners);
+            self.environment_rows(i, p[i], v[i], dt, speed_limit, None, &mut st.rows, &mut st.owners, &mut unmet);
             let ui = u_hat[i];
             for r in &st.rows[before..] {
                 let c = r.coeff;
                 worst = worst.max([c.x * ui.x, c.y * ui.y, c.z * ui.z].iter().sum::<f64>() - r.bound);
             }
-            let b = s.accel_bound(i);
+            let b = s.qp_bound(i, ui);
             for x in [ui.x, ui.y, ui.z] {
                 worst = worst.max(-b - x).max(x - b);
             }
         }
-        st.joint_relaxed = false;
+        st.joint_relaxed = unmet > 0.0;
+        let unenforceable = FilterStep { infeasible: unmet > 0.0, max_slack: unmet, ..FilterStep::default() };
         if worst <= 0.0 {
             // û satisfies everything: nothing to solve, no multipliers, no blockers.
             out.copy_from_slice(u_hat);
             st.blockers.iter_mut().for_each(|b| *b = None);
-            return FilterStep::default();
+            return unenforceable;
         }
 
         let qp = &mut st.qp;
         qp.target.clear();
         qp.target.extend(u_hat.iter().flat_map(|u| [u.x, u.y, u.z]));
-        reset_vars(qp, 3 * n, |k| s.accel_bound(k / 3));
+        reset_vars(qp, 3 * n, |k| s.qp_bound(k / 3, u_hat[k / 3]));
         qp.rows.clear();
         qp.rhs.clear();
         for (k, row) in st.rows.iter().enumerate() {
             let owner = st.owners[k];
             let (i, c) = (owner.i, row.coeff);
             if let (true, Constraint::Agent { index: j }) = (k < pair_count, owner.what) {
+                let o = st.other[k];
                 qp.rows.push_row([
                     (3 * i, c.x),
                     (3 * i + 1, c.y),
                     (3 * i + 2, c.z),
-                    (3 * j, -c.x),
-                    (3 * j + 1, -c.y),
-                    (3 * j + 2, -c.z),
+                    (3 * j, o.x),
+                    (3 * j + 1, o.y),
+                    (3 * j + 2, o.z),
                 ]);
             } else {
                 qp.rows.push_row([(3 * i, c.x), (3 * i + 1, c.y), (3 * i + 2, c.z)]);
@@ -820,6 +1015,8 @@ impl SafetyFilter {
             }
         }
         solve_with_relaxation(st.solver.as_mut(), qp, &mut st.sol, s.slack_weight, &mut report);
+        report.infeasible |= unenforceable.infeasible;
+        report.max_slack = report.max_slack.max(unenforceable.max_slack);
         st.joint_relaxed = report.infeasible || report.failed;
         for (i, o) in out.iter_mut().enumerate() {
             *o = Vec3::new(st.sol.x[3 * i], st.sol.x[3 * i + 1], st.sol.x[3 * i + 2]);
@@ -888,6 +1085,9 @@ impl SafetyFilter {
             NeighbourSearch::Grid => true,
             NeighbourSearch::BruteForce => false,
         };
+        // The backup barrier has no far-field bound: with an unlimited range it scans every
+        // pair (give large swarms a sensing range).
+        let use_grid = use_grid && !(s.cbf == CbfKind::Backup && s.sensing_range_m.is_none());
         // Search radius and whether skipped far pairs must be checked after the solve.
         let vmax = v.iter().map(|x| x.norm()).fold(0.0, f64::max);
         let (radius, check_far) = match s.sensing_range_m {
@@ -957,13 +1157,14 @@ impl SafetyFilter {
     fn pair_rows(
         &self,
         sensed: impl Iterator<Item = (usize, Vec3)>,
-        v: &[Vec3],
+        (p, v): (&[Vec3], &[Vec3]),
         vi: Vec3,
         ui: Vec3,
         dt: f64,
         share: AgentShare,
         rows: &mut Vec<CbfRow>,
         row_j: &mut Vec<u32>,
+        unmet: &mut f64,
     ) -> f64 {
         let s = &self.settings;
         let brake = -2.0 * s.gamma;
@@ -998,6 +1199,31 @@ impl SafetyFilter {
                     }
                 }
             }
+            // Each pair's row split around the two backup inputs, ρ_ij to i and ρ_ji to j
+            // (the fixed shares; ½ each with the brake rule): both backups meet their halves.
+            // A half no input of i enters is left out if it holds and counted if it fails.
+            CbfKind::Backup => {
+                let i = share.i;
+                let Some(bi) = self.backup_agent(i, p, v) else { return worst };
+                for (j, _) in sensed {
+                    let Some(bj) = self.backup_agent(j, p, v) else { continue };
+                    let rho = match share.rule {
+                        ShareRule::Fixed => share.fixed_share(j),
+                        ShareRule::Brake => 0.5,
+                    };
+                    let (ub_i, ub_j) = (bi.backup_input(), bj.backup_input());
+                    self.backup_pair_rows(&bi, &bj, dt, |r| {
+                        let (mine, _) = backup::split(&r, ub_i, ub_j, rho);
+                        if mine.coeff.norm_squared() > 0.0 {
+                            worst = worst.max(mine.coeff.dot(&ui) - mine.bound);
+                            rows.push(mine);
+                            row_j.push(j as u32);
+                        } else {
+                            *unmet = unmet.max(-mine.bound);
+                        }
+                    });
+                }
+            }
         }
         worst
     }
@@ -1028,6 +1254,8 @@ impl SafetyFilter {
         let (pi, vi, ui) = (p[i], v[i], u_hat[i]);
         let drift = 2.0 * s.gamma * s.gamma * s.safety_distance_m * crate::sim::metrics::VIOLATION_TOL_M;
         let share = AgentShare { rule: s.share_rule, i, share: s.share, fi: vi * (-2.0 * s.gamma), drift };
+        // The largest deficit of a row no input of i enters (backup barrier only).
+        let mut unmet = 0.0f64;
         // Largest violation of any row at û_i, as `FilterQp::max_violation` measures it.
         let mut worst = match listed {
             // Verlet candidates: the brute-force test, `‖p_i − p_j‖ ≤ R`, first, without a
@@ -1050,22 +1278,26 @@ impl SafetyFilter {
                 }
                 a.nearest2 = nearest2;
                 let sensed = w.sensed[..k].iter().copied();
-                self.pair_rows(sensed, v, vi, ui, dt, share, &mut w.rows, &mut w.row_j)
+                self.pair_rows(sensed, (p, v), vi, ui, dt, share, &mut w.rows, &mut w.row_j, &mut unmet)
             }
             None => {
                 let sensed = w.neighbours.iter().map(|&j| (j, pi - p[j]));
-                self.pair_rows(sensed, v, vi, ui, dt, share, &mut w.rows, &mut w.row_j)
+                self.pair_rows(sensed, (p, v), vi, ui, dt, share, &mut w.rows, &mut w.row_j, &mut unmet)
             }
         };
         let pairs = w.rows.len();
         let fallback = (s.share_rule == ShareRule::Brake).then_some((share.fi, share.drift));
-        self.environment_rows(i, pi, vi, dt, speed_limit, fallback, &mut w.rows, &mut w.owners);
+        self.environment_rows(i, pi, vi, dt, speed_limit, fallback, &mut w.rows, &mut w.owners, &mut unmet);
         for r in &w.rows[pairs..] {
             worst = worst.max(r.coeff.dot(&ui) - r.bound);
         }
-        let box_bound = s.accel_bound(i);
+        let box_bound = s.qp_bound(i, ui);
         if box_bound.is_finite() {
             worst = worst.max(ui.amax() - box_bound);
+        }
+        if unmet > 0.0 {
+            a.report.infeasible = true;
+            a.report.max_slack = unmet;
         }
         if worst <= 0.0 {
             return ui;
@@ -1134,6 +1366,10 @@ impl SafetyFilter {
             }
         };
         report.active = (o - ui).norm() > 1e-9;
+        if unmet > 0.0 {
+            report.infeasible = true;
+            report.max_slack = report.max_slack.max(unmet);
+        }
         a.report = report;
         if best.1 < pairs {
             let j = w.row_j[best.1] as usize;
@@ -1194,6 +1430,8 @@ impl SafetyFilter {
                 let h = root - w;
                 rho * (g * h * h * h - acc * w / root) - a > 1e-9 * (1.0 + a)
             }
+            // No bound is derived for it: it never skips a pair (see `apply_decentralized`).
+            CbfKind::Backup => false,
         }
     }
 
@@ -1811,7 +2049,8 @@ mod tests {
                     };
                     let (mut rows, mut row_j) = (Vec::new(), Vec::new());
                     let sensed = std::iter::once((other, p[me] - p[other]));
-                    f.pair_rows(sensed, &v, v[me], Vec3::zeros(), dt, share, &mut rows, &mut row_j);
+                    let mut unmet = 0.0;
+                    f.pair_rows(sensed, (&p, &v), v[me], Vec3::zeros(), dt, share, &mut rows, &mut row_j, &mut unmet);
                     assert!(row_j.iter().all(|&x| x as usize == other));
                     rows
                 };

@@ -879,6 +879,33 @@ impl Checker<'_> {
                  allow: agents' own QPs can become infeasible (each such step is relaxed and counted)",
             ));
         }
+        if s.cbf == CbfKind::Backup && s.accel_max.is_none() {
+            let unbounded: Vec<usize> =
+                self.sc.agents.iter().enumerate().filter(|(_, a)| a.accel_max.is_none()).map(|(i, _)| i + 1).collect();
+            if !unbounded.is_empty() {
+                self.push(
+                    Diagnostic::error(
+                        p.key("accel_max"),
+                        "the backup barrier needs an acceleration bound for every agent (its backup brakes at it)",
+                    )
+                    .expected_found(
+                        "safety.accel_max = <m/s²>, or accel_max on every agent",
+                        format!("no bound for agents {}", list(&unbounded)),
+                    ),
+                );
+            }
+        }
+        if s.enabled && s.cbf == CbfKind::Braking && self.sc.agents.len() > 2 {
+            self.push(
+                Diagnostic::warning(
+                    p.key("cbf"),
+                    "the braking-distance CBF counts on each pair braking with a_i + a_j along its own axis, which \
+                     an agent cannot give several neighbours at once: in a crowd its QP can be infeasible (each such \
+                     step is relaxed and counted) and D_s can be lost",
+                )
+                .help("cbf = \"backup\" (every agent's straight-line braking serves all its pairs at once) keeps the QP feasible"),
+            );
+        }
         if s.cbf == CbfKind::Braking && s.accel_max.is_none() {
             self.push(
                 Diagnostic::error(p.key("accel_max"), "the braking-distance CBF needs an acceleration bound")

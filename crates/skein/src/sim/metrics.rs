@@ -54,6 +54,20 @@ impl EnvItem {
             EnvShape::Ceiling(z) => z - p.z,
         }
     }
+
+    /// ψ₁ = ḣ + γh of the second-order barrier of this constraint for an agent at `p` (m)
+    /// moving at `v` (m/s): h = ‖p − c‖² − r² for a sphere, the signed height for a floor or
+    /// ceiling. The barrier keeps h ≥ 0 from a state with ψ₁ ≥ 0 while its rows hold.
+    pub fn psi1(&self, p: Vec3, v: Vec3, gamma: f64) -> f64 {
+        match self.shape {
+            EnvShape::Sphere { centre, radius } => {
+                let d = p - centre;
+                2.0 * d.dot(&v) + gamma * (d.norm_squared() - radius * radius)
+            }
+            EnvShape::Floor(z) => v.z + gamma * (p.z - z),
+            EnvShape::Ceiling(z) => -v.z + gamma * (z - p.z),
+        }
+    }
 }
 
 /// The obstacles (in order), the floor and the ceiling of `safety`, as the run reports them.
@@ -89,6 +103,11 @@ pub enum ViolationCause {
     /// pair was first sensed closing too fast for its barrier (see
     /// [`SafetySettings::sensing_speed_cap`]).
     SensedTooLate,
+    /// No QP was relaxed under the backup barrier, whose rows are first-order conditions at
+    /// the samples: between them a pair (or an agent and an obstacle) can drift below the
+    /// keep-out distance by a small amount (measured below 1 % of D_s in the random-scenario
+    /// tests; see [`crate::safety::backup`]). Never attributed with any other barrier.
+    HoldDrift,
     /// None of the above, and the run diverged later: its closed loop was unstable (see
     /// [`crate::sim::Divergence`]), and sample-and-hold rows do not hold between samples of a
     /// state growing without bound.
@@ -142,6 +161,8 @@ struct Attribution {
     lookback_s: f64,
     /// A finite sensing range with the sensing-speed limit off.
     sensing_unlimited_speed: bool,
+    /// The backup barrier is in use.
+    backup: bool,
 }
 
 /// Per-agent times of the last relaxed QP.
@@ -163,7 +184,20 @@ impl Relaxations {
 
 impl Episodes {
     /// One sample: `worst` (distance or clearance) for `agents` (0-based), in violation or not.
-    fn sample(&mut self, t: f64, violating: bool, worst: f64, agents: &[usize], at: &Attribution, rx: &Relaxations) {
+    /// One sample: `worst` (distance or clearance) for `agents` (0-based), in violation or not;
+    /// an infeasible step of those agents counts from `since` (s) on, or from the episode's
+    /// start less the lookback if that is earlier.
+    #[allow(clippy::too_many_arguments)]
+    fn sample(
+        &mut self,
+        t: f64,
+        violating: bool,
+        worst: f64,
+        agents: &[usize],
+        since: f64,
+        at: &Attribution,
+        rx: &Relaxations,
+    ) {
         if !violating {
             self.close();
             return;
@@ -187,7 +221,7 @@ impl Episodes {
             ep.agents = agents.iter().map(|a| a + 1).collect();
         }
         let last = rx.last(agents, at.joint);
-        if last >= ep.start_s - at.lookback_s {
+        if last >= (ep.start_s - at.lookback_s).min(since) {
             ep.last_infeasible_s = Some(ep.last_infeasible_s.map_or(last, |x: f64| x.max(last)));
         }
         ep.cause = if !at.cbf {
@@ -196,6 +230,8 @@ impl Episodes {
             ViolationCause::InfeasibleQp
         } else if at.sensing_unlimited_speed {
             ViolationCause::SensedTooLate
+        } else if at.backup {
+            ViolationCause::HoldDrift
         } else {
             ViolationCause::Unexplained
         };
@@ -267,11 +303,16 @@ pub(super) struct Metrics {
     attribution: Attribution,
     relaxed: Relaxations,
     measured: bool,
+    /// Per environment constraint and agent (k·N + i): since when ψ₁ < 0, if it is.
+    env_lost: Vec<Option<f64>>,
+    gamma: f64,
+    dt: f64,
 }
 
 impl Metrics {
-    pub fn new(windows: &[[f64; 2]], safety: &SafetySettings, cbf: bool, n: usize) -> Self {
+    pub fn new(windows: &[[f64; 2]], safety: &SafetySettings, cbf: bool, n: usize, dt: f64) -> Self {
         let env = environment(safety);
+        let env_len = env.len();
         let sensing_unlimited_speed = safety.sensing_range_m.is_some() && !safety.sensing_speed_limit;
         Self {
             grid: SpatialGrid::new(),
@@ -291,9 +332,13 @@ impl Metrics {
                 joint: safety.mode == crate::safety::FilterMode::Centralized,
                 lookback_s: (5.0 / safety.gamma).max(2.0),
                 sensing_unlimited_speed,
+                backup: safety.cbf == crate::safety::CbfKind::Backup,
             },
             relaxed: Relaxations { agent: vec![f64::NEG_INFINITY; n], any: f64::NEG_INFINITY },
             measured: false,
+            env_lost: vec![None; env_len * n],
+            gamma: safety.gamma,
+            dt,
         }
     }
 
@@ -320,6 +365,7 @@ impl Metrics {
         &mut self,
         t: f64,
         p: &[Vec3],
+        v: &[Vec3],
         ep: &[Vec3],
         listed: Option<Option<(f64, usize, usize)>>,
         lists: &mut NeighbourLists,
@@ -350,10 +396,11 @@ impl Metrics {
                     self.min_pair = (i, j);
                     self.min_t = t;
                 }
-                self.pairs.sample(t, d < ds - VIOLATION_TOL_M, d, &[i, j], &at, rx);
+                self.pairs.sample(t, d < ds - VIOLATION_TOL_M, d, &[i, j], f64::INFINITY, &at, rx);
             }
-            None => self.pairs.sample(t, false, f64::INFINITY, &[], &at, rx),
+            None => self.pairs.sample(t, false, f64::INFINITY, &[], f64::INFINITY, &at, rx),
         }
+        let n = p.len();
         for (k, item) in self.env.iter().enumerate() {
             let (mut worst, mut agent) = (f64::INFINITY, 0);
             for (i, q) in p.iter().enumerate() {
@@ -362,12 +409,21 @@ impl Metrics {
                     worst = c;
                     agent = i;
                 }
+                // When this agent's barrier precondition ψ₁ = ḣ + γh ≥ 0 for the constraint was
+                // last lost: a breach later is owed to whatever lost it then.
+                let lost = &mut self.env_lost[k * n + i];
+                if item.psi1(*q, v[i], self.gamma) < 0.0 {
+                    lost.get_or_insert(t);
+                } else {
+                    *lost = None;
+                }
             }
             self.sample.clearance[k] = (worst, agent);
             if worst < self.env_min[k].0 {
                 self.env_min[k] = (worst, agent, t);
             }
-            self.env_episodes[k].sample(t, worst < -VIOLATION_TOL_M, worst, &[agent], &at, rx);
+            let since = self.env_lost[k * n + agent].map_or(f64::INFINITY, |t0| t0 - 2.0 * self.dt);
+            self.env_episodes[k].sample(t, worst < -VIOLATION_TOL_M, worst, &[agent], since, &at, rx);
         }
         let e = ep.iter().map(|e| e.norm()).fold(0.0, f64::max);
         let eps = 1e-9;

@@ -299,7 +299,7 @@ impl System {
         let mut ep = vec![Vec3::zeros(); n];
         let mut ev = vec![Vec3::zeros(); n];
         let mut near = vec![false; n];
-        let mut m = Metrics::new(&self.sim.windows, safety, cbf, n);
+        let mut m = Metrics::new(&self.sim.windows, safety, cbf, n, dt);
         let mut qp = QpStats::default();
         qp.solver = if cbf { st.filter.solver_name().to_string() } else { "none".into() };
         let mut divergence = None;
@@ -366,7 +366,7 @@ impl System {
             }
             // After the filter, which may have found the closest pair on its way.
             let closest = if cbf { st.filter.closest_listed() } else { None };
-            m.measure(t, &st.p, &ep, closest, st.filter.lists_mut(), safety.sensing_range_m, report);
+            m.measure(t, &st.p, &st.v, &ep, closest, st.filter.lists_mut(), safety.sensing_range_m, report);
             if k % self.sim.record_every as u64 == 0 || k == self.steps || bad.is_some() {
                 observer.frame(&Frame {
                     step: k,
@@ -780,7 +780,7 @@ impl EndState {
         off.sort_by(|a, b| b.error_m.total_cmp(&a.error_m));
         off.truncate(metrics::MAX_LISTED_EPISODES);
         let reason = if count == 0 {
-            format!("every agent is within {tolerance_m} m of its reference")
+            format!("every agent is within {tolerance_m:.3} m of its reference")
         } else {
             let worst = &off[0];
             let mut parts = vec![format!(
