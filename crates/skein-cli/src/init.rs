@@ -38,7 +38,11 @@ pub const TEMPLATES: &[(&str, &str, Source)] = &[
         Source::Text(include_str!("../templates/basic.toml")),
     ),
     ("full", "every key of the format with its default value, commented", Source::Full),
-    ("paper", "the paper's five-UAV simulation (SPEC §7)", Source::Text(include_str!("../../../scenarios/paper.toml"))),
+    (
+        "paper",
+        "the paper's five-UAV simulation (docs/model.md §8)",
+        Source::Text(include_str!("../../../scenarios/paper.toml")),
+    ),
     (
         "head-on",
         "four agents swapping places on a line: a symmetric deadlock",
@@ -73,7 +77,7 @@ const fn unset(key: &'static str, example: &'static str, doc: &'static str) -> K
 /// The comments of `[safety]` ([`SafetySettings`]), in the order shown.
 pub const SAFETY_KEYS: &[KeyDoc] = &[
     key("enabled", "whether the filter runs; the metrics are measured either way"),
-    key("cbf", "or \"braking\" (braking-distance barrier; needs accel_max)"),
+    key("cbf", "or \"braking\" (braking-distance barrier; needs accel_max), or \"backup\" (jointly feasible; a bound for every agent)"),
     key("gamma", "decay rate γ (1/s)"),
     key("safety_distance_m", "D_s (m)"),
     unset("sensing_range_m", "10.0", "R_sense (m); unset: unlimited"),
@@ -131,7 +135,13 @@ pub fn full() -> String {
     let safety = serde_json::to_value(SafetySettings::default()).expect("settings serialize");
     let sim = serde_json::to_value(full_simulation()).expect("settings serialize");
     o.push('\n');
-    table(&mut o, "safety", "the CBF-QP safety filter (SPEC §6); every key may be left out", &safety, SAFETY_KEYS);
+    table(
+        &mut o,
+        "safety",
+        "the CBF-QP safety filter (docs/model.md §7); every key may be left out",
+        &safety,
+        SAFETY_KEYS,
+    );
     if let Some(d) = safety.get("deadlock") {
         o.push('\n');
         table(&mut o, "safety.deadlock", "the stall rule (a roundabout nudge)", d, DEADLOCK_KEYS);
