@@ -8,7 +8,7 @@
 
 use anyhow::{anyhow, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use skein::sim::{Frame, Observer};
+use skein::sim::{Frame, Observer, SampleMetrics};
 use skein::Vec3;
 use skein_cli::atomic::AtomicFile;
 use std::io::Write as _;
@@ -77,9 +77,8 @@ impl PlotData {
         self.infeasible.push(m.filter.infeasible || m.filter.failed);
     }
 
-    /// Folds frame `f` into the last sample: its minima and flags.
-    fn fold(&mut self, f: &Frame<'_>) {
-        let m = f.metrics;
+    /// Folds the metrics `m` of a step into the last sample: its minima and flags.
+    fn fold(&mut self, m: &SampleMetrics) {
         let last = |v: &mut Vec<f64>, x: f64| {
             if let Some(y) = v.last_mut() {
                 *y = y.min(x);
@@ -355,11 +354,19 @@ impl Observer for Recorder {
         if self.plot_on {
             let interval = f.step / self.plot_every;
             if self.interval == Some(interval) {
-                self.plot.fold(f);
+                self.plot.fold(f.metrics);
             } else {
                 self.interval = Some(interval);
                 self.plot.open(f, self.keep_agents);
             }
+        }
+    }
+
+    // Every step between recorded frames too: a breach or a close pass between frames stays in
+    // the figures' minima.
+    fn metrics(&mut self, _step: u64, _t: f64, m: &SampleMetrics) {
+        if self.plot_on && !self.plot.t.is_empty() {
+            self.plot.fold(m);
         }
     }
 
@@ -457,13 +464,39 @@ mod tests {
         assert_eq!(n, want.len());
     }
 
+    /// Frames come only every `record_every` steps, but the metrics of every step reach the
+    /// figures: a one-step dip between two recorded frames is in the data, exactly.
+    #[test]
+    fn metrics_between_recorded_frames_reach_the_figures() {
+        let steps = 1000u64;
+        let mut rec = Recorder::new(2, steps, None, false).unwrap();
+        let (p, r) = ([Vec3::zeros(); 2], [skein::reference::RefState::default(); 2]);
+        let quiet = SampleMetrics { closest: Some((3.0, 0, 1)), clearance: vec![(1.0, 0)], ..Default::default() };
+        for step in 0..=steps {
+            let metrics = if step == 505 {
+                SampleMetrics { closest: Some((0.5, 0, 1)), clearance: vec![(-0.25, 1)], ..Default::default() }
+            } else {
+                quiet.clone()
+            };
+            let t = step as f64 * 0.01;
+            if step % 10 == 0 {
+                rec.frame(&Frame { step, t, mode: 0, p: &p, v: &p, u: &p, u_hat: &p, r: &r, metrics: &metrics });
+            }
+            rec.metrics(step, t, &metrics);
+        }
+        let (plot, _) = rec.finish();
+        let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+        assert_eq!(min(&plot.closest), 0.5);
+        assert_eq!(min(&plot.clearance[0]), -0.25);
+    }
+
     /// Decimation keeps each interval's smallest distance and clearance and any infeasible
     /// step, not the first frame's: a one-step breach between samples is still in the data,
     /// exactly.
     #[test]
     fn decimation_keeps_each_interval_minimum() {
         use skein::safety::FilterStep;
-        use skein::sim::SampleMetrics;
+
         let steps = 10_000u64; // 4 steps per sample
         let mut rec = Recorder::new(2, steps, None, false).unwrap();
         let (p, r) = ([Vec3::zeros(); 2], [skein::reference::RefState::default(); 2]);

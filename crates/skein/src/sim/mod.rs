@@ -380,6 +380,7 @@ impl System {
                     metrics: &m.sample,
                 });
             }
+            observer.metrics(k, t, &m.sample);
             if bad.is_some() {
                 divergence = bad;
                 break;
@@ -483,10 +484,15 @@ pub struct Frame<'a> {
     pub metrics: &'a SampleMetrics,
 }
 
-/// Receives frames and progress from a run. Both methods default to doing nothing.
+/// Receives frames, per-step metrics and progress from a run. Every method defaults to doing
+/// nothing.
 pub trait Observer {
     /// A recorded sample.
     fn frame(&mut self, _frame: &Frame<'_>) {}
+    /// What the metrics measured at step `step` (t in s), at every step, recorded or not
+    /// (after the step's frame, if it has one): for figures that must not lose an extreme
+    /// between recorded samples.
+    fn metrics(&mut self, _step: u64, _t: f64, _metrics: &SampleMetrics) {}
     /// Progress: `step` of `total`.
     fn progress(&mut self, _step: u64, _total: u64) {}
 }
