@@ -573,7 +573,8 @@ pub struct RunSummary {
     pub steps: u64,
     /// How the run ended.
     pub status: RunStatus,
-    /// Where it diverged, if it did: the first value that was not finite.
+    /// Where it diverged, if it did: the first value that was not finite, or a position or
+    /// speed beyond [`RUNAWAY_POSITION_M`] or [`RUNAWAY_SPEED_MPS`].
     pub divergence: Option<Divergence>,
     /// Whether the safety filter ran.
     pub cbf: bool,
@@ -624,7 +625,7 @@ pub enum RunStatus {
     Diverged,
 }
 
-/// Which value stopped being finite.
+/// Which value stopped being finite (or ran away).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Quantity {
@@ -649,7 +650,13 @@ impl std::fmt::Display for Quantity {
     }
 }
 
-/// The first non-finite value of a run: where the run stopped.
+/// A position farther than this from the origin (m) counts as diverged: a thousand times what
+/// scenario validation admits for positions, references and radii.
+pub const RUNAWAY_POSITION_M: f64 = 1e9;
+/// A speed above this (m/s) counts as diverged: a thousand times what validation admits.
+pub const RUNAWAY_SPEED_MPS: f64 = 1e7;
+
+/// The first non-finite (or runaway) value of a run: where the run stopped.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Divergence {
     /// Step k.
@@ -667,10 +674,20 @@ pub struct Divergence {
 impl Divergence {
     /// The first agent, in the order of `checks`, with a vector that is not finite — or whose
     /// squared norm overflows (beyond ~1e154), past which distances and errors are no longer
-    /// numbers.
+    /// numbers — or, for a position or velocity, beyond [`RUNAWAY_POSITION_M`] or
+    /// [`RUNAWAY_SPEED_MPS`].
     fn find(step: u64, t: f64, checks: &[(Quantity, &[Vec3])]) -> Option<Self> {
         for (q, values) in checks {
-            if let Some(i) = values.iter().position(|x| !x.norm_squared().is_finite()) {
+            let limit = match q {
+                Quantity::Position => RUNAWAY_POSITION_M,
+                Quantity::Velocity => RUNAWAY_SPEED_MPS,
+                _ => f64::INFINITY,
+            };
+            let bad = |x: &Vec3| {
+                let n2 = x.norm_squared();
+                !(n2.is_finite() && n2 <= limit * limit)
+            };
+            if let Some(i) = values.iter().position(bad) {
                 let x = values[i];
                 return Some(Self {
                     step,
@@ -689,7 +706,8 @@ impl std::fmt::Display for Divergence {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "the run diverged at step {} (t = {} s): agent {}'s {} is not finite ({})",
+            "the run diverged at step {} (t = {} s): agent {}'s {} is not finite or ran away ({}; positions beyond \
+             {RUNAWAY_POSITION_M:e} m or speeds beyond {RUNAWAY_SPEED_MPS:e} m/s count as diverged)",
             self.step, self.time_s, self.agent, self.quantity, self.value
         )
     }
