@@ -61,7 +61,7 @@ pub struct SphereSwap {
     /// Protocol gains [the paper's: k1 = 1, k2 = 2, k3 = 0.5, k4 = 1].
     pub gains: Gains,
     /// The safety filter [decentralized, R_sense = 4 m, γ = 12, brake-split shares, dual
-    /// active-set, D_s = 2 m, deadlock rule on with its defaults, the sensing-speed limit]
+    /// active-set, D_s = 2 m, deadlock rule on with a push of up to 1000 m/s², the sensing-speed limit]
     pub safety: SafetySettings,
     /// Control step (s) \[default: 0.01\].
     pub dt_s: f64,
@@ -82,7 +82,10 @@ impl SphereSwap {
                 gamma: 12.0,
                 share_rule: ShareRule::Brake,
                 solver: SolverChoice::DualActiveSet,
-                deadlock: DeadlockSettings::on(),
+                // Agents that fall behind in the jam have nominal inputs of about k1·2R
+                // (230 m/s² at 10 000 agents): the default cap of 100 m/s² on the push
+                // would leave a 10 000-agent jam unresolved at the end of the hold.
+                deadlock: DeadlockSettings { max_accel_mps2: 1000.0, ..DeadlockSettings::on() },
                 ..SafetySettings::default()
             },
             dt_s: 0.01,

@@ -13,8 +13,7 @@
 //!   it is *deadlocked*. (A speed limit or the acceleration box is never a deadlock, and the
 //!   proximity test keeps the rule out of fast encounters that the filter brakes from afar.)
 //! - **Resolve.** A deadlocked agent adds to its nominal input a lateral acceleration of
-//!   magnitude a = min(`lateral_gain`·max(‖û_i‖, 0.5 m/s²), 2·a₀, `max_accel_mps2`), a₀ the
-//!   first term when the deadlock was detected, along ẑ × b̂, b̂
+//!   magnitude a = min(`lateral_gain`·max(‖û_i‖, 0.5 m/s²), `max_accel_mps2`), along ẑ × b̂, b̂
 //!   the unit direction towards its most binding constraint (largest QP multiplier; x̂ × b̂
 //!   when b̂ is vertical). Every agent turns the same way about what blocks it — a roundabout
 //!   rule — so a symmetric pair circulates past each other instead of pushing head-on. The
@@ -24,15 +23,21 @@
 //!   longer modifying its input — and in any case after `max_s` of pushing. Either way the
 //!   agent must then stall for a full `hold_s` again before it is pushed again.
 //!
-//! **Why it cannot drive agents away.** The push is bounded for an event when it starts: at
-//! most twice the push the stall called for then, itself at most `max_accel_mps2`; it lasts
-//! at most `max_s`, and between events lies at least `hold_s` without it. It therefore acts on
-//! the protocol as a bounded disturbance, and the protocol's error system (exponentially
-//! stable under Theorem 1 / Theorem 3) keeps the tracking error within a multiple of the push
-//! divided by its decay rate — it cannot feed itself. An earlier rule scaled the push with the
-//! current ‖û‖, which grows with the very error the push creates, and drove agents millions of
-//! metres away; the regression tests replay those scenarios. The proximity test keeps it out
-//! of encounters that the filter brakes from afar, where there is no deadlock to resolve.
+//! **Why it cannot drive agents away.** The push is at most `max_accel_mps2`, it lasts at
+//! most `max_s`, and between events lies at least `hold_s` without it. It therefore acts on
+//! the protocol as a bounded, intermittent disturbance, and the protocol's error system
+//! (exponentially stable under Theorem 1 / Theorem 3) keeps the tracking error within a
+//! multiple of the bound divided by its decay rate — it cannot feed itself without limit. An
+//! earlier rule scaled the push with ‖û‖ with no bound in size or time; as the error it caused
+//! grew, so did ‖û‖ and the push, and it drove agents millions of metres away (the regression
+//! tests replay those scenarios). The proximity test keeps it out of encounters that the filter
+//! brakes from afar, where there is no deadlock to resolve.
+//!
+//! Within an event the push follows ‖û‖ rather than its size when the event began: a crowd
+//! that jams with small nominal inputs and then falls behind its references needs a push that
+//! grows with them (held to twice its first size, with `max_s` = 5 s, the push left a
+//! 3000-agent `sphere-swap` 22 m from its goals at the end of the hold; following ‖û‖ for up
+//! to 10 s, within 2 mm).
 
 use crate::Vec3;
 use serde::{Deserialize, Serialize};
@@ -55,7 +60,7 @@ pub struct DeadlockSettings {
     pub lateral_gain: f64,
     /// Largest lateral acceleration (m/s²) (default: 100.0).
     pub max_accel_mps2: f64,
-    /// Longest one resolution lasts before the push stops (s) (default: 5.0).
+    /// Longest one resolution lasts before the push stops (s) (default: 10.0).
     pub max_s: f64,
     /// How near what holds an agent must be for a stall, as a fraction of D_s beyond the
     /// keep-out distance (default: 0.5).
@@ -72,7 +77,7 @@ impl Default for DeadlockSettings {
             hold_s: 1.0,
             lateral_gain: 1.0,
             max_accel_mps2: 100.0,
-            max_s: 5.0,
+            max_s: 10.0,
             proximity: 0.5,
         }
     }
@@ -126,8 +131,6 @@ pub struct DeadlockState {
     timer: Vec<f64>,
     /// Time pushed in the current event (s).
     pushed: Vec<f64>,
-    /// The current event's push (m/s²), fixed when it starts.
-    push: Vec<f64>,
     active: Vec<bool>,
     towards: Vec<Option<Vec3>>,
     /// How many times an agent entered deadlock.
@@ -144,7 +147,6 @@ impl DeadlockState {
         Self {
             timer: vec![0.0; n],
             pushed: vec![0.0; n],
-            push: vec![0.0; n],
             active: vec![false; n],
             towards: vec![None; n],
             events: 0,
@@ -202,7 +204,6 @@ impl DeadlockState {
                     self.active[i] = true;
                     self.timer[i] = 0.0;
                     self.pushed[i] = 0.0;
-                    self.push[i] = (s.lateral_gain * u_hat[i].norm().max(0.5)).min(s.max_accel_mps2);
                     self.events += 1;
                 }
             }
@@ -213,11 +214,8 @@ impl DeadlockState {
                         side = Vec3::x().cross(&b);
                     }
                     let side = side.normalize();
-                    // It follows ‖û‖ but never past twice its size when the event began, so the
-                    // error it causes cannot feed it. A non-finite û is left to the simulator
-                    // to report, not turned into a push.
-                    let push =
-                        (s.lateral_gain * u_hat[i].norm().max(0.5)).min(2.0 * self.push[i]).min(s.max_accel_mps2);
+                    // A non-finite û is left to the simulator to report, not turned into a push.
+                    let push = (s.lateral_gain * u_hat[i].norm().max(0.5)).min(s.max_accel_mps2);
                     if push.is_finite() {
                         u_hat[i] += side * push;
                     }
@@ -329,7 +327,6 @@ mod tests {
         let mut st = DeadlockState::new(1);
         let (mut pushing, mut longest, mut run, mut gap, mut shortest_gap) =
             (0usize, 0usize, 0usize, 0usize, usize::MAX);
-        let mut first = 0.0f64;
         for k in 0..5000 {
             // A stall that never resolves, with a nominal input growing without bound.
             let big = 10f64.powi(k / 500);
@@ -346,11 +343,6 @@ mod tests {
             );
             let push = (u[0] - Vec3::x() * big).norm();
             assert!(push <= s.max_accel_mps2 * (1.0 + 1e-12) + 1e-9 * big, "step {k}: push {push}");
-            if st.is_active(0) && run == 0 {
-                first = push;
-            }
-            // Within an event the push never outgrows twice where it began.
-            assert!(push <= 2.0 * first * (1.0 + 1e-12) + 1e-9 * big, "step {k}: push {push} from {first}");
             if st.is_active(0) {
                 pushing += 1;
                 run += 1;

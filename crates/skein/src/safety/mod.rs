@@ -5,6 +5,7 @@
 //! depend on the communication topology (Remark 3): pairs are chosen by sensing range alone.
 //! An infeasible QP is never hidden: the filter re-solves with one slack on every barrier row
 //! (weight `slack_weight`), keeps the acceleration box hard, and counts the step.
+//! An `Infeasible` verdict of the dedicated solver stands only when the oracle (Clarabel) agrees.
 
 pub mod backup;
 pub mod cbf;
@@ -571,6 +572,10 @@ pub enum NeighbourSearch {
 
 /// Interior braking-path times at which the backup barrier adds rows besides its minimisers.
 const BACKUP_SAMPLES: usize = 4;
+
+/// Largest row violation (in the rows' units, m/s² for most) of the oracle's answer that still
+/// counts as feasible when it overrules an `Infeasible` verdict of the dedicated solver.
+const ORACLE_FEASIBILITY_TOL: f64 = 1e-7;
 
 /// Largest swarm for which [`NeighbourSearch::Auto`] scans every pair: below this the grid's
 /// bookkeeping costs more than it saves.
@@ -1670,6 +1675,20 @@ fn solve_with_relaxation(
     if status == QpStatus::Solved {
         return;
     }
+    if status == QpStatus::Infeasible && solver.name() != "clarabel" {
+        // The dedicated solver's verdict rests on a dependence test with a tolerance; in a
+        // crowd of nearly parallel rows it can call a feasible QP infeasible. A step is counted
+        // infeasible only when the oracle agrees.
+        let t0 = Instant::now();
+        let oracle = ClarabelSolver::default().solve(qp, sol);
+        let dt = t0.elapsed().as_secs_f64();
+        report.solves += 1;
+        report.solve_time_s += dt;
+        report.max_solve_s = report.max_solve_s.max(dt);
+        if oracle == QpStatus::Solved && qp.max_violation(&sol.x) <= ORACLE_FEASIBILITY_TOL {
+            return;
+        }
+    }
     report.infeasible |= status == QpStatus::Infeasible;
     // Relax: variable n is the slack, with every barrier row gaining −s.
     let mut relaxed = FilterQp::new(qp.target.clone());
@@ -1717,6 +1736,38 @@ mod tests {
     fn filter(settings: SafetySettings) -> (SafetyFilter, FilterState) {
         let st = FilterState::new(&settings, 2);
         (SafetyFilter::new(settings).unwrap(), st)
+    }
+
+    /// A solver that calls every QP infeasible, as the dedicated solver can in a crowd of
+    /// nearly parallel rows.
+    struct CallsEverythingInfeasible;
+
+    impl QpSolver for CallsEverythingInfeasible {
+        fn name(&self) -> &'static str {
+            "pessimist"
+        }
+        fn solve(&mut self, _: &FilterQp, _: &mut QpSolution) -> QpStatus {
+            QpStatus::Infeasible
+        }
+    }
+
+    /// An `Infeasible` verdict counts only when the oracle agrees: a feasible QP is solved (to
+    /// the closed-form projection onto x₀ ≤ 1), an infeasible one (x₀ ≤ 1 and x₀ ≥ 2) is
+    /// counted and relaxed.
+    #[test]
+    fn infeasible_verdict_is_confirmed_by_the_oracle() {
+        let mut qp = FilterQp::new(vec![3.0, 0.0, 0.0]);
+        qp.rows.push_row([(0, 1.0)]);
+        qp.rhs.push(1.0);
+        let (mut sol, mut report) = (QpSolution::default(), FilterStep::default());
+        solve_with_relaxation(&mut CallsEverythingInfeasible, &mut qp, &mut sol, 1e6, &mut report);
+        assert!(!report.infeasible && !report.failed, "{report:?}");
+        assert!((sol.x[0] - 1.0).abs() < 1e-7 && sol.x[1].abs() < 1e-7, "{:?}", sol.x);
+        qp.rows.push_row([(0, -1.0)]);
+        qp.rhs.push(-2.0);
+        let (mut sol, mut report) = (QpSolution::default(), FilterStep::default());
+        solve_with_relaxation(&mut CallsEverythingInfeasible, &mut qp, &mut sol, 1e6, &mut report);
+        assert!(report.infeasible && report.max_slack > 0.0, "{report:?}");
     }
 
     /// Two agents flying at each other: the filter must change the inputs so that the sampled
