@@ -260,10 +260,14 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
         extra.insert("command".into(), json!(format!("skein {}", args.join(" "))));
         extra.insert("repetitions".into(), json!(reps));
         extra.insert("min_s".into(), json!(times[0]));
-        // The run loop's own time (summary.json: the simulation, and the CSV it streams).
-        if let Ok(text) = std::fs::read_to_string(out_dir.join("summary.json")) {
+        // The run loop's own time (timing.json: the simulation, and the CSV it streams).
+        if let Ok(text) = std::fs::read_to_string(out_dir.join("timing.json")) {
             if let Ok(v) = serde_json::from_str::<Value>(&text) {
                 extra.insert("simulation_s".into(), v["wall_time_s"].clone());
+            }
+        }
+        if let Ok(text) = std::fs::read_to_string(out_dir.join("summary.json")) {
+            if let Ok(v) = serde_json::from_str::<Value>(&text) {
                 extra.insert("qp_solver".into(), v["qp"]["solver"].clone());
                 extra.insert("violations".into(), v["violations"].clone());
             }
@@ -458,11 +462,11 @@ fn sphere_swap_case(name: &str, n: usize, quick: bool) -> Result<Case> {
     let mut timer = StepTimer { last: None, steps: Vec::with_capacity(sys.steps() as usize) };
     let mut walls = Vec::new();
     let mut s = sys.run(true, &mut timer);
-    walls.push(s.wall_time_s);
+    walls.push(s.timing.wall_time_s);
     for _ in 1..sphere_swap_runs(n, quick) {
         timer.last = None;
         let again = sys.run(true, &mut timer);
-        walls.push(again.wall_time_s);
+        walls.push(again.timing.wall_time_s);
         // Runs are deterministic; if one ever differed, report its worse outcome.
         s.violations = s.violations.max(again.violations);
         s.qp.infeasible_steps = s.qp.infeasible_steps.max(again.qp.infeasible_steps);
@@ -489,7 +493,7 @@ fn sphere_swap_case(name: &str, n: usize, quick: bool) -> Result<Case> {
     extra.insert("final_tracking_error_m".into(), json!(s.final_tracking_error_m));
     extra.insert("deadlock_events".into(), json!(s.deadlock_events));
     extra.insert("qp_solves".into(), json!(s.qp.solves));
-    extra.insert("mean_qp_s".into(), json!(s.qp.mean_solve_us * 1e-6));
+    extra.insert("mean_qp_s".into(), json!(s.timing.mean_solve_us * 1e-6));
     extra.insert("threads".into(), json!(threads()));
     Ok(Case { name: name.into(), median_s: med, extra })
 }

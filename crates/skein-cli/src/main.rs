@@ -273,7 +273,7 @@ fn load_with(spec: &str, duration: Option<f64>) -> Result<(String, Scenario)> {
     Ok(load::load_with(spec, load::Overrides { duration_s: duration, ..Default::default() })?)
 }
 
-/// Which optional outputs a run writes (summary.json is always written).
+/// Which optional outputs a run writes (summary.json and timing.json are always written).
 #[derive(Debug, Clone, Copy)]
 pub struct Outputs {
     /// trajectory.csv.
@@ -294,7 +294,7 @@ fn note_figures(figures: Option<&plots::Drawn>) {
     }
 }
 
-/// Builds and runs one scenario, writing summary.json and the chosen `outputs` into `dir`, each
+/// Builds and runs one scenario, writing summary.json, timing.json and the chosen `outputs` into `dir`, each
 /// file whole or not at all (`skein_cli::atomic`). Returns the summary and, when figures were
 /// asked for, what was drawn.
 pub fn run_to(
@@ -313,7 +313,9 @@ pub fn run_to(
     // The figures and summary are made while the writer thread finishes trajectory.csv.
     let (plot, csv) = rec.finish();
     let json = serde_json::to_string_pretty(&summary)?;
-    let written = skein_cli::atomic::write(&dir.join("summary.json"), json + "\n");
+    let timing = serde_json::to_string_pretty(&summary.timing)?;
+    let written = skein_cli::atomic::write(&dir.join("summary.json"), json + "\n")
+        .and_then(|()| skein_cli::atomic::write(&dir.join("timing.json"), timing + "\n"));
     let names: Vec<String> = system.topologies().iter().map(|t| t.name().to_string()).collect();
     let drawn = written.and_then(|()| match outputs.figures {
         true => plots::draw_all(dir, &plot, &names, &summary).map(Some),

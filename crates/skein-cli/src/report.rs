@@ -113,11 +113,11 @@ pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>, figures: 
         let _ = writeln!(o, "  DIVERGED        {d}; the run stopped there (metrics cover the steps before)");
     }
     if s.cbf {
-        let q = &s.qp;
+        let (q, t) = (&s.qp, &s.timing);
         let _ = writeln!(
             o,
             "  QP ({})   {} solves, {} active steps, {} infeasible, {} failed; mean {:.1} µs, max {:.1} µs",
-            q.solver, q.solves, q.active_steps, q.infeasible_steps, q.failed_steps, q.mean_solve_us, q.max_solve_us
+            q.solver, q.solves, q.active_steps, q.infeasible_steps, q.failed_steps, t.mean_solve_us, t.max_solve_us
         );
         if sc.safety.deadlock.enabled {
             let _ = writeln!(o, "  deadlocks       {} resolved stall events", s.deadlock_events);
@@ -126,7 +126,7 @@ pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>, figures: 
         }
     }
     let _ = writeln!(o, "  switches        {} topology, {} formation", s.topology_switches, s.formation_switches);
-    let _ = writeln!(o, "  wall time       {:.3} s", s.wall_time_s);
+    let _ = writeln!(o, "  wall time       {:.3} s", s.timing.wall_time_s);
     figures_lines(&mut o, figures);
     if let Some(d) = dir {
         let _ = writeln!(o, "  outputs         {}/", d.display());

@@ -46,14 +46,19 @@ fn paper_run_is_safe_and_tracks() {
     assert_eq!(s["formation_switches"], 1);
     let pair = s["min_distance_pair"].as_array().unwrap();
     assert!(pair.iter().all(|i| (1..=5).contains(&i.as_u64().unwrap())));
-    for key in
-        ["dt_s", "duration_s", "safety_distance_m", "min_distance_time_s", "final_tracking_error_m", "wall_time_s"]
-    {
+    for key in ["dt_s", "duration_s", "safety_distance_m", "min_distance_time_s", "final_tracking_error_m"] {
         f(&s, key);
     }
-    for key in ["solves", "active_steps", "mean_solve_us", "max_solve_us"] {
+    for key in ["solves", "active_steps"] {
         assert!(s["qp"][key].is_number(), "qp.{key}");
     }
+    // The clock's part lives in timing.json, so that summary.json reproduces.
+    let timing: Value =
+        serde_json::from_str(&std::fs::read_to_string(tmp.path().join("o/timing.json")).unwrap()).unwrap();
+    for key in ["wall_time_s", "mean_solve_us", "max_solve_us"] {
+        assert!(f(&timing, key) > 0.0, "timing.{key}");
+    }
+    assert!(s.get("wall_time_s").is_none() && s["qp"].get("mean_solve_us").is_none());
     // Outputs: the trajectory with one row per step plus the header, and the five figures.
     let csv = std::fs::read_to_string(tmp.path().join("o/trajectory.csv")).unwrap();
     let mut lines = csv.lines();
@@ -156,13 +161,9 @@ fn shipped_paper_file_equals_builtin() {
     let a = skein(tmp.path(), &["run", file.to_str().unwrap(), "--out", "a", "--quiet", "--duration", "25"]);
     let b = skein(tmp.path(), &["run", "paper", "--out", "b", "--quiet", "--duration", "25"]);
     assert!(a.status.success() && b.status.success());
-    let (mut sa, mut sb) = (summary(&tmp.path().join("a")), summary(&tmp.path().join("b")));
-    for s in [&mut sa, &mut sb] {
-        s["wall_time_s"] = Value::Null;
-        s["qp"]["mean_solve_us"] = Value::Null;
-        s["qp"]["max_solve_us"] = Value::Null;
-    }
-    assert_eq!(sa, sb);
+    // Byte for byte: nothing in summary.json depends on the clock.
+    let read = |d: &str| std::fs::read(tmp.path().join(d).join("summary.json")).unwrap();
+    assert!(read("a") == read("b"), "summaries differ");
 }
 
 #[test]
@@ -224,14 +225,9 @@ fn summary_only_run_writes_the_same_summary() {
         v.sort();
         v
     };
-    assert_eq!(files("lean"), ["summary.json"]);
+    assert_eq!(files("lean"), ["summary.json", "timing.json"]);
     assert!(files("full").iter().any(|f| f.ends_with(".svg")) && files("full").contains(&"trajectory.csv".to_string()));
-    let (mut a, mut b) = (summary(&tmp.path().join("full")), summary(&tmp.path().join("lean")));
-    for s in [&mut a, &mut b] {
-        s.as_object_mut().unwrap().remove("wall_time_s");
-        s["qp"].as_object_mut().unwrap().retain(|k, _| !k.contains("_us"));
-    }
-    assert_eq!(a, b);
+    assert_eq!(summary(&tmp.path().join("full")), summary(&tmp.path().join("lean")));
 }
 
 /// Regression (issue 11): a one-agent run printed "inf m between UAVs 1 and 1". With no pair
@@ -299,7 +295,7 @@ fn skipped_figures_are_named() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     files.sort();
-    assert_eq!(files, ["fig2_topology.svg", "fig3_distances.svg", "summary.json"]);
+    assert_eq!(files, ["fig2_topology.svg", "fig3_distances.svg", "summary.json", "timing.json"]);
 
     let out = skein(tmp.path(), &[&args[..], &["q", "--quiet"]].concat());
     assert!(out.status.success());

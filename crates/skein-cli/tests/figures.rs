@@ -137,7 +137,7 @@ fn no_clearance_figure_without_obstacles_floor_or_ceiling() {
     let want =
         ["fig2_topology", "fig3_distances", "fig4_trajectories", "fig5_tracking_error", "fig6_actual_vs_reference"];
     let want: Vec<String> =
-        want.iter().map(|n| format!("{n}.svg")).chain(std::iter::once("summary.json".into())).collect();
+        want.iter().map(|n| format!("{n}.svg")).chain(["summary.json".into(), "timing.json".into()]).collect();
     assert_eq!(files, want);
 }
 

@@ -16,13 +16,13 @@ fn names(dir: &Path) -> Vec<String> {
     v
 }
 
-/// Every file in `dir` is whole: summary.json parses, each figure is a closed SVG document,
+/// Every file in `dir` is whole: summary.json and timing.json parse, each figure is a closed SVG document,
 /// trajectory.csv has a row per step after its header; nothing else is there.
 fn assert_all_whole(dir: &Path, steps: usize) {
     for name in names(dir) {
         let text = std::fs::read_to_string(dir.join(&name)).unwrap();
         match name.as_str() {
-            "summary.json" => {
+            "summary.json" | "timing.json" => {
                 serde_json::from_str::<serde_json::Value>(&text).unwrap_or_else(|e| panic!("{name}: {e}"));
             }
             "trajectory.csv" => assert_eq!(text.lines().count(), 1 + steps + 1, "{name}: rows"),
@@ -65,7 +65,7 @@ fn a_write_failing_partway_leaves_only_whole_files() {
     assert_all_whole(&tmp.path().join("p"), steps);
     let out = limited("p");
     assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stderr));
-    assert_eq!(names(&tmp.path().join("p")).len(), 7);
+    assert_eq!(names(&tmp.path().join("p")).len(), 8);
     assert_all_whole(&tmp.path().join("p"), steps);
 }
 

@@ -431,11 +431,11 @@ impl System {
             tracking_windows,
             final_tracking_error_m: final_error,
             end,
+            timing: qp.timing(wall.elapsed().as_secs_f64()),
             qp: qp.finish(),
             topology_switches: self.schedule.switch_times().iter().filter(|&&t| t < horizon).count(),
             formation_switches: self.plan.phases().iter().skip(1).filter(|p| p.start_s < horizon).count(),
             deadlock_events: st.deadlock.events,
-            wall_time_s: wall.elapsed().as_secs_f64(),
         }
     }
 }
@@ -517,10 +517,26 @@ pub struct QpReport {
     pub failed_steps: u64,
     /// Largest slack used by a relaxed QP.
     pub max_slack: f64,
+}
+
+/// How long a run took: the clock's part of a run, kept out of [`RunSummary`]'s serialized
+/// form so that a summary reproduces byte for byte (the CLI writes it to `timing.json`).
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct RunTiming {
+    /// Wall-clock time of the run loop (s).
+    pub wall_time_s: f64,
     /// Mean time per QP solve (µs).
     pub mean_solve_us: f64,
     /// Longest QP solve (µs).
     pub max_solve_us: f64,
+}
+
+/// Timings never make two summaries of the same run differ: two runs are equal when what they
+/// measured is, whatever the clock said.
+impl PartialEq for RunTiming {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
 }
 
 #[derive(Default)]
@@ -545,6 +561,13 @@ impl QpStats {
         self.total_s += r.solve_time_s;
         self.max_s = self.max_s.max(r.max_solve_s);
     }
+    fn timing(&self, wall_s: f64) -> RunTiming {
+        RunTiming {
+            wall_time_s: wall_s,
+            mean_solve_us: if self.solves > 0 { 1e6 * self.total_s / self.solves as f64 } else { 0.0 },
+            max_solve_us: 1e6 * self.max_s,
+        }
+    }
     fn finish(self) -> QpReport {
         QpReport {
             solver: self.solver,
@@ -553,8 +576,6 @@ impl QpStats {
             infeasible_steps: self.infeasible,
             failed_steps: self.failed,
             max_slack: self.max_slack,
-            mean_solve_us: if self.solves > 0 { 1e6 * self.total_s / self.solves as f64 } else { 0.0 },
-            max_solve_us: 1e6 * self.max_s,
         }
     }
 }
@@ -612,8 +633,9 @@ pub struct RunSummary {
     pub formation_switches: usize,
     /// Times an agent entered deadlock resolution.
     pub deadlock_events: usize,
-    /// Wall-clock time of the run (s).
-    pub wall_time_s: f64,
+    /// How long it took (not serialized: `timing.json`, so that summaries are reproducible).
+    #[serde(skip)]
+    pub timing: RunTiming,
 }
 
 /// How a run ended.
