@@ -116,7 +116,7 @@ pub const SIMULATION_KEYS: &[KeyDoc] = &[
         "windows",
         "steady-state windows [start, end) (s) whose largest tracking error is reported, e.g. [[15.0, 20.0]]",
     ),
-    key("seed", "seed for anything random in the run"),
+    key("seed", "seed of every random topology or switching signal without its own seed"),
 ];
 
 /// The duration of the full template's run (s): `duration_s` has no default.

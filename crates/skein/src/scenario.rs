@@ -156,9 +156,10 @@ pub enum TopologySpec {
     Random {
         /// Name.
         name: String,
-        /// Seed (default: 0).
-        #[serde(default)]
-        seed: u64,
+        /// Seed (default: `simulation.seed` + k for the k-th random topology, k from 0, so
+        /// that one `simulation.seed` varies every random part of a campaign).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        seed: Option<u64>,
         /// The spanning tree's root, 1-based (default: 1).
         #[serde(default = "one")]
         root: usize,
@@ -222,8 +223,10 @@ impl TopologySpec {
     }
 
     /// Builds the topology for agents at `initial` positions (the number of agents is
-    /// `initial.len()`). Call [`Scenario::validate`] first for messages with key paths.
-    pub fn build(&self, initial: &[Vec3]) -> Result<Topology, String> {
+    /// `initial.len()`); a random topology without a seed of its own uses `default_seed`
+    /// ([`Scenario::topology`] passes the one `simulation.seed` implies). Call
+    /// [`Scenario::validate`] first for messages with key paths.
+    pub fn build(&self, initial: &[Vec3], default_seed: u64) -> Result<Topology, String> {
         let n = initial.len();
         let name = self.name().to_string();
         let in_range = |id: usize, what: &str| {
@@ -296,7 +299,7 @@ impl TopologySpec {
                 if !(hi.is_finite() && hi >= *weight) {
                     return Err(format!("topology {name}: weight_max {hi} is below weight {weight}"));
                 }
-                Topology::random_spanning(name.clone(), n, r, *probability, *weight, hi, *seed)
+                Topology::random_spanning(name.clone(), n, r, *probability, *weight, hi, seed.unwrap_or(default_seed))
             }
         };
         r.map_err(|e| format!("topology {name}: {e}"))
@@ -348,9 +351,9 @@ pub enum SwitchingSpec {
         min_dwell_s: f64,
         /// Maximum dwell (s).
         max_dwell_s: f64,
-        /// Seed (default: 0).
-        #[serde(default)]
-        seed: u64,
+        /// Seed (default: `simulation.seed`).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        seed: Option<u64>,
     },
 }
 
@@ -616,7 +619,7 @@ impl Scenario {
                 },
                 min_dwell_s: *min_dwell_s,
                 max_dwell_s: *max_dwell_s,
-                seed: *seed,
+                seed: seed.unwrap_or(self.simulation.seed),
             },
         })
     }
@@ -624,7 +627,14 @@ impl Scenario {
     /// The topology set.
     pub fn build_topologies(&self) -> Result<Vec<Topology>, String> {
         let initial = self.initial_positions();
-        self.topologies.iter().map(|t| t.build(&initial)).collect()
+        (0..self.topologies.len()).map(|k| self.topology(k, &initial)).collect()
+    }
+
+    /// Topology `k` for agents at `initial`, a random one without its own seed seeded from
+    /// `simulation.seed` (+ the number of random topologies before it).
+    pub fn topology(&self, k: usize, initial: &[Vec3]) -> Result<Topology, String> {
+        let before = self.topologies[..k].iter().filter(|t| matches!(t, TopologySpec::Random { .. })).count();
+        self.topologies[k].build(initial, self.simulation.seed.wrapping_add(before as u64))
     }
 
     /// The formation plan.

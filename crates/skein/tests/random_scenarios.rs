@@ -165,7 +165,7 @@ fn topology(rng: &mut ChaCha8Rng, n: usize, name: String) -> TopologySpec {
         4 => TopologySpec::KNearest { name, k: rng.random_range(1..4.min(n)), weight, mutual: rng.random_bool(0.5) },
         5 => TopologySpec::Random {
             name,
-            seed: rng.random(),
+            seed: Some(rng.random()),
             root: rng.random_range(1..=n),
             probability: round(uniform(rng, 0.0, 0.3), 3),
             weight,
@@ -245,7 +245,7 @@ fn scenario(seed: u64) -> Scenario {
                 topologies: Vec::new(),
                 min_dwell_s: lo,
                 max_dwell_s: round(lo + 2.0, 2),
-                seed: rng.random(),
+                seed: Some(rng.random()),
             })
         }
     };

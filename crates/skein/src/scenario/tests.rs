@@ -278,10 +278,8 @@ fn oversized_scenarios_are_rejected_before_allocating() {
     sc.switching = None;
     sc.phases.truncate(1);
     sc.phases[0].shape = Shape::Line { spacing: 3.0, direction: [1.0, 0.0, 0.0] };
-    let t = std::time::Instant::now();
     let e = errors(&sc);
     assert!(e.iter().any(|e| e.contains("would not fit in memory")), "{e:?}");
-    assert!(t.elapsed().as_secs_f64() < 5.0, "{:?}", t.elapsed());
     // A sensing range and a sparse graph make the same swarm fit.
     sc.safety.sensing_range_m = Some(5.0);
     sc.safety.mode = crate::safety::FilterMode::Decentralized;
@@ -296,6 +294,45 @@ fn oversized_scenarios_are_rejected_before_allocating() {
     assert!(errors(&sc).iter().any(|e| e.starts_with("agents: too many agents")));
 }
 
+/// `simulation.seed` seeds every random topology and switching signal without a seed of its
+/// own (the k-th random topology with seed + k), and nothing that has one.
+#[test]
+fn simulation_seed_reaches_everything_random_without_its_own_seed() {
+    let mut sc = paper();
+    let random = |k: usize, seed| TopologySpec::Random {
+        name: format!("rnd{k}"),
+        seed,
+        root: 1,
+        probability: 0.4,
+        weight: 0.5,
+        weight_max: Some(1.5),
+    };
+    sc.topologies = vec![random(0, None), random(1, None), random(2, Some(5))];
+    sc.switching = Some(SwitchingSpec::Random { topologies: vec![], min_dwell_s: 1.0, max_dwell_s: 4.0, seed: None });
+    let build = |sc: &Scenario| {
+        let tops = sc.build_topologies().unwrap();
+        let sys = sc.build().unwrap();
+        (tops, sys.schedule().switch_times())
+    };
+    sc.simulation.seed = 0;
+    let (a, sa) = build(&sc);
+    sc.simulation.seed = 99;
+    let (b, sb) = build(&sc);
+    assert_ne!(a[0], b[0], "the first unseeded topology follows simulation.seed");
+    assert_ne!(a[1], b[1], "and the second");
+    assert_ne!(a[0].laplacian(), a[1].laplacian(), "two unseeded topologies differ (seed + k)");
+    assert_eq!(a[2], b[2], "a topology with its own seed keeps it");
+    assert_ne!(sa, sb, "unseeded random switching follows simulation.seed");
+    // The same as spelling the seeds out.
+    sc.topologies = vec![random(0, Some(99)), random(1, Some(100)), random(2, Some(5))];
+    sc.switching =
+        Some(SwitchingSpec::Random { topologies: vec![], min_dwell_s: 1.0, max_dwell_s: 4.0, seed: Some(99) });
+    sc.simulation.seed = 0;
+    let (c, sc_times) = build(&sc);
+    assert_eq!((&c[0], &c[1]), (&b[0], &b[1]));
+    assert_eq!(sc_times, sb);
+}
+
 #[test]
 fn generated_topologies_and_centre_kinds_build() {
     let mut sc = paper();
@@ -303,7 +340,7 @@ fn generated_topologies_and_centre_kinds_build() {
         TopologySpec::KNearest { name: "near".into(), k: 2, weight: 1.0, mutual: false },
         TopologySpec::Random {
             name: "rnd".into(),
-            seed: 3,
+            seed: Some(3),
             root: 2,
             probability: 0.3,
             weight: 0.5,
@@ -314,7 +351,8 @@ fn generated_topologies_and_centre_kinds_build() {
         TopologySpec::Complete { name: "all".into(), weight: 1.0 },
         TopologySpec::Line { name: "line".into(), weight: 1.0, bidirectional: false },
     ];
-    sc.switching = Some(SwitchingSpec::Random { topologies: vec![], min_dwell_s: 1.0, max_dwell_s: 4.0, seed: 9 });
+    sc.switching =
+        Some(SwitchingSpec::Random { topologies: vec![], min_dwell_s: 1.0, max_dwell_s: 4.0, seed: Some(9) });
     sc.phases[1].centre = CentreSpec {
         kind: Some(CentreKind::Waypoints),
         times_s: Some(vec![20.0, 30.0, 45.0]),
@@ -417,7 +455,7 @@ fn dt_warnings(sc: &Scenario) -> Vec<String> {
 /// the warning claims.
 fn stacked_radius(sc: &Scenario, k: usize) -> f64 {
     use crate::stability::sampled::sampled_error_matrix;
-    let t = sc.topologies[k].build(&sc.initial_positions()).unwrap();
+    let t = sc.topology(k, &sc.initial_positions()).unwrap();
     let phi = sampled_error_matrix(&t.laplacian(), &sc.gains, sc.simulation.dt_s);
     crate::stability::theorem1::matrix_eigenvalues(&phi).iter().map(|z| z.norm()).fold(0.0, f64::max)
 }

@@ -1598,7 +1598,7 @@ impl Checker<'_> {
             return;
         }
         for (k, spec) in self.sc.topologies.iter().enumerate() {
-            let Ok(t) = spec.build(&initial) else { continue };
+            let Ok(t) = self.sc.topology(k, &initial) else { continue };
             if initial.len() < 2 || t.has_spanning_tree() {
                 continue;
             }
@@ -1749,11 +1749,14 @@ impl Checker<'_> {
         let n = initial.len();
         // (name, ρ, λ at ρ, largest stable dt, whether every eigenvalue was checked)
         let mut unstable: Vec<(String, f64, nalgebra::Complex<f64>, f64, bool)> = Vec::new();
-        for spec in self.sc.topologies.iter().filter(|t| used.contains(&t.name())) {
+        for (k, spec) in self.sc.topologies.iter().enumerate().filter(|(_, t)| used.contains(&t.name())) {
             // k-nearest graphs have no structure to exploit, and building one is O(N² log N).
             let skip_build = n > MAX_DENSE && matches!(spec, TopologySpec::KNearest { .. });
-            let spectrum =
-                if skip_build { None } else { spec.build(&initial).ok().map(|t| laplacian_spectrum(&t, MAX_DENSE)) };
+            let spectrum = if skip_build {
+                None
+            } else {
+                self.sc.topology(k, &initial).ok().map(|t| laplacian_spectrum(&t, MAX_DENSE))
+            };
             let (eig, complete) = match spectrum {
                 Some(s) if s.method != SpectrumMethod::Skipped => (included_eigenvalues(&s.eigenvalues, &g), true),
                 _ => (zero_mode(&g), false),
