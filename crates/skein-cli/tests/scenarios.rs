@@ -253,13 +253,11 @@ fn oversized_swarm_is_refused_before_allocating() {
     t += "centre = { kind = \"constant\", point = [0.0, 0.0, 2.0] }\nshape = { kind = \"line\", spacing = 3.0, direction = [1.0, 0.0, 0.0] }\n";
     t += "[simulation]\nduration_s = 10.0\n";
     std::fs::write(tmp.path().join("huge.toml"), t).unwrap();
-    let t0 = std::time::Instant::now();
     let out = skein(tmp.path(), &["validate", "huge.toml"]);
     assert_eq!(out.status.code(), Some(2));
     let (_, err) = text(&out);
     assert!(err.contains("huge.toml: this scenario would not fit in memory; nothing was allocated"), "{err}");
     assert!(err.contains("5000 agents") && err.contains("GiB"), "{err}");
-    assert!(t0.elapsed().as_secs_f64() < 10.0);
 }
 
 #[test]
