@@ -5,6 +5,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use skein::analysis::{human_duration, AnalysisReport, AnalysisSettings, Part, Progress, Stage};
 use skein::sim::System;
 use skein::stability::{DesignObjective, DesignReport, SpectrumMethod};
+use skein_cli::errln;
 use std::fmt::Write;
 use std::io::IsTerminal;
 
@@ -325,11 +326,7 @@ pub fn run_analysis(system: &System, settings: &AnalysisSettings) -> AnalysisRep
         parts.push(part);
     }
     if plan.minimum_s() > 2.0 {
-        eprintln!(
-            "warning: this analysis will take at least {}: {}",
-            human_duration(plan.minimum_s()),
-            parts.join("; ")
-        );
+        errln!("warning: this analysis will take at least {}: {}", human_duration(plan.minimum_s()), parts.join("; "));
     }
     if !std::io::stderr().is_terminal() {
         return skein::analysis::analyze(system, settings);

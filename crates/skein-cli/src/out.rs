@@ -2,7 +2,8 @@
 //!
 //! `print!` and `eprint!` panic when the write fails, which is what a closed pipe does
 //! (`skein analyze paper --json | head`). Everything the CLI prints goes through the macros
-//! here instead ([`outln!`], [`out!`] for stdout, [`errln!`] for stderr):
+//! here instead ([`outln!`](crate::outln), [`out!`](macro@crate::out) for stdout, [`errln!`](crate::errln)
+//! for stderr):
 //!
 //! - a write to stdout returns a `Result`; a closed pipe (`EPIPE`) becomes [`StdoutClosed`],
 //!   which `main` turns into a quiet exit with status 0 — the reader had all it wanted, as
@@ -53,7 +54,7 @@ pub fn stderr(args: fmt::Arguments<'_>) {
     let _ = e.write_fmt(args).and_then(|()| e.flush());
 }
 
-/// `print!` that returns `anyhow::Result<()>` instead of panicking (see [`crate::out`]).
+/// `print!` that returns `anyhow::Result<()>` instead of panicking (see [`mod@crate::out`]).
 #[macro_export]
 macro_rules! out {
     ($($arg:tt)*) => {
@@ -61,7 +62,7 @@ macro_rules! out {
     };
 }
 
-/// `println!` that returns `anyhow::Result<()>` instead of panicking (see [`crate::out`]).
+/// `println!` that returns `anyhow::Result<()>` instead of panicking (see [`mod@crate::out`]).
 #[macro_export]
 macro_rules! outln {
     () => {
@@ -72,7 +73,7 @@ macro_rules! outln {
     };
 }
 
-/// `eprintln!` that never panics: a failed write to stderr is ignored (see [`crate::out`]).
+/// `eprintln!` that never panics: a failed write to stderr is ignored (see [`mod@crate::out`]).
 #[macro_export]
 macro_rules! errln {
     ($($arg:tt)*) => {

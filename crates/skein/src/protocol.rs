@@ -101,9 +101,9 @@ mod tests {
         for axis in 0..3 {
             let eps = DMatrix::from_iterator(6, 1, errs.iter().flat_map(|e| [e.ep[axis], e.ev[axis]]));
             let deps = &f * eps;
-            for i in 0..3 {
+            for (i, ui) in u.iter().enumerate() {
                 // ė^v_i = u_i − r_ia = u_i here.
-                assert!((deps[2 * i + 1] - u[i][axis]).abs() < 1e-12);
+                assert!((deps[2 * i + 1] - ui[axis]).abs() < 1e-12);
                 assert!((deps[2 * i] - errs[i].ev[axis]).abs() < 1e-12);
             }
         }

@@ -1196,10 +1196,10 @@ impl SafetyFilter {
                     let dfall = dv * brake;
                     let before = rows.len();
                     self.barrier.rows(&Relative { dp, dv }, s.safety_distance_m, self.braking_accel(), dt, rows);
-                    for k in before..rows.len() {
-                        let r = share.take(rows[k], j, dfall, k > before);
+                    for (k, row) in rows.iter_mut().enumerate().skip(before) {
+                        let r = share.take(*row, j, dfall, k > before);
                         worst = worst.max(r.coeff.dot(&ui) - r.bound);
-                        rows[k] = r;
+                        *row = r;
                         row_j.push(j as u32);
                     }
                 }

@@ -296,7 +296,7 @@ mod tests {
                 rows.push(CbfRow { coeff: (dir + tilt) * scale * 1.02, bound: bound * 1.01 + 0.01 });
             }
         }
-        let box_bound = if case % 3 == 0 { rng.random_range(0.5..6.0) } else { f64::INFINITY };
+        let box_bound = if case.is_multiple_of(3) { rng.random_range(0.5..6.0) } else { f64::INFINITY };
         (target, rows, box_bound)
     }
 

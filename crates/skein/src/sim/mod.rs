@@ -300,8 +300,8 @@ impl System {
         let mut ev = vec![Vec3::zeros(); n];
         let mut near = vec![false; n];
         let mut m = Metrics::new(&self.sim.windows, safety, cbf, n, dt);
-        let mut qp = QpStats::default();
-        qp.solver = if cbf { st.filter.solver_name().to_string() } else { "none".into() };
+        let solver = if cbf { st.filter.solver_name().to_string() } else { "none".into() };
+        let mut qp = QpStats { solver, ..QpStats::default() };
         let mut divergence = None;
 
         while st.step <= self.steps {
@@ -367,7 +367,7 @@ impl System {
             // After the filter, which may have found the closest pair on its way.
             let closest = if cbf { st.filter.closest_listed() } else { None };
             m.measure(t, &st.p, &st.v, &ep, closest, st.filter.lists_mut(), safety.sensing_range_m, report);
-            if k % self.sim.record_every as u64 == 0 || k == self.steps || bad.is_some() {
+            if k.is_multiple_of(self.sim.record_every as u64) || k == self.steps || bad.is_some() {
                 observer.frame(&Frame {
                     step: k,
                     t,
@@ -388,12 +388,11 @@ impl System {
             if k == self.steps {
                 break;
             }
-            for i in 0..n {
-                let (p, v) = (&mut st.p[i], &mut st.v[i]);
-                self.dynamics.step(p, v, u[i], dt);
+            for ((p, v), &ui) in st.p.iter_mut().zip(st.v.iter_mut()).zip(&u) {
+                self.dynamics.step(p, v, ui, dt);
             }
             st.step += 1;
-            if k % 256 == 0 {
+            if k.is_multiple_of(256) {
                 observer.progress(k, self.steps);
             }
         }
