@@ -1,4 +1,4 @@
-//! `skein analyze` and `skein design`: the stability analysis of SPEC §5 as tables and JSON.
+//! `skein analyze` and `skein design`: the stability analysis of model §6 as tables and JSON.
 
 use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};

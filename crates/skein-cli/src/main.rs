@@ -91,7 +91,7 @@ enum Command {
         #[arg(long)]
         list: bool,
     },
-    /// Stability analysis (SPEC §5): Theorem 1 per topology, the sampled-data check at the
+    /// Stability analysis (model §6): Theorem 1 per topology, the sampled-data check at the
     /// scenario's dt, the references, Theorem 3's Lyapunov certificate and dwell time. Sized
     /// to N: parts past their size limit are skipped and listed in the report (README).
     Analyze {

@@ -1,4 +1,4 @@
-//! The whole-system stability analysis behind `skein analyze` (SPEC §3, §5): Theorem 1(b) per
+//! The whole-system stability analysis behind `skein analyze` (model §4, §6): Theorem 1(b) per
 //! topology, the sampled-data check at the scenario's dt ([`crate::stability::sampled`]), the
 //! references' feasibility (Theorem 1(a)) and continuity at phase changes (Theorems 2–3), and
 //! Theorem 3's Lyapunov certificate on the topologies the switching signal uses.
@@ -76,7 +76,7 @@ pub struct Feasibility {
     pub phases: Vec<PhaseFeasibility>,
 }
 
-/// The reference's jump at one phase change (SPEC §3 continuity).
+/// The reference's jump at one phase change (model §4 continuity).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Continuity {
     /// Phase index k ≥ 1 that starts here.
@@ -334,7 +334,7 @@ pub struct LyapunovSummary {
     pub dwell_search_skipped: bool,
 }
 
-/// Everything `skein analyze` reports (SPEC §5).
+/// Everything `skein analyze` reports (model §6).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct AnalysisReport {
     /// Scenario name.

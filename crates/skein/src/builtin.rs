@@ -15,13 +15,13 @@
 //! i.e. neighbours on the shell stay about √A ≈ 4 m apart for any N, and whatever crowd forms
 //! at the centre is held apart by the safety distance itself, so every agent senses a bounded
 //! number of others. (R is never below 2·D_s, which matters only for a handful of agents.)
-//! The reference is a smooth phase change (SPEC §3) from the shell to the antipodal shell
+//! The reference is a smooth phase change (model §4) from the shell to the antipodal shell
 //! over T = 3.75·R / v_peak (so the quintic blend's peak reference speed is v_peak, default
 //! 2 m/s), starting at 1 s, then `settle_s` of hold; the centre is fixed at (0, 0, R + 2) so
 //! every agent stays above z = 2 m. Samples are recorded every 10 steps (0.1 s); metrics are
 //! measured at every step.
 //!
-//! The safety filter is decentralized (SPEC §6: each agent solves its own 3-variable QP) with
+//! The safety filter is decentralized (model §7: each agent solves its own 3-variable QP) with
 //! a finite sensing range, R_sense = 4 m = 2·D_s, so that even a crowd packed at D_s = 2 m
 //! leaves each agent a few dozen sensed neighbours. Three choices follow from the crossing:
 //! - **A speed limit from the sensing range**, as in every scenario with a finite range. The

@@ -1,4 +1,4 @@
-//! Agent dynamics behind a small trait (SPEC §1).
+//! Agent dynamics behind a small trait (model §2).
 
 use crate::Vec3;
 
@@ -9,7 +9,7 @@ pub trait Dynamics: Send + Sync {
 }
 
 /// The double integrator ṗ = v, v̇ = u, stepped exactly under sample-and-hold:
-/// p⁺ = p + v·dt + ½u·dt², v⁺ = v + u·dt (SPEC §1; no integration error).
+/// p⁺ = p + v·dt + ½u·dt², v⁺ = v + u·dt (model §2; no integration error).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct DoubleIntegrator;
 

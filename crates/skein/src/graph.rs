@@ -1,4 +1,4 @@
-//! Directed weighted communication graphs and their Laplacians (SPEC §2, paper §2.1, Lemma 1).
+//! Directed weighted communication graphs and their Laplacians (model §3, paper §2.1, Lemma 1).
 //!
 //! Convention: weight `a_ij > 0` means agent *i receives from* agent *j* (edge j → i).
 //! The in-degree is d_i = Σ_j a_ij and the Laplacian is L = D − A, so L·1 = 0.
@@ -36,7 +36,7 @@ pub struct Edge {
 
 /// A communication topology G_h: a directed weighted graph on `n` agents.
 ///
-/// Stored as in-neighbour lists, which is what the protocol (SPEC §4) needs per step.
+/// Stored as in-neighbour lists, which is what the protocol (model §5) needs per step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Topology {
     name: String,
@@ -149,7 +149,7 @@ impl Topology {
         a
     }
 
-    /// Laplacian L = D − A (SPEC §2), with D the diagonal of in-degrees.
+    /// Laplacian L = D − A (model §3), with D the diagonal of in-degrees.
     pub fn laplacian(&self) -> DMatrix<f64> {
         let mut l = -self.adjacency();
         for i in 0..self.n {
@@ -372,7 +372,7 @@ mod tests {
 
     #[test]
     fn laplacian_of_paper_tree_matches_hand_computation() {
-        // G1 of SPEC §7 (0-based): 0→1, 0→2, 1→3, 2→4.
+        // G1 of model §8 (0-based): 0→1, 0→2, 1→3, 2→4.
         let g = Topology::from_edges("G1", 5, &[e(0, 1), e(0, 2), e(1, 3), e(2, 4)]).unwrap();
         let l = g.laplacian();
         #[rustfmt::skip]

@@ -2,15 +2,16 @@
 //!
 //! A library implementation of Wei, Zhang, Song & Guo, *Formation Control for UAVs Considering
 //! Safety Constraints Based on Control Barrier Functions with Switched Trajectories and
-//! Switching Communication Topologies* (Sensors 2026), as written out in the project's SPEC:
+//! Switching Communication Topologies* (Sensors 2026). The model it implements is
+//! `docs/model.md` in the repository, cited throughout as "model §n":
 //!
-//! - [`graph`]: directed topologies, Laplacians, spanning trees (SPEC §2, Lemma 1);
-//! - [`protocol`]: the formation protocol, paper eq. 3 (SPEC §4);
-//! - [`switching`]: switching signals σ(t) and their schedules (SPEC §2);
-//! - [`reference`](mod@reference): switched references, shapes and smooth phase changes (SPEC §3);
-//! - [`dynamics`]: the exact sample-and-hold double integrator (SPEC §1);
-//! - [`safety`]: barrier kinds, the CBF-QP filter and deadlock resolution (SPEC §6);
-//! - [`qp`]: the safety filter's QPs and solvers behind the [`qp::QpSolver`] trait (SPEC §6);
+//! - [`graph`]: directed topologies, Laplacians, spanning trees (model §3, Lemma 1);
+//! - [`protocol`]: the formation protocol, paper eq. 3 (model §5);
+//! - [`switching`]: switching signals σ(t) and their schedules (model §3);
+//! - [`reference`](mod@reference): switched references, shapes and smooth phase changes (model §4);
+//! - [`dynamics`]: the exact sample-and-hold double integrator (model §2);
+//! - [`safety`]: barrier kinds, the CBF-QP filter and deadlock resolution (model §7);
+//! - [`qp`]: the safety filter's QPs and solvers behind the [`qp::QpSolver`] trait (model §7);
 //! - [`sim`]: the fixed-step simulator and its run summary;
 //! - [`scenario`]: serde scenario descriptions that build a [`sim::System`];
 //! - [`builtin`]: scenarios generated in code, such as the scalable `sphere-swap`.

@@ -1,4 +1,4 @@
-//! The distributed formation protocol (paper eq. 3, SPEC §4).
+//! The distributed formation protocol (paper eq. 3, model §5).
 //!
 //! ```text
 //! u_i = r_ia − k1·e_i^p − k2·e_i^v − Σ_j a_ij^σ(t) [ k3·(e_i^p − e_j^p) + k4·(e_i^v − e_j^v) ]
@@ -9,7 +9,7 @@ use crate::graph::Topology;
 use crate::Vec3;
 use serde::{Deserialize, Serialize};
 
-/// Protocol gains k1..k4 (SPEC §4). All must be finite and ≥ 0.
+/// Protocol gains k1..k4 (model §5). All must be finite and ≥ 0.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Gains {
@@ -24,7 +24,7 @@ pub struct Gains {
 }
 
 impl Gains {
-    /// The paper's gains as SPEC §7 fixes them: k1 = 1, k2 = 2, k3 = 0.5, k4 = 1.
+    /// The paper's gains as model §8 fixes them: k1 = 1, k2 = 2, k3 = 0.5, k4 = 1.
     pub const PAPER: Gains = Gains { k1: 1.0, k2: 2.0, k3: 0.5, k4: 1.0 };
 
     /// The gains as an array [k1, k2, k3, k4].
@@ -71,7 +71,7 @@ mod tests {
     use nalgebra::DMatrix;
 
     /// The stacked per-axis closed loop must be ε̇ = F ε with
-    /// F = I ⊗ [[0,1],[−k1,−k2]] − L ⊗ [[0,0],[k3,k4]] (SPEC §4).
+    /// F = I ⊗ [[0,1],[−k1,−k2]] − L ⊗ [[0,0],[k3,k4]] (model §5).
     #[test]
     fn protocol_matches_stacked_error_matrix() {
         let g = Topology::from_edges(

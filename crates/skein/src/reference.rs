@@ -1,4 +1,4 @@
-//! Switched reference trajectories (SPEC §3): centre trajectories, formation shapes, phases and
+//! Switched reference trajectories (model §4): centre trajectories, formation shapes, phases and
 //! the C² smooth blend between phases.
 //!
 //! Every reference is built from analytic primitives, so r_iv = d r_ip/dt and r_ia = d r_iv/dt
@@ -336,7 +336,7 @@ impl Centre {
     }
 }
 
-/// A formation shape: per-agent offsets δ_i from the centre (SPEC §3).
+/// A formation shape: per-agent offsets δ_i from the centre (model §4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum Shape {
@@ -492,7 +492,7 @@ impl Shape {
     }
 }
 
-/// How a phase begins (SPEC §3).
+/// How a phase begins (model §4).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum Transition {
@@ -543,7 +543,7 @@ pub struct RefsAt {
     pub blend_from: Option<(RefState, [f64; 3])>,
 }
 
-/// A formation plan: phases k = 0, 1, … starting at t_k (SPEC §3).
+/// A formation plan: phases k = 0, 1, … starting at t_k (model §4).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FormationPlan {
     agents: usize,
@@ -651,7 +651,7 @@ impl FormationPlan {
     }
 
     /// The jump r_i(t_k⁺) − r_i(t_k⁻) in position (m) and velocity (m/s) at phase `k` ≥ 1,
-    /// largest over agents (zero for smooth transitions; SPEC §3 continuity).
+    /// largest over agents (zero for smooth transitions; model §4 continuity).
     pub fn jump_at(&self, k: usize) -> (f64, f64) {
         let t = self.phases[k].start_s;
         let mut worst = (0.0f64, 0.0f64);

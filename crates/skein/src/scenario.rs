@@ -45,7 +45,7 @@ pub struct Scenario {
     pub switching: Option<SwitchingSpec>,
     /// Formation phases in time order.
     pub phases: Vec<PhaseSpec>,
-    /// The safety filter (default: SPEC §7's settings).
+    /// The safety filter (default: model §8's settings).
     #[serde(default)]
     pub safety: SafetySettings,
     /// Step, horizon, windows.
@@ -326,7 +326,7 @@ pub struct TableEntry {
     pub topology: String,
 }
 
-/// The switching signal, naming topologies (SPEC §2).
+/// The switching signal, naming topologies (model §3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum SwitchingSpec {

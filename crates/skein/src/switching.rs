@@ -1,4 +1,4 @@
-//! Switching signals σ(t): which topology is active when (SPEC §2).
+//! Switching signals σ(t): which topology is active when (model §3).
 //!
 //! σ is piecewise constant and right-continuous. A [`SwitchingSignal`] describes it; a
 //! [`Schedule`] is its realisation on a horizon, with every switching instant on a step boundary.
@@ -30,7 +30,7 @@ pub enum SwitchingError {
     DwellBounds { min_s: f64, max_s: f64 },
 }
 
-/// A switching signal (SPEC §2). Modes are 0-based indices into the topology set.
+/// A switching signal (model §3). Modes are 0-based indices into the topology set.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum SwitchingSignal {

@@ -1,5 +1,5 @@
 //! The filter enforces the CBF at sample instants; the sampled trajectory must still never go
-//! below D_s (SPEC §6, sample-and-hold robustness in `safety::cbf`).
+//! below D_s (model §7, sample-and-hold robustness in `safety::cbf`).
 
 use proptest::prelude::*;
 use skein::dynamics::{DoubleIntegrator, Dynamics};

@@ -1,4 +1,4 @@
-//! The safety filter's quadratic programs and the solvers behind a small trait (SPEC §6).
+//! The safety filter's quadratic programs and the solvers behind a small trait (model §7).
 //!
 //! Every filter QP has the form
 //!

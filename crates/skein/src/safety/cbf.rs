@@ -1,4 +1,4 @@
-//! Control barrier functions for a pair of double integrators (SPEC §6, paper §4.2, eq. 39–40).
+//! Control barrier functions for a pair of double integrators (model §7, paper §4.2, eq. 39–40).
 //!
 //! A barrier sees the relative state Δp = p_i − p_j, Δv = v_i − v_j of agent i with respect to j
 //! (or to a fixed obstacle, for which v_j = u_j = 0) and produces linear rows on the relative
@@ -47,7 +47,7 @@ pub trait Barrier: Send + Sync {
     fn rows(&self, rel: &Relative, dist: f64, accel: f64, dt: f64, out: &mut Vec<CbfRow>);
 }
 
-/// Second-order (exponential) CBF: h = ‖Δp‖² − D², enforce (d/dt + γ)² h ≥ 0 (SPEC §6):
+/// Second-order (exponential) CBF: h = ‖Δp‖² − D², enforce (d/dt + γ)² h ≥ 0 (model §7):
 /// −2Δpᵀ(u_i − u_j) ≤ 2‖Δv‖² + 4γΔpᵀΔv + γ²h at the sample, plus the end-of-hold row
 /// described in the module docs.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -130,7 +130,7 @@ impl Barrier for SecondOrderCbf {
     }
 }
 
-/// Braking-distance CBF (Wang, Ames & Egerstedt 2017; SPEC §6): with a = a_i + a_j, d = ‖Δp‖,
+/// Braking-distance CBF (Wang, Ames & Egerstedt 2017; model §7): with a = a_i + a_j, d = ‖Δp‖,
 /// h = √(2a(d − D)) + ΔpᵀΔv/d, enforce ḣ ≥ −γh³:
 /// −Δpᵀ(u_i − u_j) ≤ γh³d + ‖Δv‖² − (ΔpᵀΔv)²/d² + a·ΔpᵀΔv/√(2a(d − D)).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -173,7 +173,7 @@ impl Barrier for BrakingCbf {
     }
 }
 
-/// Rows of a half-space constraint nᵀp ≥ c (a floor or ceiling; SPEC §6) with the second-order
+/// Rows of a half-space constraint nᵀp ≥ c (a floor or ceiling; model §7) with the second-order
 /// form on the linear barrier h = nᵀp − c. Under a held input,
 /// ψ₂(τ) = nᵀu·q(τ) + a₀ + a₁τ, q(τ) = 1 + 2γτ + ½γ²τ², a₀ = 2γnᵀv + γ²h, a₁ = γ²nᵀv,
 /// is exactly linear in u for each τ, so ψ₂ ≥ 0 over the whole hold is the single condition

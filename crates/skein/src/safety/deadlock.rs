@@ -1,4 +1,4 @@
-//! Deadlock detection and resolution for CBF-QP filters (SPEC §6). Off by default: it is
+//! Deadlock detection and resolution for CBF-QP filters (model §7). Off by default: it is
 //! skein's addition to the paper's method, which has none.
 //!
 //! A CBF-QP can stall symmetric configurations: each agent's filtered input cancels the

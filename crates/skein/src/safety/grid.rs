@@ -1,4 +1,4 @@
-//! A uniform spatial grid for neighbour search (SPEC §6: agent i only needs the agents it
+//! A uniform spatial grid for neighbour search (model §7: agent i only needs the agents it
 //! senses, ‖p_i − p_j‖ ≤ R_sense).
 //!
 //! Space is cut into cubes of side `cell` ≥ the search radius, so every agent within the radius

@@ -1,4 +1,4 @@
-//! The CBF-QP safety filter (SPEC §6, paper §4, QP of eq. 41) and deadlock resolution.
+//! The CBF-QP safety filter (model §7, paper §4, QP of eq. 41) and deadlock resolution.
 //!
 //! The filter returns u* = argmin Σ_i ‖u_i − û_i‖² subject to every sensed pair's barrier rows
 //! (see [`cbf`]), obstacle and altitude rows and, when set, |u_i|∞ ≤ a_max. Safety does not
@@ -83,7 +83,7 @@ impl SolverChoice {
     }
 }
 
-/// How a pair's bound is split between its two agents in decentralized mode (SPEC §6:
+/// How a pair's bound is split between its two agents in decentralized mode (model §7:
 /// ρ_ij + ρ_ji = 1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -96,7 +96,7 @@ pub enum ShareRule {
     /// Split each pair's bound around a common braking fallback u_i^f = −2γ·v_i that both
     /// agents can compute from sensed states: for a row gᵀ(u_i − u_j) ≤ k agent i keeps
     /// gᵀu_i ≤ gᵀu_i^f + ½(k − gᵀ(u_i^f − u_j^f)), and j the mirror image, so the two bounds
-    /// add up to k exactly (ρ_ij + ρ_ji = 1 in the SPEC's sense, with state-dependent shares).
+    /// add up to k exactly (ρ_ij + ρ_ji = 1 as in model §7.3, with state-dependent shares).
     /// For the second-order CBF the fallback satisfies every pair's τ = 0 row whenever h ≥ 0
     /// (under Δa = −2γΔv the row reads 0 ≤ 2‖Δv‖² + γ²h), so u_i^f is feasible for agent i's
     /// own QP — no agent is ever counted on to move out of a neighbour's way when it cannot,
@@ -124,7 +124,7 @@ pub struct Obstacle {
     pub radius: f64,
 }
 
-/// Settings of the safety filter (SPEC §6). Defaults follow the paper (SPEC §7).
+/// Settings of the safety filter (model §7). Defaults follow the paper (model §8).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SafetySettings {
@@ -1054,7 +1054,7 @@ impl SafetyFilter {
         report
     }
 
-    /// The decentralized filter (SPEC §6): agent i solves min ‖u_i − û_i‖² over its own input,
+    /// The decentralized filter (model §7): agent i solves min ‖u_i − û_i‖² over its own input,
     /// with share ρ of every sensed pair's bound, independently of the others.
     ///
     /// **Neighbours.** With a finite sensing range R the agents within R are found with a
@@ -1516,7 +1516,7 @@ fn second_order_pair(t: &PairTerms, dp: Vec3, dv: Vec3) -> (CbfRow, Option<CbfRo
     (t.sample.row_without_dv(dp, pv, vv, h), t.hold.map(|k| k.row(dp, dv, pv, vv, h)))
 }
 
-/// How agent i takes its part of a pair row (SPEC §6): a fixed share of the bound — ρ when i
+/// How agent i takes its part of a pair row (model §7): a fixed share of the bound — ρ when i
 /// is the pair's lower index, 1 − ρ otherwise, so the two parts add up to the bound — or the
 /// brake split around the common fallback u^f = −2γv (`fi` = u_i^f, m/s²).
 #[derive(Debug, Clone, Copy)]

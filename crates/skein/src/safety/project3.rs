@@ -22,7 +22,7 @@
 //!
 //! The answer is the unique optimum of the strictly convex QP; the filter's tests hold it to
 //! Clarabel's KKT conditions. Anything this kernel does not finish (infeasible rows, the
-//! iteration cap) goes to the general solvers, which relax and report (SPEC §6).
+//! iteration cap) goes to the general solvers, which relax and report (model §7).
 
 use super::cbf::CbfRow;
 use crate::Vec3;

@@ -1,4 +1,4 @@
-//! Verlet neighbour lists: the agents each agent senses (‖p_i − p_j‖ ≤ R, SPEC §6), kept
+//! Verlet neighbour lists: the agents each agent senses (‖p_i − p_j‖ ≤ R, model §7), kept
 //! across steps instead of searched for every step.
 //!
 //! At a rebuild every agent lists, from a [`SpatialGrid`], the agents within R + s, where the

@@ -3,7 +3,7 @@ use crate::reference::Sine;
 use crate::safety::{CbfKind, FilterMode, ShareRule};
 use crate::sim::{Frame, Observer};
 
-/// SPEC §7's scenario, written in Rust (the TOML file is tested by the CLI).
+/// model §8's scenario, written in Rust (the TOML file is tested by the CLI).
 fn paper() -> Scenario {
     let ax = |poly: Vec<f64>, sines: Vec<Sine>| AxisSignal { poly, sines };
     let c0 = CentreSpec::axes(

@@ -1530,7 +1530,7 @@ impl Checker<'_> {
             }
         }
         if s.enabled && s.cbf == CbfKind::SecondOrder && close.is_empty() && s.gamma.is_finite() && s.gamma > 0.0 {
-            // ḣ + γh ≥ 0 at t = 0 keeps h ≥ 0 for ever (SPEC §6); check pairs within 2 D_s.
+            // ḣ + γh ≥ 0 at t = 0 keeps h ≥ 0 for ever (model §7); check pairs within 2 D_s.
             let vel: Vec<Vec3> = self.sc.agents.iter().map(|a| Vec3::from(a.v)).collect();
             for (i, j, _) in close_pairs(&pos, 2.0 * ds, 64) {
                 let (dp, dv) = (pos[i] - pos[j], vel[i] - vel[j]);

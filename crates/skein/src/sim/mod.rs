@@ -1,18 +1,18 @@
-//! The fixed-step simulator (SPEC §1–§6 together).
+//! The fixed-step simulator (model §2–§7 together).
 //!
 //! A [`System`] is immutable structure (agents, topologies, switching signal, formation plan,
 //! gains, safety filter, step); a [`SimState`] holds what evolves. One step k, at t = k·dt:
 //!
 //! ```text
 //! σ   ← schedule.mode_at_step(k)                 // switches sit on step boundaries
-//! r_i ← plan.reference(i, t)                     // SPEC §3
+//! r_i ← plan.reference(i, t)                     // model §4
 //! e_i ← (p_i − r_ip, v_i − r_iv)
 //! measure min distance, violations, tracking windows at t
 //! û   ← protocol(gains, G_σ, e, r_a)             // paper eq. 3
-//! û   ← deadlock rule(û)                         // SPEC §6, only with the filter on
+//! û   ← deadlock rule(û)                         // model §7, only with the filter on
 //! u*  ← filter(p, v, û) or û                     // CBF-QP, paper eq. 41
 //! observer.frame(t, p, v, u*, û, r)
-//! (p, v) ← exact sample-and-hold step under u*   // SPEC §1 (not at the last sample)
+//! (p, v) ← exact sample-and-hold step under u*   // model §2 (not at the last sample)
 //! ```
 
 pub mod metrics;

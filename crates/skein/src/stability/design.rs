@@ -35,7 +35,7 @@
 //! Unless the bounds force k3 = k4 = 0 (both upper bounds 0), candidates with k3 = k4 = 0 are
 //! never scored or proposed, under either objective ([`DesignReport::coupling_required`]):
 //! without k3, k4 the agents track their own references independently and nothing keeps the
-//! formation together when one is pushed off (SPEC §4). When the certified α is set by the
+//! formation together when one is pushed off (model §5). When the certified α is set by the
 //! own-tracking mode λ = 0 (z² + k2z + k1, the common case), α does not depend on k3, k4, and
 //! the coupling proposed is simply where the search stopped among equally good gains.
 //!

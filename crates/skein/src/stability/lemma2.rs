@@ -1,4 +1,4 @@
-//! Lemma 2 (SPEC §5): the Hurwitz test for a monic complex quadratic, and its closed-form roots.
+//! Lemma 2 (model §6): the Hurwitz test for a monic complex quadratic, and its closed-form roots.
 //!
 //! z² + (a1 + i·b1)z + (a2 + i·b2) has both roots in the open left half-plane iff
 //! m1 = a1 > 0 and m2 = a1²·a2 + a1·b1·b2 − b2² > 0.

@@ -1,4 +1,4 @@
-//! Theorem 3 (SPEC §5): multiple Lyapunov functions V_h = εᵀP_hε for ε̇ = F_σ ε.
+//! Theorem 3 (model §6): multiple Lyapunov functions V_h = εᵀP_hε for ε̇ = F_σ ε.
 //!
 //! A certificate is (α > 0, μ ≥ 1, P_1..P_M) with
 //!

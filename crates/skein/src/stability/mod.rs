@@ -1,4 +1,4 @@
-//! Stability analysis: the paper's Lemma 2 and Theorems 1 and 3 (SPEC §5), with checkable
+//! Stability analysis: the paper's Lemma 2 and Theorems 1 and 3 (model §6), with checkable
 //! certificates, and a gain design on top.
 //!
 //! - [`lemma2`]: the Hurwitz test of a complex quadratic and its closed-form roots;

@@ -1,8 +1,8 @@
 //! Sampled-data stability of the protocol: the error system under sample-and-hold at step dt
-//! (SPEC §1, §4), which Theorem 1 (continuous time) does not see.
+//! (model §2, §5), which Theorem 1 (continuous time) does not see.
 //!
 //! # The discrete error system
-//! Per axis, agent i has ṗ = v, v̇ = u with u held over each step [t_k, t_k + dt) (SPEC §1), and
+//! Per axis, agent i has ṗ = v, v̇ = u with u held over each step [t_k, t_k + dt) (model §2), and
 //! the protocol computes u_i(t_k) from the errors at t_k:
 //!
 //! ```text

@@ -1,4 +1,4 @@
-//! Theorem 1(b) per topology (SPEC §5): for every eigenvalue λ = a + i·b of L_h the quadratic
+//! Theorem 1(b) per topology (model §6): for every eigenvalue λ = a + i·b of L_h the quadratic
 //! z² + (k2 + λk4)z + (k1 + λk3) must be Hurwitz, checked with Lemma 2's margins.
 //!
 //! # Where the eigenvalues come from, and what that costs
@@ -116,7 +116,7 @@ pub struct TopologyReport {
     pub theorem1: Option<Theorem1>,
 }
 
-/// True when the gains are the consensus case k1 = k2 = 0 (SPEC §4).
+/// True when the gains are the consensus case k1 = k2 = 0 (model §5).
 pub fn is_consensus_only(gains: &Gains) -> bool {
     gains.k1 == 0.0 && gains.k2 == 0.0
 }
