@@ -260,17 +260,16 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
         extra.insert("command".into(), json!(format!("skein {}", args.join(" "))));
         extra.insert("repetitions".into(), json!(reps));
         extra.insert("min_s".into(), json!(times[0]));
+        let read_json = |name: &str| -> Option<Value> {
+            serde_json::from_str(&std::fs::read_to_string(out_dir.join(name)).ok()?).ok()
+        };
         // The run loop's own time (timing.json: the simulation, and the CSV it streams).
-        if let Ok(text) = std::fs::read_to_string(out_dir.join("timing.json")) {
-            if let Ok(v) = serde_json::from_str::<Value>(&text) {
-                extra.insert("simulation_s".into(), v["wall_time_s"].clone());
-            }
+        if let Some(v) = read_json("timing.json") {
+            extra.insert("simulation_s".into(), v["wall_time_s"].clone());
         }
-        if let Ok(text) = std::fs::read_to_string(out_dir.join("summary.json")) {
-            if let Ok(v) = serde_json::from_str::<Value>(&text) {
-                extra.insert("qp_solver".into(), v["qp"]["solver"].clone());
-                extra.insert("violations".into(), v["violations"].clone());
-            }
+        if let Some(v) = read_json("summary.json") {
+            extra.insert("qp_solver".into(), v["qp"]["solver"].clone());
+            extra.insert("violations".into(), v["violations"].clone());
         }
         say(Case { name: name.into(), median_s: med, extra }, &mut cases);
     }

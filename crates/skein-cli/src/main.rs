@@ -294,8 +294,8 @@ fn note_figures(figures: Option<&plots::Drawn>) {
     }
 }
 
-/// Builds and runs one scenario, writing summary.json, timing.json and the chosen `outputs` into `dir`, each
-/// file whole or not at all (`skein_cli::atomic`). Returns the summary and, when figures were
+/// Builds and runs one scenario, writing summary.json, timing.json and the chosen `outputs`
+/// into `dir`, each file whole or not at all (`skein_cli::atomic`). Returns the summary and, when figures were
 /// asked for, what was drawn.
 pub fn run_to(
     sc: &Scenario,

@@ -2,8 +2,8 @@
 //!
 //! `print!` and `eprint!` panic when the write fails, which is what a closed pipe does
 //! (`skein analyze paper --json | head`). Everything the CLI prints goes through the macros
-//! here instead ([`outln!`](crate::outln), [`out!`](macro@crate::out) for stdout, [`errln!`](crate::errln)
-//! for stderr):
+//! here instead ([`outln!`](crate::outln), [`out!`](macro@crate::out) for stdout,
+//! [`errln!`](crate::errln) for stderr):
 //!
 //! - a write to stdout returns a `Result`; a closed pipe (`EPIPE`) becomes [`StdoutClosed`],
 //!   which `main` turns into a quiet exit with status 0 — the reader had all it wanted, as

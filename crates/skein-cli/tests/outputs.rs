@@ -16,8 +16,8 @@ fn names(dir: &Path) -> Vec<String> {
     v
 }
 
-/// Every file in `dir` is whole: summary.json and timing.json parse, each figure is a closed SVG document,
-/// trajectory.csv has a row per step after its header; nothing else is there.
+/// Every file in `dir` is whole: summary.json and timing.json parse, each figure is a closed
+/// SVG document, trajectory.csv has a row per step after its header; nothing else is there.
 fn assert_all_whole(dir: &Path, steps: usize) {
     for name in names(dir) {
         let text = std::fs::read_to_string(dir.join(&name)).unwrap();

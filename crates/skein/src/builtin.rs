@@ -45,7 +45,7 @@ use crate::reference::{Shape, Transition};
 use crate::safety::{DeadlockSettings, FilterMode, SafetySettings, ShareRule, SolverChoice};
 use crate::scenario::{AgentSpec, CentreSpec, PhaseSpec, Scenario, TopologySpec};
 use crate::sim::SimSettings;
-use crate::Vec3;
+use crate::{tidy, Vec3};
 
 /// Parameters of the `sphere-swap` scenario (see the module docs; defaults in brackets).
 #[derive(Debug, Clone, PartialEq)]
@@ -61,7 +61,8 @@ pub struct SphereSwap {
     /// Protocol gains [the paper's: k1 = 1, k2 = 2, k3 = 0.5, k4 = 1].
     pub gains: Gains,
     /// The safety filter [decentralized, R_sense = 4 m, γ = 12, brake-split shares, dual
-    /// active-set, D_s = 2 m, deadlock rule on with a push of up to 1000 m/s², the sensing-speed limit]
+    /// active-set, D_s = 2 m, deadlock rule on with a push of up to 1000 m/s², the
+    /// sensing-speed limit]
     pub safety: SafetySettings,
     /// Control step (s) \[default: 0.01\].
     pub dt_s: f64,
@@ -166,11 +167,6 @@ impl SphereSwap {
             },
         }
     }
-}
-
-/// `t` rounded to 1 ns, so that whole numbers of steps print as such.
-fn tidy(t: f64) -> f64 {
-    (t * 1e9).round() / 1e9
 }
 
 /// The `sphere-swap` scenario for `n` agents with the default parameters ([`SphereSwap`]).

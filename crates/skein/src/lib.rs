@@ -35,6 +35,16 @@ pub mod switching;
 /// A 3-D vector (m, m/s or m/s² depending on context).
 pub type Vec3 = nalgebra::Vector3<f64>;
 
+/// `v` rounded to 1 ns (or 1e-9 of its unit) to drop binary noise, so that 14 689 × 0.01 s
+/// reads 146.89 and 2.0100000000000002 reads 2.01; non-finite or huge values pass unchanged.
+pub(crate) fn tidy(v: f64) -> f64 {
+    if v.is_finite() && v.abs() < 1e12 {
+        (v * 1e9).round() / 1e9
+    } else {
+        v
+    }
+}
+
 /// Below this many agents per-agent loops (references, neighbour lists, closest pairs) run on one
 /// thread: the rayon pool's overhead would exceed the work.
 pub(crate) const PAR_MIN_AGENTS: usize = 256;

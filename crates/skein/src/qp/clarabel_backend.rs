@@ -27,9 +27,14 @@ impl Default for ClarabelSolver {
     }
 }
 
+impl ClarabelSolver {
+    /// Its name in reports.
+    pub const NAME: &'static str = "clarabel";
+}
+
 impl QpSolver for ClarabelSolver {
     fn name(&self) -> &'static str {
-        "clarabel"
+        Self::NAME
     }
 
     fn solve(&mut self, qp: &FilterQp, out: &mut QpSolution) -> QpStatus {

@@ -1648,6 +1648,17 @@ fn reset_vars(qp: &mut FilterQp, n: usize, bound: impl Fn(usize) -> f64) {
     qp.upper.extend((0..n).map(&bound));
 }
 
+/// `solver.solve(qp, sol)`, counted and timed in `report`.
+fn timed_solve(solver: &mut dyn QpSolver, qp: &FilterQp, sol: &mut QpSolution, report: &mut FilterStep) -> QpStatus {
+    let t0 = Instant::now();
+    let status = solver.solve(qp, sol);
+    let dt = t0.elapsed().as_secs_f64();
+    report.solves += 1;
+    report.solve_time_s += dt;
+    report.max_solve_s = report.max_solve_s.max(dt);
+    status
+}
+
 /// Solves `qp`; on infeasibility re-solves with one slack s ≥ 0 on every row (cost ½·w·s²),
 /// recording what happened in `report`. Leaves `qp` as it was given. When nothing constrains
 /// the target (no violated row or bound) the solver is skipped.
@@ -1666,25 +1677,15 @@ fn solve_with_relaxation(
         sol.row_mult.resize(qp.rows.len(), 0.0);
         return;
     }
-    let t0 = Instant::now();
-    let status = solver.solve(qp, sol);
-    let dt = t0.elapsed().as_secs_f64();
-    report.solves += 1;
-    report.solve_time_s += dt;
-    report.max_solve_s = report.max_solve_s.max(dt);
+    let status = timed_solve(solver, qp, sol, report);
     if status == QpStatus::Solved {
         return;
     }
-    if status == QpStatus::Infeasible && solver.name() != "clarabel" {
+    if status == QpStatus::Infeasible && solver.name() != ClarabelSolver::NAME {
         // The dedicated solver's verdict rests on a dependence test with a tolerance; in a
         // crowd of nearly parallel rows it can call a feasible QP infeasible. A step is counted
         // infeasible only when the oracle agrees.
-        let t0 = Instant::now();
-        let oracle = ClarabelSolver::default().solve(qp, sol);
-        let dt = t0.elapsed().as_secs_f64();
-        report.solves += 1;
-        report.solve_time_s += dt;
-        report.max_solve_s = report.max_solve_s.max(dt);
+        let oracle = timed_solve(&mut ClarabelSolver::default(), qp, sol, report);
         if oracle == QpStatus::Solved && qp.max_violation(&sol.x) <= ORACLE_FEASIBILITY_TOL {
             return;
         }

@@ -9,7 +9,7 @@ use super::{CentreKind, CentreSpec, Dwell, Scenario, SwitchingSpec, TopologySpec
 use crate::reference::{ReferenceError, Shape, Transition};
 use crate::safety::{CbfKind, FilterMode, ShareRule};
 use crate::sim::MAX_STEPS;
-use crate::Vec3;
+use crate::{tidy, Vec3};
 use std::collections::{HashMap, HashSet};
 use std::fmt;
 
@@ -464,15 +464,6 @@ pub fn close_pairs(points: &[Vec3], d: f64, max: usize) -> Vec<(usize, usize, f6
 fn on_grid(t: f64, dt: f64) -> bool {
     let k = (t / dt).round();
     (k * dt - t).abs() <= 1e-9 * t.abs().max(1.0)
-}
-
-/// `v` without binary noise (2.0100000000000002 → 2.01).
-fn tidy(v: f64) -> f64 {
-    if v.is_finite() && v.abs() < 1e12 {
-        (v * 1e9).round() / 1e9
-    } else {
-        v
-    }
 }
 
 fn num(v: f64) -> String {

@@ -398,8 +398,7 @@ impl System {
         }
         observer.progress(st.step, self.steps);
 
-        // steps·dt to the nanosecond, so that 14 689 × 0.01 s reads 146.89 s, as written.
-        let horizon = (self.steps as f64 * dt * 1e9).round() / 1e9;
+        let horizon = crate::tidy(self.steps as f64 * dt);
         let final_error = m.sample.max_error_m;
         let end = if divergence.is_none() && m.measured() {
             let filter = cbf.then_some((&st.filter.blockers[..], &st.last_held_s[..]));
