@@ -1,0 +1,658 @@
+//! The decentralized filter (model §7.3): one small QP per agent over its own input, with its
+//! share of every sensed pair's bound, solved in parallel.
+
+use super::pairs::{second_order_pair, PairTerms};
+use super::relaxation::{reset_vars, solve_with_relaxation};
+use super::*;
+use rayon::prelude::*;
+
+/// What one agent keeps across steps (decentralized mode): kept small, because a swarm has
+/// thousands of them and each step touches every one.
+#[derive(Default)]
+pub(super) struct AgentSlot {
+    /// The general solver, made at the agent's first QP the kernel does not finish (or its
+    /// first QP, without the kernel); its warm start is this agent's own.
+    pub(super) solver: Option<Box<dyn QpSolver>>,
+    pub(super) report: FilterStep,
+    pub(super) blocker: Option<Blocker>,
+    /// Whether the far-field check failed and the agent was re-solved against every agent.
+    pub(super) fell_back: bool,
+    /// QPs recorded while capture is on.
+    pub(super) captured: Vec<FilterQp>,
+    /// The constraints active at the agent's last kernel solve, the next one's warm start.
+    pub(super) warm: [RowId; 3],
+    pub(super) warm_len: u8,
+    /// With the Verlet lists: the smallest ‖p_i − p_j‖² over the candidates j > i (m²).
+    pub(super) nearest2: f64,
+}
+
+/// A constraint of an agent's QP by identity, so that the next step can find it again: the
+/// `k`-th row of the pair with neighbour `j`, the `e`-th environment row, or box row `b`
+/// (+x, −x, +y, −y, +z, −z).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub(super) enum RowId {
+    #[default]
+    None,
+    Pair {
+        /// The neighbour.
+        j: u32,
+        /// Which of the pair's rows.
+        k: u8,
+    },
+    Env(u16),
+    Box(u8),
+}
+
+impl RowId {
+    /// The identity of constraint `c` of the kernel's numbering (rows, then the box), for rows
+    /// whose first `pairs` belong to the neighbours `row_j` (grouped, increasing j).
+    pub(super) fn of(c: usize, row_j: &[u32], pairs: usize, m: usize) -> Self {
+        if c < pairs {
+            let j = row_j[c];
+            let first = row_j[..c].iter().rev().take_while(|&&x| x == j).count();
+            RowId::Pair { j, k: first as u8 }
+        } else if c < m {
+            RowId::Env((c - pairs) as u16)
+        } else {
+            RowId::Box((c - m) as u8)
+        }
+    }
+
+    /// Where this constraint is in the kernel's numbering now, if it still exists.
+    pub(super) fn find(self, row_j: &[u32], pairs: usize, m: usize) -> Option<usize> {
+        match self {
+            RowId::None => None,
+            RowId::Pair { j, k } => {
+                let c = row_j[..pairs].partition_point(|&x| x < j) + k as usize;
+                (c < pairs && row_j[c] == j).then_some(c)
+            }
+            RowId::Env(e) => (pairs + (e as usize) < m).then_some(pairs + e as usize),
+            RowId::Box(b) => Some(m + b as usize),
+        }
+    }
+}
+
+/// A worker's buffers for one agent's QP at a time. Everything is overwritten for each agent,
+/// so nothing depends on which worker solved which agent; sharing them keeps them in cache.
+#[derive(Default)]
+pub(super) struct AgentScratch {
+    qp: FilterQp,
+    sol: QpSolution,
+    owners: Vec<RowOwner>,
+    rows: Vec<CbfRow>,
+    /// Sensed neighbours of this step, increasing index.
+    neighbours: Vec<usize>,
+    /// The neighbour behind each pair row.
+    row_j: Vec<u32>,
+    /// Sensed Verlet candidates j with p_i − p_j (the first entries in use).
+    sensed: Vec<(usize, Vec3)>,
+    /// The three-variable dual active-set kernel.
+    projector: project3::Projector,
+}
+
+/// How the decentralized filter finds the agents each agent senses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum NeighbourSearch {
+    /// Brute force up to [`BRUTE_FORCE_MAX_AGENTS`] agents, the spatial grid above (default).
+    #[default]
+    Auto,
+    /// Always the spatial grid ([`SpatialGrid`]).
+    Grid,
+    /// Always a scan over every other agent (O(N) per agent, O(N²) per step).
+    BruteForce,
+}
+
+/// Largest swarm for which [`NeighbourSearch::Auto`] scans every pair: below this the grid's
+/// bookkeeping costs more than it saves.
+pub const BRUTE_FORCE_MAX_AGENTS: usize = 32;
+
+impl SafetyFilter {
+    /// The decentralized filter (model §7): agent i solves min ‖u_i − û_i‖² over its own input,
+    /// with share ρ of every sensed pair's bound, independently of the others.
+    ///
+    /// **Neighbours.** With a finite sensing range R the agents within R are found with a
+    /// [`SpatialGrid`] of cell R, built once per step — O(N) per step at bounded density — and
+    /// the neighbour list equals a brute-force scan's, in the same order, so both give
+    /// bit-identical inputs. With an *unlimited* range every pair is sensed; the grid then uses a
+    /// cut-off radius r below which rows are built, and skipping the pairs beyond r is exact
+    /// only when none of their rows could bind. That is checked, not assumed: for the barrier
+    /// in use a lower bound on each far row's slack at any u_i with ‖u_i‖ ≤ a, for pairs at
+    /// distance ≥ r closing at most at w = ‖v_i‖ + max_j ‖v_j‖, is positive (see
+    /// [`Self::far_field_clear`]); r is chosen a priori from max‖û‖ and the fastest agent, and
+    /// after the solve each agent checks the bound with a = ‖u*_i‖. If it holds, u*_i satisfies
+    /// every skipped row, so it is the optimum of the full QP; if not (counted in
+    /// [`FilterState::far_field_fallbacks`]) the agent is re-solved against every other agent.
+    /// Cost then depends on speeds and inputs: give large swarms a finite range.
+    ///
+    /// **Parallelism.** Agents are solved in parallel with rayon. Each agent's answer depends
+    /// only on the shared positions, velocities and inputs and on its own solver's warm start,
+    /// so results are bit-identical for any number of threads.
+    pub(super) fn apply_decentralized(
+        &self,
+        p: &[Vec3],
+        v: &[Vec3],
+        u_hat: &[Vec3],
+        dt: f64,
+        st: &mut FilterState,
+        out: &mut [Vec3],
+    ) -> FilterStep {
+        let s = &self.settings;
+        let n = p.len();
+        let use_grid = match st.neighbour_search {
+            NeighbourSearch::Auto => n > BRUTE_FORCE_MAX_AGENTS,
+            NeighbourSearch::Grid => true,
+            NeighbourSearch::BruteForce => false,
+        };
+        // The backup barrier has no far-field bound: with an unlimited range it scans every
+        // pair (give large swarms a sensing range).
+        let use_grid = use_grid && !(s.cbf == CbfKind::Backup && s.sensing_range_m.is_none());
+        // Search radius and whether skipped far pairs must be checked after the solve.
+        let vmax = v.iter().map(|x| x.norm()).fold(0.0, f64::max);
+        let (radius, check_far) = match s.sensing_range_m {
+            Some(r) => (r, false),
+            None if use_grid => {
+                // A guess (checked after the solve): twice the largest nominal input, or what
+                // the largest box allows.
+                let boxed = (0..n).map(|i| s.accel_bound(i)).fold(0.0, f64::max) * 3f64.sqrt();
+                let a0 = (2.0 * u_hat.iter().map(|u| u.norm()).fold(0.0, f64::max) + 1.0).min(boxed);
+                (self.far_field_radius(a0, 2.0 * vmax, dt), true)
+            }
+            None => (f64::INFINITY, false),
+        };
+        // A finite range: Verlet lists (exact, reused across steps). Unlimited: the grid at the
+        // far-field radius, rebuilt every step.
+        let lists = if use_grid && !check_far && st.lists.refresh(p, radius) { Some(&st.lists) } else { None };
+        let grid = if use_grid && lists.is_none() && st.grid.build(p, radius) { Some(&st.grid) } else { None };
+        let range = s.sensing_range_m.unwrap_or(f64::INFINITY);
+        let speed_limit = s.speed_limit(dt);
+        let capture = st.capture.is_some();
+        let each = |w: &mut AgentScratch, (i, (a, o)): (usize, (&mut AgentSlot, &mut Vec3))| {
+            a.report = FilterStep::default();
+            a.fell_back = false;
+            match (lists, grid) {
+                // Filtered inside `solve_agent`, with the rows.
+                (Some(_), _) => w.neighbours.clear(),
+                (None, Some(g)) => g.neighbours_within(p, i, radius, &mut w.neighbours),
+                (None, None) => {
+                    w.neighbours.clear();
+                    w.neighbours.extend((0..n).filter(|&j| j != i && (p[i] - p[j]).norm() <= range));
+                }
+            }
+            let listed = lists.map(|l| (l.candidates(i), radius));
+            *o = self.solve_agent(i, p, v, u_hat, dt, a, w, capture, listed, speed_limit);
+            if check_far && grid.is_some() && !self.far_field_clear(radius, o.norm(), v[i].norm() + vmax, dt) {
+                a.fell_back = true;
+                let first = a.report;
+                w.neighbours.clear();
+                w.neighbours.extend((0..n).filter(|&j| j != i));
+                *o = self.solve_agent(i, p, v, u_hat, dt, a, w, capture, None, speed_limit);
+                a.report.solves += first.solves;
+                a.report.solve_time_s += first.solve_time_s;
+                a.report.max_solve_s = a.report.max_solve_s.max(first.max_solve_s);
+            }
+        };
+        st.agents.par_iter_mut().zip(out.par_iter_mut()).enumerate().for_each_init(AgentScratch::default, each);
+        st.closest = lists.map(|l| closest_listed(l, p, &st.agents));
+        let mut report = FilterStep::default();
+        for (i, a) in st.agents.iter().enumerate() {
+            report.solves += a.report.solves;
+            report.solve_time_s += a.report.solve_time_s;
+            report.max_solve_s = report.max_solve_s.max(a.report.max_solve_s);
+            report.active |= a.report.active;
+            report.infeasible |= a.report.infeasible;
+            report.failed |= a.report.failed;
+            report.max_slack = report.max_slack.max(a.report.max_slack);
+            st.far_field_fallbacks += a.fell_back as u64;
+            st.blockers[i] = a.blocker;
+        }
+        report
+    }
+
+    /// Appends agent i's share of the rows of every sensed pair `(j, Δp = p_i − p_j)` to
+    /// `rows` (with j in `row_j`); returns the largest violation of those rows at û_i.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn pair_rows(
+        &self,
+        sensed: impl Iterator<Item = (usize, Vec3)>,
+        (p, v): (&[Vec3], &[Vec3]),
+        vi: Vec3,
+        ui: Vec3,
+        dt: f64,
+        share: AgentShare,
+        rows: &mut Vec<CbfRow>,
+        row_j: &mut Vec<u32>,
+        unmet: &mut f64,
+    ) -> f64 {
+        let s = &self.settings;
+        let brake = -2.0 * s.gamma;
+        let mut worst: f64 = 0.0;
+        match s.cbf {
+            // The same rows as `SecondOrderCbf::rows`, with the per-step terms computed once.
+            CbfKind::SecondOrder => {
+                let terms = PairTerms::new(s.gamma, s.safety_distance_m, dt);
+                // One loop per share rule, so that the rule is not tested per row.
+                match share.rule {
+                    ShareRule::Fixed => {
+                        let take = |r, j, _, _| share.take_fixed(r, j);
+                        worst = second_order_sensed(&terms, sensed, v, vi, ui, brake, take, rows, row_j);
+                    }
+                    ShareRule::Brake => {
+                        let take = |r, _, d, e| share.take_brake(r, d, e);
+                        worst = second_order_sensed(&terms, sensed, v, vi, ui, brake, take, rows, row_j);
+                    }
+                }
+            }
+            CbfKind::Braking => {
+                for (j, dp) in sensed {
+                    let dv = vi - v[j];
+                    let dfall = dv * brake;
+                    let before = rows.len();
+                    self.barrier.rows(&Relative { dp, dv }, s.safety_distance_m, self.braking_accel(), dt, rows);
+                    for (k, row) in rows.iter_mut().enumerate().skip(before) {
+                        let r = share.take(*row, j, dfall, k > before);
+                        worst = worst.max(r.coeff.dot(&ui) - r.bound);
+                        *row = r;
+                        row_j.push(j as u32);
+                    }
+                }
+            }
+            // Each pair's row split around the two backup inputs, ρ_ij to i and ρ_ji to j
+            // (the fixed shares; ½ each with the brake rule): both backups meet their halves.
+            // A half no input of i enters is left out if it holds and counted if it fails.
+            CbfKind::Backup => {
+                let i = share.i;
+                let Some(bi) = self.backup_agent(i, p, v) else { return worst };
+                for (j, _) in sensed {
+                    let Some(bj) = self.backup_agent(j, p, v) else { continue };
+                    let rho = match share.rule {
+                        ShareRule::Fixed => share.fixed_share(j),
+                        ShareRule::Brake => 0.5,
+                    };
+                    let (ub_i, ub_j) = (bi.backup_input(), bj.backup_input());
+                    self.backup_pair_rows(&bi, &bj, dt, |r| {
+                        let (mine, _) = backup::split(&r, ub_i, ub_j, rho);
+                        if mine.coeff.norm_squared() > 0.0 {
+                            worst = worst.max(mine.coeff.dot(&ui) - mine.bound);
+                            rows.push(mine);
+                            row_j.push(j as u32);
+                        } else {
+                            *unmet = unmet.max(-mine.bound);
+                        }
+                    });
+                }
+            }
+        }
+        worst
+    }
+
+    /// Builds and solves agent i's QP in the scratch `w`, against the Verlet candidates
+    /// `listed` (the candidate list and the sensing radius) or else `w.neighbours`; returns u*_i.
+    /// When û_i already satisfies every row and the box, no QP is built at all.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn solve_agent(
+        &self,
+        i: usize,
+        p: &[Vec3],
+        v: &[Vec3],
+        u_hat: &[Vec3],
+        dt: f64,
+        a: &mut AgentSlot,
+        w: &mut AgentScratch,
+        capture: bool,
+        listed: Option<(&[u32], f64)>,
+        speed_limit: Option<f64>,
+    ) -> Vec3 {
+        let s = &self.settings;
+        w.rows.clear();
+        w.owners.clear();
+        w.row_j.clear();
+        a.report = FilterStep::default();
+        a.blocker = None;
+        let (pi, vi, ui) = (p[i], v[i], u_hat[i]);
+        let drift = 2.0 * s.gamma * s.gamma * s.safety_distance_m * crate::sim::metrics::VIOLATION_TOL_M;
+        let share = AgentShare { rule: s.share_rule, i, share: s.share, fi: vi * (-2.0 * s.gamma), drift };
+        // The largest deficit of a row no input of i enters (backup barrier only).
+        let mut unmet = 0.0f64;
+        // Largest violation of any row at û_i, as `FilterQp::max_violation` measures it.
+        let mut worst = match listed {
+            // Verlet candidates: the brute-force test, `‖p_i − p_j‖ ≤ R`, first, without a
+            // branch per candidate (a third fail it, unpredictably); the candidates above i
+            // also give the closest-pair metric its minimum.
+            Some((candidates, range)) => {
+                let within = verlet::Within::new(range);
+                w.sensed.resize(candidates.len(), (0, Vec3::zeros()));
+                let above = candidates.partition_point(|&j| j as usize <= i);
+                let mut k = 0;
+                let mut nearest2 = f64::INFINITY;
+                for (c, &j) in candidates.iter().enumerate() {
+                    let dp = pi - p[j as usize];
+                    let d2 = dp.norm_squared();
+                    if c >= above {
+                        nearest2 = nearest2.min(d2);
+                    }
+                    w.sensed[k] = (j as usize, dp);
+                    k += within.test_branchless(dp, d2) as usize;
+                }
+                a.nearest2 = nearest2;
+                let sensed = w.sensed[..k].iter().copied();
+                self.pair_rows(sensed, (p, v), vi, ui, dt, share, &mut w.rows, &mut w.row_j, &mut unmet)
+            }
+            None => {
+                let sensed = w.neighbours.iter().map(|&j| (j, pi - p[j]));
+                self.pair_rows(sensed, (p, v), vi, ui, dt, share, &mut w.rows, &mut w.row_j, &mut unmet)
+            }
+        };
+        let pairs = w.rows.len();
+        let fallback = (s.share_rule == ShareRule::Brake).then_some((share.fi, share.drift));
+        self.environment_rows(i, pi, vi, dt, speed_limit, fallback, &mut w.rows, &mut w.owners, &mut unmet);
+        for r in &w.rows[pairs..] {
+            worst = worst.max(r.coeff.dot(&ui) - r.bound);
+        }
+        let box_bound = s.qp_bound(i, ui);
+        if box_bound.is_finite() {
+            worst = worst.max(ui.amax() - box_bound);
+        }
+        if unmet > 0.0 {
+            a.report.infeasible = true;
+            a.report.max_slack = unmet;
+        }
+        if worst <= 0.0 {
+            return ui;
+        }
+        // The general solvers' form of the QP: needed to record it, without the kernel, or
+        // when the kernel does not finish.
+        let built = capture || !self.kernel;
+        if built {
+            agent_qp(&mut w.qp, ui, &w.rows, box_bound);
+            if capture {
+                a.captured.push(w.qp.clone());
+            }
+        }
+        let mut report = FilterStep::default();
+        let mut o = None;
+        if self.kernel {
+            // The common case: the exact three-variable kernel. What it cannot finish
+            // (infeasible rows, the step cap) goes to the general solver, which relaxes.
+            // Warm start: the constraints active at this agent's last kernel solve.
+            let m = w.rows.len();
+            let mut warm = [0usize; 3];
+            let mut nw = 0;
+            for id in &a.warm[..a.warm_len as usize] {
+                if let Some(c) = id.find(&w.row_j, pairs, m) {
+                    warm[nw] = c;
+                    nw += 1;
+                }
+            }
+            // The TSC clock: a vDSO clock read costs a few percent of a crowd's step.
+            let t0 = quanta::Instant::now();
+            let outcome = w.projector.solve_warm(ui, &w.rows, box_bound, &warm[..nw]);
+            let el = t0.elapsed().as_secs_f64();
+            report.solves += 1;
+            report.solve_time_s += el;
+            report.max_solve_s = el;
+            a.warm_len = 0;
+            if outcome == project3::Outcome::Solved {
+                for &c in &w.projector.active {
+                    a.warm[a.warm_len as usize] = RowId::of(c, &w.row_j, pairs, m);
+                    a.warm_len += 1;
+                }
+                o = Some(w.projector.u);
+            } else if !built {
+                agent_qp(&mut w.qp, ui, &w.rows, box_bound);
+            }
+        }
+        // The blocker: the row with the largest multiplier (the first on ties), if positive.
+        let mut best = (0.0, usize::MAX);
+        let mut consider = |k: usize, m: f64| {
+            if m > best.0 || (m == best.0 && m > 0.0 && k < best.1) {
+                best = (m, k);
+            }
+        };
+        let o = match o {
+            Some(o) => {
+                // Only active rows have multipliers.
+                let mult = &w.projector.mult;
+                w.projector.active.iter().filter(|&&c| c < mult.len()).for_each(|&c| consider(c, mult[c]));
+                o
+            }
+            None => {
+                let solver = a.solver.get_or_insert_with(|| s.solver.make());
+                solve_with_relaxation(solver.as_mut(), &mut w.qp, &mut w.sol, s.slack_weight, &mut report);
+                w.sol.row_mult.iter().enumerate().for_each(|(k, &m)| consider(k, m));
+                Vec3::new(w.sol.x[0], w.sol.x[1], w.sol.x[2])
+            }
+        };
+        report.active = (o - ui).norm() > 1e-9;
+        if unmet > 0.0 {
+            report.infeasible = true;
+            report.max_slack = report.max_slack.max(unmet);
+        }
+        a.report = report;
+        if best.1 < pairs {
+            let j = w.row_j[best.1] as usize;
+            let towards = (p[j] - p[i]).try_normalize(1e-12).unwrap_or(Vec3::x());
+            a.blocker = Some(Blocker { what: Constraint::Agent { index: j }, towards });
+        } else if best.1 != usize::MAX {
+            let owner = w.owners[best.1 - pairs];
+            a.blocker = Some(Blocker { what: owner.what, towards: owner.towards });
+        }
+        o
+    }
+
+    /// Whether, in agent i's decentralized QP, every pair row of an agent j at distance ≥ `d`
+    /// (m) with ‖v_i‖ + ‖v_j‖ ≤ `w` (m/s; so ‖Δv‖ ≤ w too) is satisfied by *any* input with
+    /// ‖u_i‖ ≤ `a` (m/s²). Agent i keeps at least min(ρ, 1 − ρ)·k of a pair row gᵀΔa ≤ k with fixed
+    /// shares (k > 0 here); with
+    /// brake-split shares it keeps gᵀu_i^f + ½(k − gᵀ(u_i^f − u_j^f)) ≥ ½k − γ‖g‖w (clipping the
+    /// end-of-hold rows only raises it), which is the fixed-share bound with ρ = ½ and a
+    /// raised by γw. With that:
+    ///
+    /// - Second-order rows (both τ = 0 and τ = dt; the τ = dt bound is the weaker): the bound
+    ///   k(τ) ≥ γ²(d² − D²) − (4γ + 2γ²τ)·d·w (the ‖Δv‖² terms are ≥ 0) and the coefficient
+    ///   ‖c(τ)‖ ≤ d(2 + 4γτ + γ²τ²) + w(6τ + 6γτ² + γ²τ³), so the row holds when
+    ///   f(d) = ρ·γ²(d² − D²) − ρ(4γ + 2γ²τ)dw − a·‖c‖ > 0. f is a quadratic in d whose smaller
+    ///   root is ≤ 0, so f(d) > 0 for one d > 0 implies it for every larger d.
+    /// - Braking rows: with A = a_i + a_j, the inflated distance D' = D + w·dt + ½A·dt², and
+    ///   r = √(2A(d − D')), h ≥ r − w and the bound ≥ γ(r − w)³d − A·w·d/r, so the row holds
+    ///   when ρ·(γ(r − w)³ − A·w/r) > a — increasing in d.
+    pub fn far_field_clear(&self, d: f64, a: f64, w: f64, dt: f64) -> bool {
+        let s = &self.settings;
+        let (g, dd, t) = (s.gamma, s.safety_distance_m, dt);
+        let (rho, a) = match s.share_rule {
+            // The smaller of the pair's two shares.
+            ShareRule::Fixed => (s.share.min(1.0 - s.share), a),
+            ShareRule::Brake => (0.5, a + g * w),
+        };
+        if !(d.is_finite() && a.is_finite() && w.is_finite()) {
+            return false;
+        }
+        match s.cbf {
+            CbfKind::SecondOrder => {
+                let lead = rho * g * g * (d * d - dd * dd);
+                let cross = rho * (4.0 * g + 2.0 * g * g * t) * d * w;
+                let coeff =
+                    d * (2.0 + 4.0 * g * t + g * g * t * t) + w * (6.0 * t + 6.0 * g * t * t + g * g * t * t * t);
+                lead - cross - a * coeff > 1e-9 * (1.0 + rho * g * g * d * d)
+            }
+            CbfKind::Braking => {
+                let acc = self.braking_accel();
+                let gap = d - (dd + w * t + 0.5 * acc * t * t);
+                if gap <= 0.0 || acc <= 0.0 {
+                    return false;
+                }
+                let root = (2.0 * acc * gap).sqrt();
+                if root <= w {
+                    return false;
+                }
+                let h = root - w;
+                rho * (g * h * h * h - acc * w / root) - a > 1e-9 * (1.0 + a)
+            }
+            // No bound is derived for it: it never skips a pair (see `apply_decentralized`).
+            CbfKind::Backup => false,
+        }
+    }
+
+    /// A radius, within 0.1 % of the smallest, at which [`Self::far_field_clear`] holds for
+    /// inputs up to `a` and speeds ‖v_i‖ + ‖v_j‖ up to `w` (bracketed by doubling from 2·D_s,
+    /// then bisected); +∞ if none below 2^40·D_s.
+    pub(super) fn far_field_radius(&self, a: f64, w: f64, dt: f64) -> f64 {
+        let mut lo = 0.0;
+        let mut hi = 2.0 * self.settings.safety_distance_m;
+        let mut found = false;
+        for _ in 0..40 {
+            if self.far_field_clear(hi, a, w, dt) {
+                found = true;
+                break;
+            }
+            lo = hi;
+            hi *= 2.0;
+        }
+        if !found {
+            return f64::INFINITY;
+        }
+        while hi - lo > 1e-3 * hi {
+            let mid = 0.5 * (lo + hi);
+            if self.far_field_clear(mid, a, w, dt) {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        hi
+    }
+}
+
+/// The closest listed pair (d, i, j), i < j, from each agent's smallest distance² to its
+/// candidates above it: the same answer as [`verlet::NeighbourLists::closest_pair`] (the
+/// lexicographic minimum of (d², i, j), and `None` beyond the lists' radius), with one agent's
+/// candidates read again to name j.
+pub(super) fn closest_listed(
+    lists: &verlet::NeighbourLists,
+    p: &[Vec3],
+    agents: &[AgentSlot],
+) -> Option<(f64, usize, usize)> {
+    let mut best: Option<(f64, usize)> = None;
+    for (i, a) in agents.iter().enumerate() {
+        if a.nearest2.is_finite() && best.is_none_or(|(d2, _)| a.nearest2 < d2) {
+            best = Some((a.nearest2, i));
+        }
+    }
+    let (d2, i) = best?;
+    let j = lists.candidates(i).iter().map(|&j| j as usize).find(|&j| j > i && (p[i] - p[j]).norm_squared() == d2)?;
+    let d = d2.sqrt();
+    (d <= lists.radius()).then_some((d, i, j))
+}
+
+/// How agent i takes its part of a pair row (model §7): a fixed share of the bound — ρ when i
+/// is the pair's lower index, 1 − ρ otherwise, so the two parts add up to the bound — or the
+/// brake split around the common fallback u^f = −2γv (`fi` = u_i^f, m/s²).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct AgentShare {
+    pub(super) rule: ShareRule,
+    /// Agent i's index.
+    pub(super) i: usize,
+    /// ρ, the lower index's share.
+    pub(super) share: f64,
+    pub(super) fi: Vec3,
+    /// The brake split's largest miss of a sample row tolerated as sample-and-hold drift:
+    /// 2γ²D_s·[`crate::sim::metrics::VIOLATION_TOL_M`] (m²/s², the row's γ²h at that depth).
+    pub(super) drift: f64,
+}
+
+impl AgentShare {
+    /// Agent i's part of the row `r` of its pair with agent `j`, where `dfall` = u_i^f − u_j^f
+    /// and `end_of_hold` marks a row after the pair's first, which the brake split may relax
+    /// (see [`ShareRule::Brake`]).
+    #[inline(always)]
+    pub(super) fn take(&self, r: CbfRow, j: usize, dfall: Vec3, end_of_hold: bool) -> CbfRow {
+        match self.rule {
+            ShareRule::Fixed => self.take_fixed(r, j),
+            ShareRule::Brake => self.take_brake(r, dfall, end_of_hold),
+        }
+    }
+
+    /// Agent i's fixed share of its pair with `j`: ρ if i < j, else 1 − ρ.
+    #[inline(always)]
+    pub(super) fn fixed_share(&self, j: usize) -> f64 {
+        if self.i < j {
+            self.share
+        } else {
+            1.0 - self.share
+        }
+    }
+
+    /// [`Self::take`] under [`ShareRule::Fixed`].
+    #[inline(always)]
+    pub(super) fn take_fixed(&self, r: CbfRow, j: usize) -> CbfRow {
+        CbfRow { coeff: r.coeff, bound: r.bound * self.fixed_share(j) }
+    }
+
+    /// [`Self::take`] under [`ShareRule::Brake`].
+    #[inline(always)]
+    pub(super) fn take_brake(&self, r: CbfRow, dfall: Vec3, end_of_hold: bool) -> CbfRow {
+        let slack = r.bound - r.coeff.dot(&dfall);
+        // End-of-hold rows the fallback itself misses are relaxed by that miss, sample rows
+        // only by a drift below the violation tolerance.
+        let slack = if end_of_hold || slack >= -self.drift { slack.max(0.0) } else { slack };
+        CbfRow { coeff: r.coeff, bound: r.coeff.dot(&self.fi) + 0.5 * slack }
+    }
+}
+
+/// `*worst = worst.max(x)` for a `worst` that is never NaN, without `f64::max`'s NaN fix-up
+/// (a NaN `x` leaves `worst` as it is, as `f64::max` would).
+#[inline(always)]
+pub(super) fn raise(worst: &mut f64, x: f64) {
+    if x > *worst {
+        *worst = x;
+    }
+}
+
+/// Appends agent i's part, by `take` ([`AgentShare`]), of the second-order rows of every sensed
+/// pair `(j, Δp)` to `rows` (with j in `row_j`); returns the largest violation at û_i = `ui`,
+/// at least 0. `brake` = −2γ.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(super) fn second_order_sensed(
+    terms: &PairTerms,
+    sensed: impl Iterator<Item = (usize, Vec3)>,
+    v: &[Vec3],
+    vi: Vec3,
+    ui: Vec3,
+    brake: f64,
+    take: impl Fn(CbfRow, usize, Vec3, bool) -> CbfRow,
+    rows: &mut Vec<CbfRow>,
+    row_j: &mut Vec<u32>,
+) -> f64 {
+    let mut worst = 0.0;
+    for (j, dp) in sensed {
+        let dv = vi - v[j];
+        // u_i^f − u_j^f = −2γ·Δv.
+        let dfall = dv * brake;
+        let (r0, r1) = second_order_pair(terms, dp, dv);
+        let r0 = take(r0, j, dfall, false);
+        raise(&mut worst, r0.coeff.dot(&ui) - r0.bound);
+        rows.push(r0);
+        row_j.push(j as u32);
+        if let Some(r1) = r1 {
+            let r1 = take(r1, j, dfall, true);
+            raise(&mut worst, r1.coeff.dot(&ui) - r1.bound);
+            rows.push(r1);
+            row_j.push(j as u32);
+        }
+    }
+    worst
+}
+
+/// Fills `qp` with one agent's QP: target û_i, the box |u|∞ ≤ `box_bound`, one row per `rows`.
+pub(super) fn agent_qp(qp: &mut FilterQp, ui: Vec3, rows: &[CbfRow], box_bound: f64) {
+    qp.target.clear();
+    qp.target.extend([ui.x, ui.y, ui.z]);
+    reset_vars(qp, 3, |_| box_bound);
+    qp.rows.clear();
+    qp.rhs.clear();
+    for row in rows {
+        qp.rows.push_row([(0, row.coeff.x), (1, row.coeff.y), (2, row.coeff.z)]);
+        qp.rhs.push(row.bound);
+    }
+}

@@ -1,0 +1,116 @@
+//! An agent's own rows: obstacles, floor, ceiling and the speed limit (model §7.4).
+
+use super::*;
+
+impl SafetyFilter {
+    /// Appends agent i's environment rows (obstacles, floor, ceiling, the speed limit
+    /// `speed_limit`) on its own input. With `fallback` (the brake split's u_i^f and its drift
+    /// tolerance) each constraint's rows are relaxed to what the fallback achieves as pair rows
+    /// are (see [`ShareRule::Brake`]): end-of-hold rows by any miss, sample rows by a drift
+    /// below the violation tolerance — so the fallback stays feasible for the agent's own QP.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn environment_rows(
+        &self,
+        i: usize,
+        p: Vec3,
+        v: Vec3,
+        dt: f64,
+        speed_limit: Option<f64>,
+        fallback: Option<(Vec3, f64)>,
+        rows: &mut Vec<CbfRow>,
+        owners: &mut Vec<RowOwner>,
+        unmet: &mut f64,
+    ) {
+        let s = &self.settings;
+        let start = rows.len();
+        // Rows before these may have no owners (decentralized pair rows): owners[k − offset].
+        let offset = rows.len() - owners.len();
+        let relax = |rows: &mut [CbfRow]| {
+            if let Some((fi, drift)) = fallback {
+                for (k, r) in rows.iter_mut().enumerate() {
+                    let miss = r.coeff.dot(&fi) - r.bound;
+                    if miss > 0.0 && (k > 0 || miss <= drift) {
+                        r.bound += miss;
+                    }
+                }
+            }
+        };
+        // The backup barrier: the agent's own braking path; while the agent is outside the
+        // real keep-out set its rows (for the hold-inflated one) are relaxed to what the backup
+        // input achieves, so that input stays feasible for every row.
+        let backup =
+            (s.cbf == CbfKind::Backup).then(|| backup::BackupAgent::new(p, v, s.accel_bound(i)).ok()).flatten();
+        let backup_relax = |rows: &mut [CbfRow], outside: bool| {
+            if let (Some(a), true) = (backup, outside) {
+                let ub = a.backup_input();
+                rows.iter_mut().for_each(|r| r.bound = r.bound.max(r.coeff.dot(&ub)));
+            }
+        };
+        for (k, o) in s.obstacles.iter().enumerate() {
+            let c = Vec3::from(o.centre);
+            let rel = Relative { dp: p - c, dv: v };
+            if s.sensing_range_m.is_some_and(|r| rel.dp.norm() - o.radius > r) {
+                continue;
+            }
+            let before = rows.len();
+            self.barrier.rows(&rel, o.radius, s.accel_bound(i), dt, rows);
+            relax(&mut rows[before..]);
+            backup_relax(&mut rows[before..], rel.dp.norm() >= o.radius);
+            let towards = (c - p).try_normalize(1e-12).unwrap_or(Vec3::x());
+            let what = Constraint::Obstacle { index: k };
+            owners.extend((before..rows.len()).map(|_| RowOwner { i, what, towards }));
+        }
+        let up = Vec3::z();
+        let bb = backup::BackupBarrier { gamma: s.gamma };
+        if let Some(zmin) = s.altitude_min_m {
+            let before = rows.len();
+            match backup {
+                // With the hold term of a half-space nᵀp ≥ c: ½dt²·nᵀu over one hold.
+                Some(a) => {
+                    let mut r = bb.floor_row(&a, zmin + backup::hold_offset(&a, up, dt)).1;
+                    r.coeff -= up * (0.5 * dt);
+                    rows.push(r)
+                }
+                None => cbf::halfspace_rows(s.gamma, up, zmin, p, v, dt, rows),
+            }
+            relax(&mut rows[before..]);
+            backup_relax(&mut rows[before..], p.z >= zmin);
+            owners.extend((before..rows.len()).map(|_| RowOwner { i, what: Constraint::Floor, towards: -up }));
+        }
+        if let Some(zmax) = s.altitude_max_m {
+            let before = rows.len();
+            match backup {
+                Some(a) => {
+                    let mut r = bb.ceiling_row(&a, zmax - backup::hold_offset(&a, -up, dt)).1;
+                    r.coeff += up * (0.5 * dt);
+                    rows.push(r)
+                }
+                None => cbf::halfspace_rows(s.gamma, -up, -zmax, p, v, dt, rows),
+            }
+            relax(&mut rows[before..]);
+            backup_relax(&mut rows[before..], p.z <= zmax);
+            owners.extend((before..rows.len()).map(|_| RowOwner { i, what: Constraint::Ceiling, towards: up }));
+        }
+        if let Some(vm) = speed_limit {
+            // h = v_max² − ‖v‖², ḣ + γh ≥ 0 at the sample: −2vᵀu + γ(v_max² − ‖v‖²) ≥ 0. The
+            // brake-split fallback −2γv meets it (−4γ‖v‖² ≤ γ(v_max² − ‖v‖²)), so it never
+            // costs feasibility there.
+            rows.push(CbfRow { coeff: v * 2.0, bound: s.gamma * (vm * vm - v.norm_squared()) });
+            let towards = v.try_normalize(1e-12).unwrap_or(Vec3::x());
+            owners.push(RowOwner { i, what: Constraint::SpeedLimit, towards });
+        }
+        // A row no input enters (a stopped agent's speed row, the backup barrier of a stopped
+        // or receding agent) cannot go into a QP: it is left out if it holds, and its deficit
+        // is reported (as an infeasible step) if it does not.
+        let mut k = start;
+        while k < rows.len() {
+            if rows[k].coeff.norm_squared() == 0.0 {
+                *unmet = unmet.max(-rows[k].bound);
+                rows.remove(k);
+                owners.remove(k - offset);
+            } else {
+                k += 1;
+            }
+        }
+    }
+}

@@ -1,0 +1,374 @@
+//! What the safety filter is configured with: barrier kind, mode, solver, shares, obstacles,
+//! limits (model §7), and the bounds derived from them.
+
+use super::{backup, Barrier, BrakingCbf, Constraint, DeadlockSettings, SecondOrderCbf, INPUT_LIMIT_MPS2};
+use crate::qp::{ClarabelSolver, DualActiveSetSolver, QpSolver};
+use crate::Vec3;
+use serde::{Deserialize, Serialize};
+
+/// Which barrier the filter enforces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CbfKind {
+    /// h = ‖Δp‖² − D_s², (d/dt + γ)²h ≥ 0 (default).
+    #[default]
+    SecondOrder,
+    /// Braking-distance CBF; needs `accel_max`.
+    Braking,
+    /// Backup-policy barrier ([`backup`]): every pair's straight-line braking paths stay D_s
+    /// apart. One backup input per agent serves every pair, obstacle, floor and ceiling at
+    /// once, so the QP is feasible in any crowd whenever every barrier is non-negative. Needs
+    /// an acceleration bound for every agent (`accel_max`, or each agent's own).
+    Backup,
+}
+
+impl CbfKind {
+    /// The name scenario files and reports use.
+    pub fn name(self) -> &'static str {
+        match self {
+            CbfKind::SecondOrder => "second-order",
+            CbfKind::Braking => "braking",
+            CbfKind::Backup => "backup",
+        }
+    }
+}
+
+/// One QP over all agents, or one small QP per agent with responsibility shares.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FilterMode {
+    /// One QP over all 3N inputs (the paper's QP; default).
+    #[default]
+    Centralized,
+    /// Agent i solves min ‖u_i − û_i‖² over its own input with share ρ of each pair's bound.
+    Decentralized,
+}
+
+/// Which QP solver runs the filter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SolverChoice {
+    /// The dedicated Goldfarb–Idnani dual active-set solver, warm-started ([`DualActiveSetSolver`])
+    /// (default: it returns Clarabel's optimum, ~100× faster on the filter's QPs).
+    #[default]
+    DualActiveSet,
+    /// Clarabel interior point (the oracle).
+    Clarabel,
+}
+
+impl SolverChoice {
+    /// A fresh solver of this kind (the same kind serves either filter mode).
+    pub fn make(self) -> Box<dyn QpSolver> {
+        match self {
+            SolverChoice::DualActiveSet => Box::new(DualActiveSetSolver::default()),
+            SolverChoice::Clarabel => Box::new(ClarabelSolver::default()),
+        }
+    }
+}
+
+/// How a pair's bound is split between its two agents in decentralized mode (model §7:
+/// ρ_ij + ρ_ji = 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ShareRule {
+    /// Fixed shares ρ_ij + ρ_ji = 1: of each pair (i, j) the agent with the lower index takes
+    /// `share` = ρ of the bound and the other takes 1 − ρ, a rule both can compute (default;
+    /// ρ = ½ splits each pair evenly).
+    #[default]
+    Fixed,
+    /// Split each pair's bound around a common braking fallback u_i^f = −2γ·v_i that both
+    /// agents can compute from sensed states: for a row gᵀ(u_i − u_j) ≤ k agent i keeps
+    /// gᵀu_i ≤ gᵀu_i^f + ½(k − gᵀ(u_i^f − u_j^f)), and j the mirror image, so the two bounds
+    /// add up to k exactly (ρ_ij + ρ_ji = 1 as in model §7.3, with state-dependent shares).
+    /// For the second-order CBF the fallback satisfies every pair's τ = 0 row whenever h ≥ 0
+    /// (under Δa = −2γΔv the row reads 0 ≤ 2‖Δv‖² + γ²h), so u_i^f is feasible for agent i's
+    /// own QP — no agent is ever counted on to move out of a neighbour's way when it cannot,
+    /// which is what makes fixed shares infeasible in dense crowds. The end-of-hold rows (every
+    /// row of a pair after its first; see [`cbf`]) are split the same way, but the fallback
+    /// meets them only up to terms of order γ²·dt; where it misses one by m, that row's pair
+    /// bound is relaxed by m (each agent's half is clipped at the fallback) so that u_i^f stays
+    /// feasible. An agent's own obstacle, floor and ceiling rows are relaxed the same way. The
+    /// sample-instant rows — the paper's condition — are relaxed only for a pair
+    /// that sample-and-hold has left inside D_s by less than the violation tolerance
+    /// ([`crate::sim::metrics::VIOLATION_TOL_M`]), to what the fallback achieves there: a long
+    /// jam at d = D_s drifts by ~1e-7 m, which would otherwise make the QP infeasible by a
+    /// rounding error. A pair inside by more is a violation the run reports, and its QP is
+    /// relaxed and counted as infeasible as usual.
+    Brake,
+}
+
+/// A static spherical obstacle: agents keep at least `radius` from `centre`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Obstacle {
+    /// Centre (m).
+    pub centre: [f64; 3],
+    /// Keep-out radius, clearance included (m).
+    pub radius: f64,
+}
+
+/// Settings of the safety filter (model §7). Defaults follow the paper (model §8).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetySettings {
+    /// Whether the filter runs (default: true). Metrics are measured either way.
+    pub enabled: bool,
+    /// Barrier kind (default: second-order).
+    pub cbf: CbfKind,
+    /// Decay rate γ (1/s) (default: 2).
+    pub gamma: f64,
+    /// Safety distance D_s (m) (default: 2).
+    pub safety_distance_m: f64,
+    /// Sensing range R_sense (m); `None` is unlimited (default).
+    pub sensing_range_m: Option<f64>,
+    /// Per-axis acceleration bound a_max (m/s²); `None` for no box (default).
+    pub accel_max: Option<f64>,
+    /// Centralized or decentralized (default: centralized).
+    pub mode: FilterMode,
+    /// QP solver (default: dual-active-set; clarabel is the oracle).
+    pub solver: SolverChoice,
+    /// Decentralized, fixed shares: the share ρ of each pair's bound taken by the pair's agent
+    /// with the lower index; the other takes 1 − ρ (default: 0.5).
+    pub share: f64,
+    /// How decentralized shares are split (default: fixed, see [`ShareRule::Fixed`]).
+    pub share_rule: ShareRule,
+    /// Weight of the slack used when a QP is infeasible (default: 1e6).
+    pub slack_weight: f64,
+    /// Static spherical obstacles (default: none).
+    pub obstacles: Vec<Obstacle>,
+    /// Floor: keep z ≥ this (m) (default: none).
+    pub altitude_min_m: Option<f64>,
+    /// Ceiling: keep z ≤ this (m) (default: none).
+    pub altitude_max_m: Option<f64>,
+    /// Speed limit ‖v_i‖ ≤ v_max (m/s), enforced as a first-order CBF on each agent's own input,
+    /// 2v_iᵀu_i ≤ γ(v_max² − ‖v_i‖²) (default: none). See also `sensing_speed_limit`.
+    pub speed_max_mps: Option<f64>,
+    /// With a finite sensing range, hold every agent to [`SafetySettings::sensing_speed_cap`],
+    /// the speed below which no pair can be first sensed already closing too fast for its
+    /// barrier — the condition under which a finite range keeps the CBF's guarantee (default:
+    /// true; false turns it off, and then pairs sensed too late can collide with every QP
+    /// feasible).
+    pub sensing_speed_limit: bool,
+    /// Deadlock detection and resolution.
+    pub deadlock: DeadlockSettings,
+    /// Per-agent per-axis acceleration bounds (m/s²); agent i's box is the smaller of its entry
+    /// and `accel_max` (see [`SafetySettings::accel_bound`]). Empty for none. Filled from the
+    /// scenario's `[[agents]]`, never read from the `[safety]` table. The braking-distance
+    /// barrier assumes `accel_max` for every agent, so scenarios reject smaller entries with it.
+    #[serde(skip)]
+    pub agent_accel_max: Vec<Option<f64>>,
+}
+
+impl Default for SafetySettings {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            cbf: CbfKind::SecondOrder,
+            gamma: 2.0,
+            safety_distance_m: 2.0,
+            sensing_range_m: None,
+            accel_max: None,
+            mode: FilterMode::Centralized,
+            solver: SolverChoice::DualActiveSet,
+            share: 0.5,
+            share_rule: ShareRule::Fixed,
+            slack_weight: 1e6,
+            obstacles: Vec::new(),
+            altitude_min_m: None,
+            altitude_max_m: None,
+            speed_max_mps: None,
+            sensing_speed_limit: true,
+            deadlock: DeadlockSettings::default(),
+            agent_accel_max: Vec::new(),
+        }
+    }
+}
+
+/// Errors in safety settings.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SafetyError {
+    /// A parameter out of range.
+    #[error("safety.{name} = {value} is invalid: {why}")]
+    Bad { name: &'static str, value: f64, why: &'static str },
+}
+
+impl SafetySettings {
+    /// Checks every parameter.
+    pub fn validate(&self) -> Result<(), SafetyError> {
+        let pos = |name: &'static str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(SafetyError::Bad { name, value: v, why: "must be finite and > 0" })
+            }
+        };
+        pos("gamma", self.gamma)?;
+        pos("safety_distance_m", self.safety_distance_m)?;
+        pos("slack_weight", self.slack_weight)?;
+        if let Some(r) = self.sensing_range_m {
+            pos("sensing_range_m", r)?;
+        }
+        if let Some(a) = self.accel_max {
+            pos("accel_max", a)?;
+        }
+        for a in self.agent_accel_max.iter().flatten() {
+            pos("agent_accel_max", *a)?;
+        }
+        if let Some(vm) = self.speed_max_mps {
+            pos("speed_max_mps", vm)?;
+        }
+        if !(self.share.is_finite() && self.share > 0.0 && self.share < 1.0) {
+            return Err(SafetyError::Bad { name: "share", value: self.share, why: "must be in (0, 1)" });
+        }
+        if self.cbf == CbfKind::Backup
+            && self.accel_max.is_none()
+            && (self.agent_accel_max.is_empty() || self.agent_accel_max.iter().any(|a| a.is_none()))
+        {
+            return Err(SafetyError::Bad {
+                name: "accel_max",
+                value: f64::NAN,
+                why: "the backup barrier needs an acceleration bound for every agent",
+            });
+        }
+        if self.cbf == CbfKind::Braking && self.accel_max.is_none() {
+            return Err(SafetyError::Bad {
+                name: "accel_max",
+                value: f64::NAN,
+                why: "the braking-distance CBF needs an acceleration bound",
+            });
+        }
+        for o in &self.obstacles {
+            pos("obstacles.radius", o.radius)?;
+            if !o.centre.iter().all(|c| c.is_finite()) {
+                return Err(SafetyError::Bad { name: "obstacles.centre", value: f64::NAN, why: "must be finite" });
+            }
+        }
+        for (name, v) in [("altitude_min_m", self.altitude_min_m), ("altitude_max_m", self.altitude_max_m)] {
+            if let Some(v) = v {
+                if !v.is_finite() {
+                    return Err(SafetyError::Bad { name, value: v, why: "must be finite" });
+                }
+            }
+        }
+        if let (Some(lo), Some(hi)) = (self.altitude_min_m, self.altitude_max_m) {
+            if lo >= hi {
+                return Err(SafetyError::Bad { name: "altitude_max_m", value: hi, why: "must exceed altitude_min_m" });
+            }
+        }
+        self.deadlock.validate()
+    }
+
+    /// Agent `i`'s per-axis acceleration bound (m/s²): the smaller of `accel_max` and its own
+    /// entry in `agent_accel_max`; +∞ when neither is set.
+    pub fn accel_bound(&self, i: usize) -> f64 {
+        let own = self.agent_accel_max.get(i).copied().flatten().unwrap_or(f64::INFINITY);
+        own.min(self.accel_max.unwrap_or(f64::INFINITY))
+    }
+
+    /// The box of agent `i`'s QP for nominal input `ui` (m/s²): [`Self::accel_bound`], and
+    /// never beyond [`INPUT_LIMIT_MPS2`] or the nominal's own largest component, whichever is
+    /// larger — so the filter never invents an input far beyond what it was given.
+    pub fn qp_bound(&self, i: usize, ui: Vec3) -> f64 {
+        self.accel_bound(i).min(INPUT_LIMIT_MPS2.max(ui.amax()))
+    }
+
+    /// The sensing-speed cap (m/s) for a finite sensing range R at step `dt` (s); `None` for
+    /// an unlimited range, or a range too short for any speed.
+    ///
+    /// A barrier keeps a pair safe only from a state inside its safe set, and a pair enters the
+    /// filter only once sensed — at a sample at distance d ∈ (R − 2w·dt, R], w its closing speed
+    /// (the factor 2 leaves room for the acceleration term of one step). The cap is the largest
+    /// closing speed w for which every such first-sensed state is safe for the barrier in use,
+    /// halved (two agents each no faster than w/2 close at most at w) and taken at 95 %: the
+    /// speed row is itself a first-order barrier under sample-and-hold, whose speed can exceed
+    /// its limit by O(dt²·‖u‖²/v), which the 5 % absorbs for accelerations up to about
+    /// √(0.1)·v/dt. With R' = R − 2w·dt:
+    /// - second-order: ψ₁ = ḣ + γh ≥ −2R'w + γ(R'² − D_s²) ≥ 0, i.e. w ≤ γ(R'² − D_s²)/(2R');
+    /// - braking (a = 2·a_max, D' its inflated distance D_s + w·dt + ½a·dt²):
+    ///   h ≥ √(2a(R' − D')) − w ≥ 0;
+    /// - backup (a the smallest bound of any agent, D' = D_s + w·dt + √3·a·dt²): the two braking
+    ///   paths, each at most (w/2)²/(2a) long, keep D' apart: R' − (w/2)²/a ≥ D'.
+    ///
+    /// Obstacles need less: an agent first sensing one at clearance R closes on it at most at
+    /// w/2, below what its barrier allows.
+    pub fn sensing_speed_cap(&self, dt: f64) -> Option<f64> {
+        let r = self.sensing_range_m?;
+        let d = self.safety_distance_m;
+        let g = self.gamma;
+        let smallest_bound = self
+            .agent_accel_max
+            .iter()
+            .map(|a| a.unwrap_or(f64::INFINITY))
+            .fold(self.accel_max.unwrap_or(f64::INFINITY), f64::min);
+        let ok = |w: f64| {
+            let re = r - 2.0 * w * dt;
+            match self.cbf {
+                CbfKind::SecondOrder => re > d && w <= g * (re * re - d * d) / (2.0 * re),
+                CbfKind::Braking => {
+                    let a = 2.0 * self.accel_max.unwrap_or(f64::INFINITY);
+                    let dd = d + w * dt + 0.5 * a * dt * dt;
+                    re > dd && w <= (2.0 * a * (re - dd)).sqrt()
+                }
+                CbfKind::Backup => {
+                    let a = smallest_bound;
+                    let dd = d + w * dt + 3f64.sqrt() * a * dt * dt;
+                    re - 0.25 * w * w / a >= dd
+                }
+            }
+        };
+        if !ok(0.0) {
+            return None;
+        }
+        // The condition holds on an interval [0, w*]: bracket, then bisect for w*.
+        let (mut lo, mut hi) = (0.0, 1.0);
+        while ok(hi) && hi < 1e9 {
+            lo = hi;
+            hi *= 2.0;
+        }
+        for _ in 0..100 {
+            let mid = 0.5 * (lo + hi);
+            if ok(mid) {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        Some(0.95 * 0.5 * lo)
+    }
+
+    /// The speed limit the filter enforces at step `dt` (s): the smaller of `speed_max_mps`
+    /// and, with `sensing_speed_limit` and a finite range, [`Self::sensing_speed_cap`].
+    pub fn speed_limit(&self, dt: f64) -> Option<f64> {
+        let cap = if self.sensing_speed_limit { self.sensing_speed_cap(dt) } else { None };
+        match (self.speed_max_mps, cap) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
+    }
+
+    /// How far agent `i` at positions `p` (m) is from the keep-out set of `what`, a
+    /// constraint that holds it (m; negative inside): ‖p_i − p_j‖ − D_s for another agent, the
+    /// clearance to an obstacle, the floor or the ceiling; +∞ for the speed limit and the box,
+    /// which have no geometry.
+    pub fn gap(&self, p: &[Vec3], i: usize, what: Constraint) -> f64 {
+        match what {
+            Constraint::Agent { index } => (p[i] - p[index]).norm() - self.safety_distance_m,
+            Constraint::Obstacle { index } => {
+                let o = &self.obstacles[index];
+                (p[i] - Vec3::from(o.centre)).norm() - o.radius
+            }
+            Constraint::Floor => self.altitude_min_m.map_or(f64::INFINITY, |z| p[i].z - z),
+            Constraint::Ceiling => self.altitude_max_m.map_or(f64::INFINITY, |z| z - p[i].z),
+            Constraint::SpeedLimit | Constraint::AccelBox => f64::INFINITY,
+        }
+    }
+
+    /// The barrier this configuration enforces.
+    pub fn barrier(&self) -> Box<dyn Barrier> {
+        match self.cbf {
+            CbfKind::SecondOrder => Box::new(SecondOrderCbf { gamma: self.gamma }),
+            CbfKind::Braking => Box::new(BrakingCbf { gamma: self.gamma }),
+            CbfKind::Backup => Box::new(backup::BackupBarrier { gamma: self.gamma }),
+        }
+    }
+}
