@@ -326,9 +326,9 @@ fn paper_instances() -> Result<Vec<FilterQp>> {
     let (_, sc) = load::load("paper")?;
     let sys = sc.build().map_err(|e| anyhow::anyhow!("paper: {e}"))?;
     let mut st = sys.initial_state();
-    st.filter.set_capture(true);
-    sys.run_from(&mut st, true, &mut NoObserver);
-    let qps = st.filter.take_captured();
+    st.set_capture(true);
+    sys.run_from(&mut st, &mut NoObserver);
+    let qps = st.take_captured();
     if qps.is_empty() {
         bail!("the paper's run solved no QP");
     }
@@ -460,11 +460,11 @@ fn sphere_swap_case(name: &str, n: usize, quick: bool) -> Result<Case> {
     let sys = sc.build().map_err(|e| anyhow::anyhow!("sphere-swap: {e}"))?;
     let mut timer = StepTimer { last: None, steps: Vec::with_capacity(sys.steps() as usize) };
     let mut walls = Vec::new();
-    let mut s = sys.run(true, &mut timer);
+    let mut s = sys.run(&mut timer);
     walls.push(s.timing.wall_time_s);
     for _ in 1..sphere_swap_runs(n, quick) {
         timer.last = None;
-        let again = sys.run(true, &mut timer);
+        let again = sys.run(&mut timer);
         walls.push(again.timing.wall_time_s);
         // Runs are deterministic; if one ever differed, report its worse outcome.
         s.violations = s.violations.max(again.violations);

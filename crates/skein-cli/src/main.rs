@@ -304,12 +304,20 @@ pub fn run_to(
     progress: bool,
     outputs: Outputs,
 ) -> Result<(RunSummary, Option<plots::Drawn>)> {
+    // Without the filter: the same scenario with `safety.enabled = false`, said in the summary.
+    let off;
+    let sc = if cbf {
+        sc
+    } else {
+        off = Scenario { safety: skein::safety::SafetySettings { enabled: false, ..sc.safety.clone() }, ..sc.clone() };
+        &off
+    };
     let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
     let csv = outputs.trajectory.then(|| dir.join("trajectory.csv"));
     let mut rec = record::Recorder::new(system.agents(), system.steps(), csv.as_deref(), progress)?;
     rec.keep_plot_data(outputs.figures);
-    let summary = system.run(cbf, &mut rec);
+    let summary = system.run(&mut rec);
     // The figures and summary are made while the writer thread finishes trajectory.csv.
     let (plot, csv) = rec.finish();
     let json = serde_json::to_string_pretty(&summary)?;

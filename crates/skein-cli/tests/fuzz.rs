@@ -220,7 +220,7 @@ fn check_and(origin: &str, bytes: &[u8], run: bool) -> Result<Checked, Rejected>
             let dt = sc.simulation.dt_s;
             sc.simulation.duration_s = (sc.simulation.duration_s / dt).round().min(10.0) * dt;
             if let Ok(sys) = sc.build() {
-                let s = sys.run(true, &mut NoObserver);
+                let s = sys.run(&mut NoObserver);
                 assert_eq!(s.steps, sys.steps());
             }
         }

@@ -34,9 +34,10 @@ fn check_against_library(args: &[&str], scenario: &str, duration: f64, cbf: bool
 
     let (_, sc) =
         load::load_with(scenario, load::Overrides { duration_s: Some(duration), ..Default::default() }).unwrap();
+    let sc = skein::scenario::Scenario { safety: skein::safety::SafetySettings { enabled: cbf, ..sc.safety }, ..sc };
     let system = sc.build().unwrap();
     let mut want = Rows::default();
-    system.run(cbf, &mut want);
+    system.run(&mut want);
 
     let text = std::fs::read_to_string(Path::new(tmp.path()).join("o/trajectory.csv")).unwrap();
     let mut lines = text.lines();

@@ -226,7 +226,7 @@ mod tests {
     #[test]
     fn small_swap_is_safe_and_reaches_the_goals() {
         let sys = sphere_swap(20).build().unwrap();
-        let r = sys.run(true, &mut crate::sim::NoObserver);
+        let r = sys.run(&mut crate::sim::NoObserver);
         assert_eq!(r.violations, 0, "{r:?}");
         assert_eq!(r.qp.infeasible_steps, 0);
         assert_eq!(r.qp.failed_steps, 0);

@@ -7,9 +7,11 @@
 //!
 //! - [`graph`]: directed topologies, Laplacians, spanning trees (model §3, Lemma 1);
 //! - [`protocol`]: the formation protocol, paper eq. 3 (model §5);
+//! - [`agent`]: one agent's controller (protocol, deadlock rule, its own filter) fed by plain
+//!   data, the unit the simulator runs N of;
+//! - [`plant`]: the vehicle model behind a trait with its own state (model §2);
 //! - [`switching`]: switching signals σ(t) and their schedules (model §3);
 //! - [`reference`](mod@reference): switched references, shapes and smooth phase changes (model §4);
-//! - [`dynamics`]: the exact sample-and-hold double integrator (model §2);
 //! - [`safety`]: barrier kinds, the CBF-QP filter and deadlock resolution (model §7);
 //! - [`qp`]: the safety filter's QPs and solvers behind the [`qp::QpSolver`] trait (model §7);
 //! - [`sim`]: the fixed-step simulator and its run summary;
@@ -19,10 +21,11 @@
 //! The crate does no I/O: scenario types are serde data, and progress is reported through
 //! callbacks handed in by the caller.
 
+pub mod agent;
 pub mod analysis;
 pub mod builtin;
-pub mod dynamics;
 pub mod graph;
+pub mod plant;
 pub mod protocol;
 pub mod qp;
 pub mod reference;

@@ -54,14 +54,26 @@ pub fn protocol_inputs(
     out: &mut [Vec3],
 ) {
     for (i, o) in out.iter_mut().enumerate() {
-        let e = errors[i];
-        let mut u = ref_acc[i] - e.ep * gains.k1 - e.ev * gains.k2;
-        for &(j, a) in topology.in_neighbours(i) {
-            let ej = errors[j];
-            u -= ((e.ep - ej.ep) * gains.k3 + (e.ev - ej.ev) * gains.k4) * a;
-        }
-        *o = u;
+        let neighbours = topology.in_neighbours(i).iter().map(|&(j, a)| (a, errors[j]));
+        *o = protocol_input(gains, errors[i], ref_acc[i], neighbours);
     }
+}
+
+/// One agent's input, paper eq. 3 (m/s²): its reference acceleration `ref_acc` (m/s²), its own
+/// error `e` and, for each in-neighbour j, the edge weight a_ij and the neighbour's error e_j:
+/// û_i = r_ia − k1·e_ip − k2·e_iv − Σ_j a_ij (k3 (e_ip − e_jp) + k4 (e_iv − e_jv)).
+#[inline]
+pub fn protocol_input(
+    gains: &Gains,
+    e: TrackingError,
+    ref_acc: Vec3,
+    neighbours: impl Iterator<Item = (f64, TrackingError)>,
+) -> Vec3 {
+    let mut u = ref_acc - e.ep * gains.k1 - e.ev * gains.k2;
+    for (a, ej) in neighbours {
+        u -= ((e.ep - ej.ep) * gains.k3 + (e.ev - ej.ev) * gains.k4) * a;
+    }
+    u
 }
 
 #[cfg(test)]

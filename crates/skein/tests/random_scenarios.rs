@@ -399,8 +399,9 @@ fn describe(sc: &Scenario) -> String {
 /// Everything that is wrong with one scenario's runs, in words.
 fn check(seed: u64, sc: &Scenario) -> Option<Vec<String>> {
     let (system, _) = sc.check().ok()?;
-    let with = system.run(true, &mut NoObserver);
-    let without = system.run(false, &mut NoObserver);
+    let with = system.run(&mut NoObserver);
+    let off = Scenario { safety: SafetySettings { enabled: false, ..sc.safety.clone() }, ..sc.clone() };
+    let without = off.build().expect("the same scenario without the filter").run(&mut NoObserver);
     let mut wrong = Vec::new();
     let breaches: u64 = with.environment.iter().map(|e| e.breach_samples).sum();
     // The backup barrier: never infeasible while every pair and obstacle is outside its
@@ -489,7 +490,7 @@ fn check(seed: u64, sc: &Scenario) -> Option<Vec<String>> {
     if sc.safety.deadlock.enabled {
         let mut off = sc.clone();
         off.safety.deadlock.enabled = false;
-        let plain = off.build().expect("the same scenario").run(true, &mut NoObserver);
+        let plain = off.build().expect("the same scenario").run(&mut NoObserver);
         if converges(&plain) && (with.status != RunStatus::Completed || with.final_tracking_error_m >= 100.0) {
             wrong.push(format!(
                 "the deadlock rule drives agents away: {:.3e} m with it, {:.3e} m without",
@@ -558,7 +559,7 @@ fn braking_against_backup() {
         let mut backup = sc.clone();
         backup.safety.cbf = CbfKind::Backup;
         let (Ok(a), Ok(b)) = (sc.build(), backup.build()) else { continue };
-        let (ra, rb) = (a.run(true, &mut NoObserver), b.run(true, &mut NoObserver));
+        let (ra, rb) = (a.run(&mut NoObserver), b.run(&mut NoObserver));
         rows.push((ra, rb));
     }
     let stat = |f: &dyn Fn(&RunSummary) -> f64, pick: usize| -> (f64, usize) {

@@ -2,7 +2,7 @@
 //! below D_s (model §7, sample-and-hold robustness in `safety::cbf`).
 
 use proptest::prelude::*;
-use skein::dynamics::{DoubleIntegrator, Dynamics};
+use skein::plant::DoubleIntegrator;
 use skein::safety::{CbfKind, FilterState, SafetyFilter, SafetySettings};
 use skein::Vec3;
 
@@ -31,7 +31,7 @@ fn min_sampled_distance(
         let r = f.apply(&p, &v, &u_hat, dt, &mut st, &mut u);
         infeasible += r.infeasible as u64;
         for i in 0..n {
-            DoubleIntegrator.step(&mut p[i], &mut v[i], u[i], dt);
+            DoubleIntegrator::advance(&mut p[i], &mut v[i], u[i], dt);
         }
         for i in 0..n {
             for j in (i + 1)..n {

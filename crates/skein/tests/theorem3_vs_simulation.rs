@@ -113,7 +113,7 @@ fn lyapunov_bound_holds_along_the_switched_solution() {
     let err_at = |dt: f64| {
         let sys = system(dt, dwell, duration);
         let mut obs = Errors::default();
-        sys.run(false, &mut obs);
+        sys.run(&mut obs);
         let stride = (0.01 / dt).round() as usize;
         let mut worst: f64 = 0.0;
         for (k, ex) in exact_traj.iter().enumerate() {

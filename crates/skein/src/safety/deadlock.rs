@@ -124,47 +124,119 @@ impl DeadlockSettings {
     }
 }
 
-/// Per-agent stall timers and flags.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct DeadlockState {
+/// One agent's stall timers and flags.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct DeadlockAgent {
     /// Time stalled (inactive) or time clear (active) in a row (s).
-    timer: Vec<f64>,
+    timer: f64,
     /// Time pushed in the current event (s).
-    pushed: Vec<f64>,
-    active: Vec<bool>,
-    towards: Vec<Option<Vec3>>,
-    /// How many times an agent entered deadlock.
+    pushed: f64,
+    active: bool,
+    towards: Option<Vec3>,
+    /// How many times the agent entered deadlock.
     pub events: usize,
     /// Events that ended because they reached `max_s`.
     pub expired: usize,
-    /// Agent-steps spent resolving deadlocks.
+    /// Steps spent resolving deadlocks.
     pub active_steps: usize,
+}
+
+impl DeadlockAgent {
+    /// Whether the agent is currently being resolved.
+    pub fn is_active(&self) -> bool {
+        self.active
+    }
+
+    /// Updates the timers from the last step and perturbs `u_hat` (m/s²) if the agent is
+    /// deadlocked.
+    ///
+    /// `ep`, `ev`: its tracking errors now (m, m/s); `modification` = ‖u* − û‖ of its last step
+    /// (m/s²); `blocker`: its most binding constraint last step, and `near` whether that is
+    /// within the proximity of the rule (see the module docs; [`super::SafetySettings::gap`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn resolve(
+        &mut self,
+        s: &DeadlockSettings,
+        ep: Vec3,
+        ev: Vec3,
+        modification: f64,
+        blocker: Option<super::Blocker>,
+        near: bool,
+        dt: f64,
+        u_hat: &mut Vec3,
+    ) {
+        if !s.enabled {
+            return;
+        }
+        if let Some(b) = blocker {
+            self.towards = Some(b.towards);
+        }
+        let err = ep.norm();
+        let closing = if err > 0.0 { ep.dot(&ev) / err } else { 0.0 };
+        let blocked = modification > s.modification_mps2;
+        if self.active {
+            let clear = err <= s.error_m || !blocked || closing <= -s.progress_mps;
+            self.timer = if clear { self.timer + dt } else { 0.0 };
+            self.pushed += dt;
+            let released = self.timer >= 0.5 * s.hold_s;
+            if released || self.pushed >= s.max_s {
+                self.active = false;
+                self.timer = 0.0;
+                self.expired += !released as usize;
+            }
+        } else {
+            let stalled = err > s.error_m && closing > -s.progress_mps && blocked && near;
+            self.timer = if stalled { self.timer + dt } else { 0.0 };
+            if self.timer >= s.hold_s {
+                self.active = true;
+                self.timer = 0.0;
+                self.pushed = 0.0;
+                self.events += 1;
+            }
+        }
+        if self.active {
+            if let Some(b) = self.towards {
+                let mut side = Vec3::z().cross(&b);
+                if side.norm() < 0.1 {
+                    side = Vec3::x().cross(&b);
+                }
+                let side = side.normalize();
+                // A non-finite û is left to the simulator to report, not turned into a push.
+                let push = (s.lateral_gain * u_hat.norm().max(0.5)).min(s.max_accel_mps2);
+                if push.is_finite() {
+                    *u_hat += side * push;
+                }
+                self.active_steps += 1;
+            }
+        }
+    }
+}
+
+/// A swarm's stall timers: one [`DeadlockAgent`] per agent, for callers that hold the swarm in
+/// arrays (an agent's own controller keeps its [`DeadlockAgent`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DeadlockState {
+    /// Per agent.
+    pub agents: Vec<DeadlockAgent>,
 }
 
 impl DeadlockState {
     /// State for `n` agents.
     pub fn new(n: usize) -> Self {
-        Self {
-            timer: vec![0.0; n],
-            pushed: vec![0.0; n],
-            active: vec![false; n],
-            towards: vec![None; n],
-            events: 0,
-            expired: 0,
-            active_steps: 0,
-        }
+        Self { agents: vec![DeadlockAgent::default(); n] }
     }
 
     /// Whether agent `i` is currently being resolved.
     pub fn is_active(&self, i: usize) -> bool {
-        self.active[i]
+        self.agents[i].active
     }
 
-    /// Updates the timers from the last step and perturbs `u_hat` of deadlocked agents.
-    ///
-    /// `ep`, `ev`: tracking errors now; `modification[i]` = ‖u*_i − û_i‖ of the last step;
-    /// `blockers[i]`: agent i's most binding constraint last step, and `near[i]` whether it is
-    /// within the proximity of the rule (see the module docs; [`super::SafetySettings::gap`]).
+    /// How many times an agent entered deadlock, over all agents.
+    pub fn events(&self) -> usize {
+        self.agents.iter().map(|a| a.events).sum()
+    }
+
+    /// [`DeadlockAgent::resolve`] for every agent, from arrays indexed by agent.
     #[allow(clippy::too_many_arguments)]
     pub fn resolve(
         &mut self,
@@ -177,51 +249,8 @@ impl DeadlockState {
         dt: f64,
         u_hat: &mut [Vec3],
     ) {
-        if !s.enabled {
-            return;
-        }
-        for i in 0..u_hat.len() {
-            if let Some(b) = blockers[i] {
-                self.towards[i] = Some(b.towards);
-            }
-            let err = ep[i].norm();
-            let closing = if err > 0.0 { ep[i].dot(&ev[i]) / err } else { 0.0 };
-            let blocked = modification[i] > s.modification_mps2;
-            if self.active[i] {
-                let clear = err <= s.error_m || !blocked || closing <= -s.progress_mps;
-                self.timer[i] = if clear { self.timer[i] + dt } else { 0.0 };
-                self.pushed[i] += dt;
-                let released = self.timer[i] >= 0.5 * s.hold_s;
-                if released || self.pushed[i] >= s.max_s {
-                    self.active[i] = false;
-                    self.timer[i] = 0.0;
-                    self.expired += !released as usize;
-                }
-            } else {
-                let stalled = err > s.error_m && closing > -s.progress_mps && blocked && near[i];
-                self.timer[i] = if stalled { self.timer[i] + dt } else { 0.0 };
-                if self.timer[i] >= s.hold_s {
-                    self.active[i] = true;
-                    self.timer[i] = 0.0;
-                    self.pushed[i] = 0.0;
-                    self.events += 1;
-                }
-            }
-            if self.active[i] {
-                if let Some(b) = self.towards[i] {
-                    let mut side = Vec3::z().cross(&b);
-                    if side.norm() < 0.1 {
-                        side = Vec3::x().cross(&b);
-                    }
-                    let side = side.normalize();
-                    // A non-finite û is left to the simulator to report, not turned into a push.
-                    let push = (s.lateral_gain * u_hat[i].norm().max(0.5)).min(s.max_accel_mps2);
-                    if push.is_finite() {
-                        u_hat[i] += side * push;
-                    }
-                    self.active_steps += 1;
-                }
-            }
+        for (i, (a, u)) in self.agents.iter_mut().zip(u_hat.iter_mut()).enumerate() {
+            a.resolve(s, ep[i], ev[i], modification[i], blockers[i], near[i], dt, u);
         }
     }
 }
@@ -257,7 +286,7 @@ mod tests {
             assert!(steps < 200);
         }
         assert!((99..=101).contains(&steps), "{steps}");
-        assert_eq!(st.events, 2);
+        assert_eq!(st.events(), 2);
     }
 
     #[test]
@@ -269,7 +298,7 @@ mod tests {
             st.resolve(&DeadlockSettings::default(), &ep, &ev, &[1.0], &[blocker(Vec3::x())], &[true], 0.01, &mut u);
             assert_eq!(u[0], Vec3::x());
         }
-        assert_eq!(st.events, 0);
+        assert_eq!(st.events(), 0);
     }
 
     #[test]
@@ -292,7 +321,7 @@ mod tests {
             // Not blocked: not stalled either.
             st.resolve(&s, &[Vec3::new(-2.0, 0.0, 0.0)], &[Vec3::zeros()], &[0.0], &[None], &[true], 0.01, &mut u);
         }
-        assert_eq!(st.events, 0);
+        assert_eq!(st.events(), 0);
     }
 
     /// A blocker far away (a fast encounter the filter brakes from afar) is no stall.
@@ -314,7 +343,7 @@ mod tests {
             );
             assert_eq!(u[0], Vec3::x());
         }
-        assert_eq!(st.events, 0);
+        assert_eq!(st.events(), 0);
     }
 
     /// However large the nominal input (it grows with the error the push itself causes), the
@@ -359,7 +388,11 @@ mod tests {
         let steps = |t: f64| (t / dt).round() as usize;
         assert!(longest <= steps(s.max_s) + 1, "pushed {longest} steps in a row");
         assert!(shortest_gap + 1 >= steps(s.hold_s), "only {shortest_gap} steps between pushes");
-        assert!(pushing > 0 && st.expired > 1, "the stall never resolves, so events expire: {}", st.expired);
+        assert!(
+            pushing > 0 && st.agents.iter().map(|a| a.expired).sum::<usize>() > 1,
+            "the stall never resolves, so events expire: {}",
+            st.agents.iter().map(|a| a.expired).sum::<usize>()
+        );
     }
 
     /// Once the agent closes on its reference again, the push stops after `hold_s / 2`.
@@ -380,6 +413,6 @@ mod tests {
             steps += 1;
         }
         assert!((49..=51).contains(&steps), "{steps}");
-        assert_eq!(st.expired, 0);
+        assert_eq!(st.agents.iter().map(|a| a.expired).sum::<usize>(), 0);
     }
 }

@@ -6,24 +6,90 @@ use super::relaxation::{reset_vars, solve_with_relaxation};
 use super::*;
 use rayon::prelude::*;
 
-/// What one agent keeps across steps (decentralized mode): kept small, because a swarm has
-/// thousands of them and each step touches every one.
+/// Another agent's state as an agent senses it: its index (0-based), position (m) and
+/// velocity (m/s).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Sensed {
+    /// The sensed agent (0-based).
+    pub index: usize,
+    /// Its position (m).
+    pub p: Vec3,
+    /// Its velocity (m/s).
+    pub v: Vec3,
+}
+
+/// What one agent's filter keeps across steps (decentralized mode): kept small, because a swarm
+/// has thousands of them and each step touches every one.
 #[derive(Default)]
-pub(super) struct AgentSlot {
+pub struct AgentFilter {
     /// The general solver, made at the agent's first QP the kernel does not finish (or its
     /// first QP, without the kernel); its warm start is this agent's own.
-    pub(super) solver: Option<Box<dyn QpSolver>>,
-    pub(super) report: FilterStep,
-    pub(super) blocker: Option<Blocker>,
-    /// Whether the far-field check failed and the agent was re-solved against every agent.
-    pub(super) fell_back: bool,
+    solver: Option<Box<dyn QpSolver>>,
+    /// What the last solve did.
+    pub(crate) report: FilterStep,
+    /// The most binding constraint of the last solve, if the filter held the agent.
+    pub(crate) blocker: Option<Blocker>,
+    /// Whether QPs are recorded (see [`FilterState::set_capture`]).
+    pub(crate) capture: bool,
     /// QPs recorded while capture is on.
-    pub(super) captured: Vec<FilterQp>,
+    pub(crate) captured: Vec<FilterQp>,
     /// The constraints active at the agent's last kernel solve, the next one's warm start.
-    pub(super) warm: [RowId; 3],
-    pub(super) warm_len: u8,
-    /// With the Verlet lists: the smallest ‖p_i − p_j‖² over the candidates j > i (m²).
-    pub(super) nearest2: f64,
+    warm: [RowId; 3],
+    warm_len: u8,
+}
+
+impl AgentFilter {
+    /// The most binding constraint of the last solve, if the filter held the agent.
+    pub fn blocker(&self) -> Option<Blocker> {
+        self.blocker
+    }
+
+    /// Whether the next kernel solve starts from constraints active at the last one.
+    pub fn has_warm_start(&self) -> bool {
+        self.warm_len > 0
+    }
+}
+
+impl AsMut<AgentFilter> for AgentFilter {
+    fn as_mut(&mut self) -> &mut AgentFilter {
+        self
+    }
+}
+
+/// The world's neighbour structure for the decentralized filter and the metrics: Verlet lists
+/// at the sensing range, or a grid, rebuilt from positions each step (never from the filter's
+/// results).
+#[derive(Default)]
+pub struct Neighbourhood {
+    grid: SpatialGrid,
+    lists: verlet::NeighbourLists,
+    /// With the Verlet lists: per agent, the smallest ‖p_i − p_j‖² over its candidates j > i (m²).
+    nearest2: Vec<f64>,
+    /// Per agent: whether the far-field check failed and the agent was re-solved against every
+    /// agent.
+    fell_back: Vec<bool>,
+    /// The closest listed pair of the last step, when the stage used the Verlet lists.
+    closest: Option<Option<(f64, usize, usize)>>,
+    /// How neighbours are found (default: [`NeighbourSearch::Auto`]).
+    pub search: NeighbourSearch,
+    /// Unlimited sensing range: agent-steps at which the far-field check failed and the agent's
+    /// QP was re-solved with every other agent (see [`SafetyFilter::apply`]).
+    pub far_field_fallbacks: u64,
+}
+
+impl Neighbourhood {
+    /// The Verlet lists at the sensing range ([`verlet`]). The run metrics refresh them from
+    /// the same positions first and read the closest pair off them.
+    pub fn lists_mut(&mut self) -> &mut verlet::NeighbourLists {
+        &mut self.lists
+    }
+
+    /// What [`verlet::NeighbourLists::closest_pair`] would return at the positions of the last
+    /// decentralized stage, if that stage used the Verlet lists (found while reading the
+    /// candidates, at no extra pass); `None` if it did not. Taken: a second call gives `None`.
+    pub fn closest_listed(&mut self) -> Option<Option<(f64, usize, usize)>> {
+        self.closest.take()
+    }
 }
 
 /// A constraint of an agent's QP by identity, so that the next step can find it again: the
@@ -73,21 +139,32 @@ impl RowId {
 }
 
 /// A worker's buffers for one agent's QP at a time. Everything is overwritten for each agent,
-/// so nothing depends on which worker solved which agent; sharing them keeps them in cache.
+/// One agent's QP buffers, reused from agent to agent (everything is overwritten for each, so
+/// nothing depends on which agent used them last); sharing them keeps them in cache.
 #[derive(Default)]
-pub(super) struct AgentScratch {
+pub struct AgentScratch {
     qp: FilterQp,
     sol: QpSolution,
     owners: Vec<RowOwner>,
     rows: Vec<CbfRow>,
-    /// Sensed neighbours of this step, increasing index.
-    neighbours: Vec<usize>,
     /// The neighbour behind each pair row.
     row_j: Vec<u32>,
-    /// Sensed Verlet candidates j with p_i − p_j (the first entries in use).
-    sensed: Vec<(usize, Vec3)>,
     /// The three-variable dual active-set kernel.
     projector: project3::Projector,
+}
+
+/// One agent's slots in the decentralized stage: its filter, its output, its nearest listed
+/// distance² and whether it fell back to every agent.
+type StageItem<'a, A> = ((&'a mut A, &'a mut Vec3), (&'a mut f64, &'a mut bool));
+
+/// A worker's buffers in the decentralized stage.
+#[derive(Default)]
+struct StageScratch {
+    /// Grid neighbours of this step, increasing index.
+    neighbours: Vec<usize>,
+    /// The agents sensed this step, increasing index.
+    sensed: Vec<Sensed>,
+    agent: AgentScratch,
 }
 
 /// How the decentralized filter finds the agents each agent senses.
@@ -108,37 +185,40 @@ pub const BRUTE_FORCE_MAX_AGENTS: usize = 32;
 
 impl SafetyFilter {
     /// The decentralized filter (model §7): agent i solves min ‖u_i − û_i‖² over its own input,
-    /// with share ρ of every sensed pair's bound, independently of the others.
+    /// with share ρ of every sensed pair's bound, independently of the others — each through
+    /// [`Self::solve_agent`], the same call an agent's own controller makes.
     ///
-    /// **Neighbours.** With a finite sensing range R the agents within R are found with a
-    /// [`SpatialGrid`] of cell R, built once per step — O(N) per step at bounded density — and
-    /// the neighbour list equals a brute-force scan's, in the same order, so both give
-    /// bit-identical inputs. With an *unlimited* range every pair is sensed; the grid then uses a
-    /// cut-off radius r below which rows are built, and skipping the pairs beyond r is exact
-    /// only when none of their rows could bind. That is checked, not assumed: for the barrier
-    /// in use a lower bound on each far row's slack at any u_i with ‖u_i‖ ≤ a, for pairs at
-    /// distance ≥ r closing at most at w = ‖v_i‖ + max_j ‖v_j‖, is positive (see
-    /// [`Self::far_field_clear`]); r is chosen a priori from max‖û‖ and the fastest agent, and
-    /// after the solve each agent checks the bound with a = ‖u*_i‖. If it holds, u*_i satisfies
-    /// every skipped row, so it is the optimum of the full QP; if not (counted in
-    /// [`FilterState::far_field_fallbacks`]) the agent is re-solved against every other agent.
-    /// Cost then depends on speeds and inputs: give large swarms a finite range.
+    /// **Neighbours.** With a finite sensing range R the agents within R are found with Verlet
+    /// lists at R (O(N) per step at bounded density), and each agent's sensed list equals a
+    /// brute-force scan's, in the same order, so both give bit-identical inputs. With an
+    /// *unlimited* range every pair is sensed; the grid then uses a cut-off radius r below which
+    /// rows are built, and skipping the pairs beyond r is exact only when none of their rows
+    /// could bind. That is checked, not assumed: for the barrier in use a lower bound on each far
+    /// row's slack at any u_i with ‖u_i‖ ≤ a, for pairs at distance ≥ r closing at most at
+    /// w = ‖v_i‖ + max_j ‖v_j‖, is positive (see [`Self::far_field_clear`]); r is chosen a priori
+    /// from max‖û‖ and the fastest agent, and after the solve each agent checks the bound with
+    /// a = ‖u*_i‖. If it holds, u*_i satisfies every skipped row, so it is the optimum of the full
+    /// QP; if not (counted in [`Neighbourhood::far_field_fallbacks`]) the agent is re-solved
+    /// against every other agent. Cost then depends on speeds and inputs: give large swarms a
+    /// finite range.
     ///
     /// **Parallelism.** Agents are solved in parallel with rayon. Each agent's answer depends
     /// only on the shared positions, velocities and inputs and on its own solver's warm start,
     /// so results are bit-identical for any number of threads.
-    pub(super) fn apply_decentralized(
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn apply_decentralized<A: AsMut<AgentFilter> + Send>(
         &self,
         p: &[Vec3],
         v: &[Vec3],
         u_hat: &[Vec3],
         dt: f64,
-        st: &mut FilterState,
+        hood: &mut Neighbourhood,
+        agents: &mut [A],
         out: &mut [Vec3],
     ) -> FilterStep {
         let s = &self.settings;
         let n = p.len();
-        let use_grid = match st.neighbour_search {
+        let use_grid = match hood.search {
             NeighbourSearch::Auto => n > BRUTE_FORCE_MAX_AGENTS,
             NeighbourSearch::Grid => true,
             NeighbourSearch::BruteForce => false,
@@ -161,40 +241,77 @@ impl SafetyFilter {
         };
         // A finite range: Verlet lists (exact, reused across steps). Unlimited: the grid at the
         // far-field radius, rebuilt every step.
-        let lists = if use_grid && !check_far && st.lists.refresh(p, radius) { Some(&st.lists) } else { None };
-        let grid = if use_grid && lists.is_none() && st.grid.build(p, radius) { Some(&st.grid) } else { None };
+        let Neighbourhood { grid, lists, nearest2, fell_back, .. } = hood;
+        let lists = if use_grid && !check_far && lists.refresh(p, radius) { Some(&*lists) } else { None };
+        let grid = if use_grid && lists.is_none() && grid.build(p, radius) { Some(&*grid) } else { None };
+        nearest2.resize(n, f64::INFINITY);
+        fell_back.resize(n, false);
         let range = s.sensing_range_m.unwrap_or(f64::INFINITY);
         let speed_limit = s.speed_limit(dt);
-        let capture = st.capture.is_some();
-        let each = |w: &mut AgentScratch, (i, (a, o)): (usize, (&mut AgentSlot, &mut Vec3))| {
-            a.report = FilterStep::default();
-            a.fell_back = false;
+        let each = |w: &mut StageScratch, (i, ((a, o), (near2, fell))): (usize, StageItem<'_, A>)| {
+            let a = a.as_mut();
+            *fell = false;
+            let pi = p[i];
+            let sensed = &mut w.sensed;
+            sensed.clear();
             match (lists, grid) {
-                // Filtered inside `solve_agent`, with the rows.
-                (Some(_), _) => w.neighbours.clear(),
-                (None, Some(g)) => g.neighbours_within(p, i, radius, &mut w.neighbours),
+                // The brute-force test, `‖p_i − p_j‖ ≤ R`, without a branch per candidate (a
+                // third fail it, unpredictably); the candidates above i also give the
+                // closest-pair metric its minimum.
+                (Some(l), _) => {
+                    let within = verlet::Within::new(radius);
+                    let candidates = l.candidates(i);
+                    sensed.resize(candidates.len(), Sensed::default());
+                    let above = candidates.partition_point(|&j| j as usize <= i);
+                    let mut k = 0;
+                    let mut best = f64::INFINITY;
+                    for (c, &j) in candidates.iter().enumerate() {
+                        let j = j as usize;
+                        let dp = pi - p[j];
+                        let d2 = dp.norm_squared();
+                        if c >= above {
+                            best = best.min(d2);
+                        }
+                        sensed[k] = Sensed { index: j, p: p[j], v: v[j] };
+                        k += within.test_branchless(dp, d2) as usize;
+                    }
+                    sensed.truncate(k);
+                    *near2 = best;
+                }
+                (None, Some(g)) => {
+                    g.neighbours_within(p, i, radius, &mut w.neighbours);
+                    sensed.extend(w.neighbours.iter().map(|&j| Sensed { index: j, p: p[j], v: v[j] }));
+                }
                 (None, None) => {
-                    w.neighbours.clear();
-                    w.neighbours.extend((0..n).filter(|&j| j != i && (p[i] - p[j]).norm() <= range));
+                    sensed.extend((0..n).filter(|&j| j != i && (pi - p[j]).norm() <= range).map(|j| Sensed {
+                        index: j,
+                        p: p[j],
+                        v: v[j],
+                    }))
                 }
             }
-            let listed = lists.map(|l| (l.candidates(i), radius));
-            *o = self.solve_agent(i, p, v, u_hat, dt, a, w, capture, listed, speed_limit);
+            *o = self.solve_agent(i, pi, v[i], u_hat[i], &w.sensed, dt, a, &mut w.agent, speed_limit);
             if check_far && grid.is_some() && !self.far_field_clear(radius, o.norm(), v[i].norm() + vmax, dt) {
-                a.fell_back = true;
+                *fell = true;
                 let first = a.report;
-                w.neighbours.clear();
-                w.neighbours.extend((0..n).filter(|&j| j != i));
-                *o = self.solve_agent(i, p, v, u_hat, dt, a, w, capture, None, speed_limit);
+                w.sensed.clear();
+                w.sensed.extend((0..n).filter(|&j| j != i).map(|j| Sensed { index: j, p: p[j], v: v[j] }));
+                *o = self.solve_agent(i, pi, v[i], u_hat[i], &w.sensed, dt, a, &mut w.agent, speed_limit);
                 a.report.solves += first.solves;
                 a.report.solve_time_s += first.solve_time_s;
                 a.report.max_solve_s = a.report.max_solve_s.max(first.max_solve_s);
             }
         };
-        st.agents.par_iter_mut().zip(out.par_iter_mut()).enumerate().for_each_init(AgentScratch::default, each);
-        st.closest = lists.map(|l| closest_listed(l, p, &st.agents));
+        agents
+            .par_iter_mut()
+            .zip(out.par_iter_mut())
+            .zip(nearest2.par_iter_mut().zip(fell_back.par_iter_mut()))
+            .enumerate()
+            .for_each_init(StageScratch::default, each);
+        hood.closest = lists.is_some().then(|| closest_listed(&hood.lists, p, &hood.nearest2));
         let mut report = FilterStep::default();
-        for (i, a) in st.agents.iter().enumerate() {
+        for (a, fell) in agents.iter_mut().zip(&hood.fell_back) {
+            let a = a.as_mut();
             report.solves += a.report.solves;
             report.solve_time_s += a.report.solve_time_s;
             report.max_solve_s = report.max_solve_s.max(a.report.max_solve_s);
@@ -202,21 +319,19 @@ impl SafetyFilter {
             report.infeasible |= a.report.infeasible;
             report.failed |= a.report.failed;
             report.max_slack = report.max_slack.max(a.report.max_slack);
-            st.far_field_fallbacks += a.fell_back as u64;
-            st.blockers[i] = a.blocker;
+            hood.far_field_fallbacks += *fell as u64;
         }
         report
     }
 
-    /// Appends agent i's share of the rows of every sensed pair `(j, Δp = p_i − p_j)` to
-    /// `rows` (with j in `row_j`); returns the largest violation of those rows at û_i.
+    /// Appends agent i's share of the rows of every `sensed` pair to `rows` (with j in `row_j`);
+    /// returns the largest violation of those rows at û_i.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     pub(super) fn pair_rows(
         &self,
-        sensed: impl Iterator<Item = (usize, Vec3)>,
-        (p, v): (&[Vec3], &[Vec3]),
-        vi: Vec3,
+        sensed: &[Sensed],
+        (pi, vi): (Vec3, Vec3),
         ui: Vec3,
         dt: f64,
         share: AgentShare,
@@ -235,17 +350,17 @@ impl SafetyFilter {
                 match share.rule {
                     ShareRule::Fixed => {
                         let take = |r, j, _, _| share.take_fixed(r, j);
-                        worst = second_order_sensed(&terms, sensed, v, vi, ui, brake, take, rows, row_j);
+                        worst = second_order_sensed(&terms, sensed, pi, vi, ui, brake, take, rows, row_j);
                     }
                     ShareRule::Brake => {
                         let take = |r, _, d, e| share.take_brake(r, d, e);
-                        worst = second_order_sensed(&terms, sensed, v, vi, ui, brake, take, rows, row_j);
+                        worst = second_order_sensed(&terms, sensed, pi, vi, ui, brake, take, rows, row_j);
                     }
                 }
             }
             CbfKind::Braking => {
-                for (j, dp) in sensed {
-                    let dv = vi - v[j];
+                for sj in sensed {
+                    let (j, dp, dv) = (sj.index, pi - sj.p, vi - sj.v);
                     let dfall = dv * brake;
                     let before = rows.len();
                     self.barrier.rows(&Relative { dp, dv }, s.safety_distance_m, self.braking_accel(), dt, rows);
@@ -262,9 +377,10 @@ impl SafetyFilter {
             // A half no input of i enters is left out if it holds and counted if it fails.
             CbfKind::Backup => {
                 let i = share.i;
-                let Some(bi) = self.backup_agent(i, p, v) else { return worst };
-                for (j, _) in sensed {
-                    let Some(bj) = self.backup_agent(j, p, v) else { continue };
+                let Ok(bi) = backup::BackupAgent::new(pi, vi, s.accel_bound(i)) else { return worst };
+                for sj in sensed {
+                    let j = sj.index;
+                    let Ok(bj) = backup::BackupAgent::new(sj.p, sj.v, s.accel_bound(j)) else { continue };
                     let rho = match share.rule {
                         ShareRule::Fixed => share.fixed_share(j),
                         ShareRule::Brake => 0.5,
@@ -286,21 +402,23 @@ impl SafetyFilter {
         worst
     }
 
-    /// Builds and solves agent i's QP in the scratch `w`, against the Verlet candidates
-    /// `listed` (the candidate list and the sensing radius) or else `w.neighbours`; returns u*_i.
-    /// When û_i already satisfies every row and the box, no QP is built at all.
+    /// Agent i's filter (model §7.3): builds and solves its QP — min ‖u_i − û_i‖² over its own
+    /// input u_i (m/s²), with its share of the rows of every `sensed` agent (increasing index),
+    /// its own environment rows and the box — in the scratch `w`, and returns u*_i. Agent i is
+    /// at `pi` (m) with velocity `vi` (m/s) and nominal input `ui` = û_i (m/s²), held for `dt`
+    /// (s). When û_i already satisfies every row and the box, no QP is built at all. What the
+    /// solve did is left in `a` (report, blocker, warm start).
     #[allow(clippy::too_many_arguments)]
-    pub(super) fn solve_agent(
+    pub fn solve_agent(
         &self,
         i: usize,
-        p: &[Vec3],
-        v: &[Vec3],
-        u_hat: &[Vec3],
+        pi: Vec3,
+        vi: Vec3,
+        ui: Vec3,
+        sensed: &[Sensed],
         dt: f64,
-        a: &mut AgentSlot,
+        a: &mut AgentFilter,
         w: &mut AgentScratch,
-        capture: bool,
-        listed: Option<(&[u32], f64)>,
         speed_limit: Option<f64>,
     ) -> Vec3 {
         let s = &self.settings;
@@ -309,40 +427,12 @@ impl SafetyFilter {
         w.row_j.clear();
         a.report = FilterStep::default();
         a.blocker = None;
-        let (pi, vi, ui) = (p[i], v[i], u_hat[i]);
         let drift = 2.0 * s.gamma * s.gamma * s.safety_distance_m * crate::sim::metrics::VIOLATION_TOL_M;
         let share = AgentShare { rule: s.share_rule, i, share: s.share, fi: vi * (-2.0 * s.gamma), drift };
         // The largest deficit of a row no input of i enters (backup barrier only).
         let mut unmet = 0.0f64;
         // Largest violation of any row at û_i, as `FilterQp::max_violation` measures it.
-        let mut worst = match listed {
-            // Verlet candidates: the brute-force test, `‖p_i − p_j‖ ≤ R`, first, without a
-            // branch per candidate (a third fail it, unpredictably); the candidates above i
-            // also give the closest-pair metric its minimum.
-            Some((candidates, range)) => {
-                let within = verlet::Within::new(range);
-                w.sensed.resize(candidates.len(), (0, Vec3::zeros()));
-                let above = candidates.partition_point(|&j| j as usize <= i);
-                let mut k = 0;
-                let mut nearest2 = f64::INFINITY;
-                for (c, &j) in candidates.iter().enumerate() {
-                    let dp = pi - p[j as usize];
-                    let d2 = dp.norm_squared();
-                    if c >= above {
-                        nearest2 = nearest2.min(d2);
-                    }
-                    w.sensed[k] = (j as usize, dp);
-                    k += within.test_branchless(dp, d2) as usize;
-                }
-                a.nearest2 = nearest2;
-                let sensed = w.sensed[..k].iter().copied();
-                self.pair_rows(sensed, (p, v), vi, ui, dt, share, &mut w.rows, &mut w.row_j, &mut unmet)
-            }
-            None => {
-                let sensed = w.neighbours.iter().map(|&j| (j, pi - p[j]));
-                self.pair_rows(sensed, (p, v), vi, ui, dt, share, &mut w.rows, &mut w.row_j, &mut unmet)
-            }
-        };
+        let mut worst = self.pair_rows(sensed, (pi, vi), ui, dt, share, &mut w.rows, &mut w.row_j, &mut unmet);
         let pairs = w.rows.len();
         let fallback = (s.share_rule == ShareRule::Brake).then_some((share.fi, share.drift));
         self.environment_rows(i, pi, vi, dt, speed_limit, fallback, &mut w.rows, &mut w.owners, &mut unmet);
@@ -362,10 +452,10 @@ impl SafetyFilter {
         }
         // The general solvers' form of the QP: needed to record it, without the kernel, or
         // when the kernel does not finish.
-        let built = capture || !self.kernel;
+        let built = a.capture || !self.kernel;
         if built {
             agent_qp(&mut w.qp, ui, &w.rows, box_bound);
-            if capture {
+            if a.capture {
                 a.captured.push(w.qp.clone());
             }
         }
@@ -431,7 +521,8 @@ impl SafetyFilter {
         a.report = report;
         if best.1 < pairs {
             let j = w.row_j[best.1] as usize;
-            let towards = (p[j] - p[i]).try_normalize(1e-12).unwrap_or(Vec3::x());
+            let pj = sensed[sensed.partition_point(|x| x.index < j)].p;
+            let towards = (pj - pi).try_normalize(1e-12).unwrap_or(Vec3::x());
             a.blocker = Some(Blocker { what: Constraint::Agent { index: j }, towards });
         } else if best.1 != usize::MAX {
             let owner = w.owners[best.1 - pairs];
@@ -530,12 +621,12 @@ impl SafetyFilter {
 pub(super) fn closest_listed(
     lists: &verlet::NeighbourLists,
     p: &[Vec3],
-    agents: &[AgentSlot],
+    nearest2: &[f64],
 ) -> Option<(f64, usize, usize)> {
     let mut best: Option<(f64, usize)> = None;
-    for (i, a) in agents.iter().enumerate() {
-        if a.nearest2.is_finite() && best.is_none_or(|(d2, _)| a.nearest2 < d2) {
-            best = Some((a.nearest2, i));
+    for (i, &n2) in nearest2.iter().enumerate() {
+        if n2.is_finite() && best.is_none_or(|(d2, _)| n2 < d2) {
+            best = Some((n2, i));
         }
     }
     let (d2, i) = best?;
@@ -609,14 +700,14 @@ pub(super) fn raise(worst: &mut f64, x: f64) {
 }
 
 /// Appends agent i's part, by `take` ([`AgentShare`]), of the second-order rows of every sensed
-/// pair `(j, Δp)` to `rows` (with j in `row_j`); returns the largest violation at û_i = `ui`,
+/// agent to `rows` (with j in `row_j`); returns the largest violation at û_i = `ui`,
 /// at least 0. `brake` = −2γ.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(super) fn second_order_sensed(
     terms: &PairTerms,
-    sensed: impl Iterator<Item = (usize, Vec3)>,
-    v: &[Vec3],
+    sensed: &[Sensed],
+    pi: Vec3,
     vi: Vec3,
     ui: Vec3,
     brake: f64,
@@ -625,8 +716,8 @@ pub(super) fn second_order_sensed(
     row_j: &mut Vec<u32>,
 ) -> f64 {
     let mut worst = 0.0;
-    for (j, dp) in sensed {
-        let dv = vi - v[j];
+    for sj in sensed {
+        let (j, dp, dv) = (sj.index, pi - sj.p, vi - sj.v);
         // u_i^f − u_j^f = −2γ·Δv.
         let dfall = dv * brake;
         let (r0, r1) = second_order_pair(terms, dp, dv);

@@ -23,9 +23,8 @@ pub mod verlet;
 use crate::qp::{FilterQp, QpSolution, QpSolver};
 use crate::Vec3;
 pub use cbf::{Barrier, BrakingCbf, CbfRow, Relative, SecondOrderCbf, SecondOrderTerms};
-pub use deadlock::{DeadlockSettings, DeadlockState};
-use decentralized::AgentSlot;
-pub use decentralized::{NeighbourSearch, BRUTE_FORCE_MAX_AGENTS};
+pub use deadlock::{DeadlockAgent, DeadlockSettings, DeadlockState};
+pub use decentralized::{AgentFilter, AgentScratch, NeighbourSearch, Neighbourhood, Sensed, BRUTE_FORCE_MAX_AGENTS};
 pub use grid::SpatialGrid;
 use serde::{Deserialize, Serialize};
 pub use settings::{CbfKind, FilterMode, Obstacle, SafetyError, SafetySettings, ShareRule, SolverChoice};
@@ -117,7 +116,9 @@ struct RowOwner {
 /// Interior braking-path times at which the backup barrier adds rows besides its minimisers.
 const BACKUP_SAMPLES: usize = 4;
 
-/// The filter's mutable workspace: solvers (with warm starts), QP buffers, last blockers.
+/// The filter's mutable workspace over a whole swarm: the centralized QP's solver (with its warm
+/// start) and buffers, or each agent's [`AgentFilter`] and the neighbour structure, and the
+/// last blockers.
 pub struct FilterState {
     solver: Box<dyn QpSolver>,
     qp: FilterQp,
@@ -126,20 +127,13 @@ pub struct FilterState {
     rows: Vec<CbfRow>,
     /// Centralized: each pair row's coefficient on u_j (−coeff for rows on Δa = u_i − u_j).
     other: Vec<Vec3>,
-    agents: Vec<AgentSlot>,
-    grid: SpatialGrid,
-    lists: verlet::NeighbourLists,
+    /// Decentralized: each agent's own filter.
+    agents: Vec<AgentFilter>,
     capture: Option<Vec<FilterQp>>,
     /// Per agent: its most binding constraint in the last step, if the filter held it.
     pub blockers: Vec<Option<Blocker>>,
-    /// How the decentralized filter finds neighbours (default: [`NeighbourSearch::Auto`]).
-    pub neighbour_search: NeighbourSearch,
-    /// The closest listed pair of the last step, when the filter used the Verlet lists (see
-    /// [`FilterState::closest_listed`]).
-    closest: Option<Option<(f64, usize, usize)>>,
-    /// Decentralized, unlimited sensing range: agent-steps at which the far-field check failed
-    /// and the agent's QP was re-solved with every other agent (see [`SafetyFilter::apply`]).
-    pub far_field_fallbacks: u64,
+    /// Decentralized: how agents find whom they sense, and what that cost.
+    pub neighbours: Neighbourhood,
     /// Centralized: whether the last step's joint QP was relaxed or failed.
     joint_relaxed: bool,
 }
@@ -148,7 +142,7 @@ impl FilterState {
     /// A workspace for `n` agents.
     pub fn new(settings: &SafetySettings, n: usize) -> Self {
         let agents = if settings.mode == FilterMode::Decentralized {
-            (0..n).map(|_| AgentSlot::default()).collect()
+            (0..n).map(|_| AgentFilter::default()).collect()
         } else {
             Vec::new()
         };
@@ -160,28 +154,17 @@ impl FilterState {
             rows: Vec::new(),
             other: Vec::new(),
             agents,
-            grid: SpatialGrid::new(),
-            lists: verlet::NeighbourLists::new(),
             capture: None,
             blockers: vec![None; n],
-            neighbour_search: NeighbourSearch::Auto,
-            closest: None,
-            far_field_fallbacks: 0,
+            neighbours: Neighbourhood::default(),
             joint_relaxed: false,
         }
     }
 
-    /// The decentralized filter's neighbour lists at the sensing range ([`verlet`]). The run
-    /// metrics refresh them from the same positions first and read the closest pair off them.
-    pub fn lists_mut(&mut self) -> &mut verlet::NeighbourLists {
-        &mut self.lists
-    }
-
-    /// What [`verlet::NeighbourLists::closest_pair`] would return at the positions of the last
-    /// [`SafetyFilter::apply`], if that step used the Verlet lists (found while reading the
-    /// candidates, at no extra pass); `None` if it did not. Taken: a second call gives `None`.
-    pub fn closest_listed(&mut self) -> Option<Option<(f64, usize, usize)>> {
-        self.closest.take()
+    /// Centralized: whether the last step's joint QP was relaxed (infeasible) or failed, which
+    /// concerns every agent, since it is joint.
+    pub fn joint_relaxed(&self) -> bool {
+        self.joint_relaxed
     }
 
     /// Calls `f` with every agent whose QP was relaxed (infeasible) or failed at the last
@@ -210,6 +193,7 @@ impl FilterState {
     /// per agent and returned agent by agent.
     pub fn set_capture(&mut self, on: bool) {
         self.capture = if on { Some(self.capture.take().unwrap_or_default()) } else { None };
+        self.agents.iter_mut().for_each(|a| a.capture = on);
     }
 
     /// The QPs recorded since capture started (capture stays on).
@@ -262,7 +246,11 @@ impl SafetyFilter {
     ) -> FilterStep {
         match self.settings.mode {
             FilterMode::Centralized => self.apply_centralized(p, v, u_hat, dt, state, out),
-            FilterMode::Decentralized => self.apply_decentralized(p, v, u_hat, dt, state, out),
+            FilterMode::Decentralized => {
+                let r = self.apply_decentralized(p, v, u_hat, dt, &mut state.neighbours, &mut state.agents, out);
+                state.blockers.iter_mut().zip(&state.agents).for_each(|(b, a)| *b = a.blocker);
+                r
+            }
         }
     }
 }

@@ -84,7 +84,7 @@ pub enum ShareRule {
     /// (under Δa = −2γΔv the row reads 0 ≤ 2‖Δv‖² + γ²h), so u_i^f is feasible for agent i's
     /// own QP — no agent is ever counted on to move out of a neighbour's way when it cannot,
     /// which is what makes fixed shares infeasible in dense crowds. The end-of-hold rows (every
-    /// row of a pair after its first; see [`cbf`]) are split the same way, but the fallback
+    /// row of a pair after its first; see [`super::cbf`]) are split the same way, but the fallback
     /// meets them only up to terms of order γ²·dt; where it misses one by m, that row's pair
     /// bound is relaxed by m (each agent's half is clipped at the fallback) so that u_i^f stays
     /// feasible. An agent's own obstacle, floor and ceiling rows are relaxed the same way. The
@@ -347,18 +347,28 @@ impl SafetySettings {
     }
 
     /// How far agent `i` at positions `p` (m) is from the keep-out set of `what`, a
-    /// constraint that holds it (m; negative inside): ‖p_i − p_j‖ − D_s for another agent, the
+    /// constraint that holds it (m; negative inside): see [`Self::gap_from`].
+    pub fn gap(&self, p: &[Vec3], i: usize, what: Constraint) -> f64 {
+        let other = match what {
+            Constraint::Agent { index } => Some(p[index]),
+            _ => None,
+        };
+        self.gap_from(p[i], other, what)
+    }
+
+    /// How far an agent at `p` (m) is from the keep-out set of `what` (m; negative inside):
+    /// ‖p − p_j‖ − D_s for another agent at `other` = p_j (+∞ if `other` is `None`), the
     /// clearance to an obstacle, the floor or the ceiling; +∞ for the speed limit and the box,
     /// which have no geometry.
-    pub fn gap(&self, p: &[Vec3], i: usize, what: Constraint) -> f64 {
+    pub fn gap_from(&self, p: Vec3, other: Option<Vec3>, what: Constraint) -> f64 {
         match what {
-            Constraint::Agent { index } => (p[i] - p[index]).norm() - self.safety_distance_m,
+            Constraint::Agent { .. } => other.map_or(f64::INFINITY, |q| (p - q).norm() - self.safety_distance_m),
             Constraint::Obstacle { index } => {
                 let o = &self.obstacles[index];
-                (p[i] - Vec3::from(o.centre)).norm() - o.radius
+                (p - Vec3::from(o.centre)).norm() - o.radius
             }
-            Constraint::Floor => self.altitude_min_m.map_or(f64::INFINITY, |z| p[i].z - z),
-            Constraint::Ceiling => self.altitude_max_m.map_or(f64::INFINITY, |z| z - p[i].z),
+            Constraint::Floor => self.altitude_min_m.map_or(f64::INFINITY, |z| p.z - z),
+            Constraint::Ceiling => self.altitude_max_m.map_or(f64::INFINITY, |z| z - p.z),
             Constraint::SpeedLimit | Constraint::AccelBox => f64::INFINITY,
         }
     }

@@ -59,7 +59,7 @@ fn head_on_pair_never_goes_below_safety_distance() {
             let r = f.apply(&p, &v, &uh, dt, &mut st, &mut u);
             assert!(!r.infeasible);
             for i in 0..2 {
-                crate::dynamics::Dynamics::step(&crate::dynamics::DoubleIntegrator, &mut p[i], &mut v[i], u[i], dt);
+                crate::plant::DoubleIntegrator::advance(&mut p[i], &mut v[i], u[i], dt);
             }
             min_d = min_d.min((p[0] - p[1]).norm());
         }
@@ -101,7 +101,7 @@ fn floor_and_obstacle_rows_keep_agent_out() {
         let uh = vec![Vec3::new(0.5, 0.0, -0.5)];
         let mut u = vec![Vec3::zeros()];
         f.apply(&p, &v, &uh, 0.01, &mut st, &mut u);
-        crate::dynamics::Dynamics::step(&crate::dynamics::DoubleIntegrator, &mut p[0], &mut v[0], u[0], 0.01);
+        crate::plant::DoubleIntegrator::advance(&mut p[0], &mut v[0], u[0], 0.01);
         zmin = zmin.min(p[0].z);
         dmin = dmin.min((p[0] - Vec3::new(3.0, 0.0, 2.0)).norm());
     }
@@ -122,7 +122,7 @@ fn settings_are_validated() {
 mod decentralized {
     use super::*;
     use crate::builtin::{jittered_swarm, SphereSwap};
-    use crate::dynamics::{DoubleIntegrator, Dynamics};
+    use crate::plant::DoubleIntegrator;
     use rand::{Rng, SeedableRng};
 
     fn bits(u: &[Vec3]) -> Vec<[u64; 3]> {
@@ -133,14 +133,14 @@ mod decentralized {
     fn trajectory(settings: &SafetySettings, n: usize, search: NeighbourSearch, steps: usize) -> Vec<Vec<Vec3>> {
         let f = SafetyFilter::new(settings.clone()).unwrap();
         let mut st = FilterState::new(settings, n);
-        st.neighbour_search = search;
+        st.neighbours.search = search;
         let (mut p, mut v, u_hat) = jittered_swarm(n, 2.5, 3);
         let mut out = vec![Vec3::zeros(); n];
         let mut all = Vec::new();
         for _ in 0..steps {
             f.apply(&p, &v, &u_hat, 0.01, &mut st, &mut out);
             for i in 0..n {
-                DoubleIntegrator.step(&mut p[i], &mut v[i], out[i], 0.01);
+                DoubleIntegrator::advance(&mut p[i], &mut v[i], out[i], 0.01);
             }
             all.push(out.clone());
         }
@@ -168,10 +168,10 @@ mod decentralized {
                 let scale = 1.0 + b[i].norm();
                 assert!((a[i] - b[i]).norm() <= 1e-6 * scale, "agent {i}: {} vs {}", a[i], b[i]);
                 modified += ((a[i] - u_hat[i]).norm() > 1e-6) as usize;
-                DoubleIntegrator.step(&mut p[i], &mut v[i], a[i], 0.01);
+                DoubleIntegrator::advance(&mut p[i], &mut v[i], a[i], 0.01);
             }
         }
-        let warm = sf.agents.iter().filter(|x| x.warm_len > 0).count();
+        let warm = sf.agents.iter().filter(|x| x.has_warm_start()).count();
         assert!(modified > 200 && warm > 5, "{modified} modified inputs, {warm} agents with a warm start");
     }
 
@@ -187,16 +187,16 @@ mod decentralized {
         let (mut p, mut v, u_hat) = jittered_swarm(n, 2.4, 7);
         let mut out = vec![Vec3::zeros(); n];
         let check = |p: &[Vec3], st: &mut FilterState, what: &str| {
-            let found = st.closest_listed().expect("the filter used the lists");
-            assert_eq!(found, st.lists.closest_pair(p), "{what}");
+            let found = st.neighbours.closest_listed().expect("the filter used the lists");
+            assert_eq!(found, st.neighbours.lists_mut().closest_pair(p), "{what}");
             assert_eq!(found, crate::sim::min_pair_distance(p).filter(|c| c.0 <= 4.0), "{what}");
-            assert_eq!(st.closest_listed(), None, "taken once");
+            assert_eq!(st.neighbours.closest_listed(), None, "taken once");
         };
         for step in 0..30 {
             f.apply(&p, &v, &u_hat, 0.01, &mut st, &mut out);
             check(&p, &mut st, &format!("step {step}"));
             for i in 0..n {
-                DoubleIntegrator.step(&mut p[i], &mut v[i], out[i], 0.01);
+                DoubleIntegrator::advance(&mut p[i], &mut v[i], out[i], 0.01);
             }
         }
         let lattice: Vec<Vec3> =
@@ -274,10 +274,10 @@ mod decentralized {
         let mut fallbacks = 0;
         for search in [NeighbourSearch::Grid, NeighbourSearch::BruteForce] {
             let mut st = FilterState::new(&settings, n);
-            st.neighbour_search = search;
+            st.neighbours.search = search;
             let mut out = vec![Vec3::zeros(); n];
             f.apply(&p, &v, &u_hat, 0.01, &mut st, &mut out);
-            fallbacks += st.far_field_fallbacks;
+            fallbacks += st.neighbours.far_field_fallbacks;
             outs.push(out);
         }
         assert!(fallbacks >= 1, "the oversized input should force a fall-back");
@@ -368,9 +368,9 @@ mod decentralized {
                     fi: v[me] * (-2.0 * settings.gamma),
                 };
                 let (mut rows, mut row_j) = (Vec::new(), Vec::new());
-                let sensed = std::iter::once((other, p[me] - p[other]));
+                let sensed = [Sensed { index: other, p: p[other], v: v[other] }];
                 let mut unmet = 0.0;
-                f.pair_rows(sensed, (&p, &v), v[me], Vec3::zeros(), dt, share, &mut rows, &mut row_j, &mut unmet);
+                f.pair_rows(&sensed, (p[me], v[me]), Vec3::zeros(), dt, share, &mut rows, &mut row_j, &mut unmet);
                 assert!(row_j.iter().all(|&x| x as usize == other));
                 rows
             };

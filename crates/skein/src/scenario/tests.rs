@@ -414,7 +414,7 @@ fn per_agent_acceleration_bounds_are_enforced() {
     sc.safety.accel_max = Some(1.0);
     let sys = sc.build().unwrap();
     let mut obs = MaxInput(vec![0.0; 5]);
-    sys.run(true, &mut obs);
+    sys.run(&mut obs);
     assert!(obs.0[1] <= 0.4 + 1e-6, "{:?}", obs.0);
     assert!(obs.0.iter().all(|&m| m <= 1.0 + 1e-6), "{:?}", obs.0);
     assert!(obs.0[1] > 0.3, "agent 2 does use its authority: {:?}", obs.0);

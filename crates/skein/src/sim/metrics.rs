@@ -286,6 +286,7 @@ pub struct TrackingWindow {
     pub max_error_m: Option<f64>,
 }
 
+#[derive(Clone)]
 pub(super) struct Metrics {
     grid: SpatialGrid,
     last_min: f64,

@@ -1,28 +1,34 @@
-//! The fixed-step simulator (model §2–§7 together).
+//! The fixed-step simulator (model §2–§7 together): a thin world around N agent controllers.
 //!
 //! A [`System`] is immutable structure (agents, topologies, switching signal, formation plan,
-//! gains, safety filter, step); a [`SimState`] holds what evolves. One step k, at t = k·dt:
+//! the agents' controller, the plant, step); a [`SimState`] holds what evolves. A run is a loop
+//! over [`System::step`], whose stages at step k, t = k·dt, are:
 //!
 //! ```text
 //! σ   ← schedule.mode_at_step(k)                 // switches sit on step boundaries
-//! r_i ← plan.reference(i, t)                     // model §4
-//! e_i ← (p_i − r_ip, v_i − r_iv)
-//! measure min distance, violations, tracking windows at t
-//! û   ← protocol(gains, G_σ, e, r_a)             // paper eq. 3
-//! û   ← deadlock rule(û)                         // model §7, only with the filter on
-//! u*  ← filter(p, v, û) or û                     // CBF-QP, paper eq. 41
-//! observer.frame(t, p, v, u*, û, r)
-//! (p, v) ← exact sample-and-hold step under u*   // model §2 (not at the last sample)
+//! 1. observe    r_i ← plan.reference(i, t); e_i ← (p_i − r_ip, v_i − r_iv)     model §4
+//! 2. control    û_i ← protocol(e_i, messages e_j of G_σ's in-neighbours)       paper eq. 3
+//!               û_i ← deadlock rule(û_i)             model §7, only with the filter on
+//!               u*_i ← filter: agent i's QP against what it senses (decentralized, after
+//!                      the world's neighbour search), or one joint QP (centralized)
+//! 3. measure    closest pair, violations, clearances, tracking windows at t (true states)
+//! 4. record     observer.frame(t, p, v, u*, û, r)
+//! 5. integrate  plant step of every agent under u*_i for dt    model §2 (not at the last sample)
 //! ```
+//!
+//! Stage 2 runs the [`AgentController`] stages over the swarm: [`AgentController::protocol`],
+//! [`AgentController::nominal`], then the same per-agent filter solve that
+//! [`AgentController::control`] makes.
 
 pub mod metrics;
 
-use crate::dynamics::{DoubleIntegrator, Dynamics};
+use crate::agent::{AgentController, AgentState, Command, Message, Observation, HELD_REL};
 use crate::graph::Topology;
-use crate::protocol::{protocol_inputs, Gains, TrackingError};
+use crate::plant::{DoubleIntegrator, Plant};
+use crate::protocol::{Gains, TrackingError};
 use crate::reference::{FormationPlan, RefState};
 use crate::safety::{
-    Blocker, Constraint, DeadlockState, FilterState, FilterStep, SafetyError, SafetyFilter, SafetySettings, SpatialGrid,
+    Blocker, Constraint, FilterMode, FilterState, FilterStep, SafetyError, SafetySettings, Sensed, SpatialGrid,
 };
 use crate::switching::{Schedule, SwitchingError, SwitchingSignal};
 use crate::{Vec3, PAR_MIN_AGENTS};
@@ -79,8 +85,8 @@ pub enum SimError {
     Safety(#[from] SafetyError),
 }
 
-/// Everything about a run that does not change while it runs.
-pub struct System {
+/// Everything about a run that does not change while it runs; `P` is the vehicle model.
+pub struct System<P: Plant = DoubleIntegrator> {
     /// Scenario name, for reports.
     pub name: String,
     initial_p: Vec<Vec3>,
@@ -89,11 +95,10 @@ pub struct System {
     signal: SwitchingSignal,
     schedule: Schedule,
     plan: FormationPlan,
-    gains: Gains,
-    filter: SafetyFilter,
+    controller: AgentController,
     sim: SimSettings,
     steps: u64,
-    dynamics: Box<dyn Dynamics>,
+    plant: P,
 }
 
 /// The parts a [`System`] is built from.
@@ -126,6 +131,13 @@ fn multiple_of(t: f64, dt: f64) -> bool {
 impl System {
     /// Validates and assembles a system with double-integrator agents.
     pub fn new(parts: SystemParts) -> Result<Self, SimError> {
+        System::with_plant(parts, DoubleIntegrator)
+    }
+}
+
+impl<P: Plant> System<P> {
+    /// Validates and assembles a system whose agents are `plant`s.
+    pub fn with_plant(parts: SystemParts, plant: P) -> Result<Self, SimError> {
         let n = parts.initial_p.len();
         let sim = parts.sim;
         if !(sim.dt_s.is_finite() && sim.dt_s > 0.0) {
@@ -197,7 +209,6 @@ impl System {
             }
         }
         let schedule = parts.switching.schedule(parts.topologies.len(), sim.duration_s, sim.dt_s)?;
-        let filter = SafetyFilter::new(parts.safety)?;
         for k in [parts.gains.k1, parts.gains.k2, parts.gains.k3, parts.gains.k4] {
             if !(k.is_finite() && k >= 0.0) {
                 return Err(SimError::Bad { name: "gains", value: k, why: "gains must be finite and ≥ 0".into() });
@@ -211,11 +222,10 @@ impl System {
             signal: parts.switching,
             schedule,
             plan: parts.plan,
-            gains: parts.gains,
-            filter,
+            controller: AgentController::new(parts.gains, parts.safety, sim.dt_s)?,
             sim,
             steps: steps_f as u64,
-            dynamics: Box::new(DoubleIntegrator),
+            plant,
         })
     }
 
@@ -245,11 +255,19 @@ impl System {
     }
     /// The gains.
     pub fn gains(&self) -> &Gains {
-        &self.gains
+        self.controller.gains()
     }
     /// Safety settings.
     pub fn safety(&self) -> &SafetySettings {
-        self.filter.settings()
+        self.controller.safety_filter().settings()
+    }
+    /// The controller every agent runs.
+    pub fn controller(&self) -> &AgentController {
+        &self.controller
+    }
+    /// The vehicle model.
+    pub fn plant(&self) -> &P {
+        &self.plant
     }
     /// Simulation settings.
     pub fn sim(&self) -> &SimSettings {
@@ -261,154 +279,270 @@ impl System {
     }
 
     /// A fresh state at t = 0.
-    pub fn initial_state(&self) -> SimState {
+    pub fn initial_state(&self) -> SimState<P> {
         let n = self.agents();
+        let safety = self.safety();
+        let plant: Vec<P::State> =
+            self.initial_p.iter().zip(&self.initial_v).map(|(&p, &v)| self.plant.initial(p, v)).collect();
+        let p = plant.iter().map(|s| self.plant.position(s)).collect();
+        let v = plant.iter().map(|s| self.plant.velocity(s)).collect();
+        let cbf = safety.enabled;
+        let solver = if cbf { safety.solver.make().name().to_string() } else { "none".into() };
         SimState {
             step: 0,
-            p: self.initial_p.clone(),
-            v: self.initial_v.clone(),
-            filter: FilterState::new(self.filter.settings(), n),
-            deadlock: DeadlockState::new(n),
-            modification: vec![0.0; n],
-            last_held_s: vec![f64::NEG_INFINITY; n],
+            plant,
+            p,
+            v,
+            agents: (0..n).map(|i| self.controller.state(i)).collect(),
+            filter: FilterState::new(safety, n),
+            work: Work {
+                refs: vec![RefState::default(); n],
+                errors: vec![TrackingError::default(); n],
+                ep: vec![Vec3::zeros(); n],
+                ev: vec![Vec3::zeros(); n],
+                commands: vec![Command::default(); n],
+                u_hat: vec![Vec3::zeros(); n],
+                u: vec![Vec3::zeros(); n],
+                metrics: Metrics::new(&self.sim.windows, safety, cbf, n, self.sim.dt_s),
+                qp: QpStats { solver, ..QpStats::default() },
+                divergence: None,
+                wall_s: 0.0,
+            },
         }
     }
 
-    /// Runs the whole horizon with the filter as configured (or off when `cbf` is false),
+    /// Runs the whole horizon, with the safety filter on or off as `safety.enabled` says,
     /// reporting frames to `observer`.
-    pub fn run(&self, cbf: bool, observer: &mut dyn Observer) -> RunSummary {
+    pub fn run(&self, observer: &mut dyn Observer) -> RunSummary {
         let mut state = self.initial_state();
-        self.run_from(&mut state, cbf, observer)
+        self.run_from(&mut state, observer)
     }
 
     /// Runs from `state` to the end of the horizon, or until the state or an input is no longer
     /// finite: then the run stops at that step and the summary says `diverged`, with every
-    /// metric measured up to then.
-    pub fn run_from(&self, st: &mut SimState, cbf: bool, observer: &mut dyn Observer) -> RunSummary {
+    /// metric measured up to then. A loop over [`Self::step`].
+    pub fn run_from(&self, st: &mut SimState<P>, observer: &mut dyn Observer) -> RunSummary {
         let wall = Instant::now();
-        let n = self.agents();
-        let dt = self.sim.dt_s;
-        let cbf = cbf && self.filter.settings().enabled;
-        let safety = self.filter.settings();
-        let ds = safety.safety_distance_m;
-        let mut refs = vec![RefState::default(); n];
-        let mut errors = vec![TrackingError::default(); n];
-        let mut ref_acc = vec![Vec3::zeros(); n];
-        let mut u_hat = vec![Vec3::zeros(); n];
-        let mut u = vec![Vec3::zeros(); n];
-        let mut ep = vec![Vec3::zeros(); n];
-        let mut ev = vec![Vec3::zeros(); n];
-        let mut near = vec![false; n];
-        let mut m = Metrics::new(&self.sim.windows, safety, cbf, n, dt);
-        let solver = if cbf { st.filter.solver_name().to_string() } else { "none".into() };
-        let mut qp = QpStats { solver, ..QpStats::default() };
-        let mut divergence = None;
-
-        while st.step <= self.steps {
-            let k = st.step;
-            let t = k as f64 * dt;
-            // The state a step left behind must be finite before anything is measured on it.
-            if let Some(d) = Divergence::find(k, t, &[(Quantity::Position, &st.p), (Quantity::Velocity, &st.v)]) {
-                divergence = Some(d);
-                break;
-            }
-            let mode = self.schedule.mode_at_step(k);
-            // The centres once per step, then each agent's offset and blend.
-            let at = self.plan.at(t);
-            if n >= PAR_MIN_AGENTS {
-                refs.par_iter_mut().enumerate().for_each(|(i, r)| *r = self.plan.reference_from(&at, i));
-            } else {
-                refs.iter_mut().enumerate().for_each(|(i, r)| *r = self.plan.reference_from(&at, i));
-            }
-            for i in 0..n {
-                ep[i] = st.p[i] - refs[i].p;
-                ev[i] = st.v[i] - refs[i].v;
-                errors[i] = TrackingError { ep: ep[i], ev: ev[i] };
-                ref_acc[i] = refs[i].a;
-            }
-            protocol_inputs(&self.gains, &self.topologies[mode], &errors, &ref_acc, &mut u_hat);
-            let mut bad = Divergence::find(k, t, &[(Quantity::ProtocolInput, &u_hat)]);
-            let mut report = FilterStep::default();
-            if bad.is_none() && cbf {
-                if safety.deadlock.enabled {
-                    let reach = safety.deadlock.proximity * ds;
-                    for (i, b) in st.filter.blockers.iter().enumerate() {
-                        near[i] = b.is_some_and(|b| {
-                            let gap = safety.gap(&st.p, i, b.what);
-                            gap < reach
-                        });
-                    }
-                }
-                st.deadlock.resolve(
-                    &safety.deadlock,
-                    &ep,
-                    &ev,
-                    &st.modification,
-                    &st.filter.blockers,
-                    &near,
-                    dt,
-                    &mut u_hat,
-                );
-                report = self.filter.apply(&st.p, &st.v, &u_hat, dt, &mut st.filter, &mut u);
-                qp.add(&report);
-                for i in 0..n {
-                    st.modification[i] = (u[i] - u_hat[i]).norm();
-                    if st.modification[i] > HELD_REL * (1.0 + u_hat[i].norm()) {
-                        st.last_held_s[i] = t;
-                    }
-                }
-                if report.infeasible || report.failed {
-                    st.filter.for_each_relaxed(|i| m.relaxed(i, t));
-                }
-                bad = Divergence::find(k, t, &[(Quantity::FilteredInput, &u)]);
-            } else {
-                u.copy_from_slice(&u_hat);
-            }
-            // After the filter, which may have found the closest pair on its way.
-            let closest = if cbf { st.filter.closest_listed() } else { None };
-            m.measure(t, &st.p, &st.v, &ep, closest, st.filter.lists_mut(), safety.sensing_range_m, report);
-            if k.is_multiple_of(self.sim.record_every as u64) || k == self.steps || bad.is_some() {
-                observer.frame(&Frame {
-                    step: k,
-                    t,
-                    mode,
-                    p: &st.p,
-                    v: &st.v,
-                    u: &u,
-                    u_hat: &u_hat,
-                    r: &refs,
-                    metrics: &m.sample,
-                });
-            }
-            observer.metrics(k, t, &m.sample);
-            if bad.is_some() {
-                divergence = bad;
-                break;
-            }
-            if k == self.steps {
-                break;
-            }
-            for ((p, v), &ui) in st.p.iter_mut().zip(st.v.iter_mut()).zip(&u) {
-                self.dynamics.step(p, v, ui, dt);
-            }
-            st.step += 1;
-            if k.is_multiple_of(256) {
-                observer.progress(k, self.steps);
+        while self.step(st, observer) == StepOutcome::Continue {
+            if st.step.is_multiple_of(256) {
+                observer.progress(st.step - 1, self.steps);
             }
         }
         observer.progress(st.step, self.steps);
+        st.work.wall_s += wall.elapsed().as_secs_f64();
+        self.summary(st)
+    }
 
+    /// One step k at t = k·dt, as named stages over plain data (see the module docs):
+    /// observe, control, measure, record and integrate. Returns whether the run goes on.
+    pub fn step(&self, st: &mut SimState<P>, observer: &mut dyn Observer) -> StepOutcome {
+        let k = st.step;
+        let t = k as f64 * self.sim.dt_s;
+        // The state a step left behind must be finite before anything is measured on it.
+        if let Some(d) = Divergence::find(k, t, &[(Quantity::Position, &st.p), (Quantity::Velocity, &st.v)]) {
+            st.work.divergence = Some(d);
+            return StepOutcome::Diverged;
+        }
+        let mode = self.schedule.mode_at_step(k);
+        self.observe(st, t);
+        let (report, bad) = self.control(st, t, mode);
+        self.measure(st, t, report);
+        let w = &st.work;
+        if k.is_multiple_of(self.sim.record_every as u64) || k == self.steps || bad.is_some() {
+            observer.frame(&Frame {
+                step: k,
+                t,
+                mode,
+                p: &st.p,
+                v: &st.v,
+                u: &w.u,
+                u_hat: &w.u_hat,
+                r: &w.refs,
+                metrics: &w.metrics.sample,
+            });
+        }
+        observer.metrics(k, t, &w.metrics.sample);
+        if bad.is_some() {
+            st.work.divergence = bad;
+            return StepOutcome::Diverged;
+        }
+        if k == self.steps {
+            return StepOutcome::Finished;
+        }
+        self.integrate(st);
+        StepOutcome::Continue
+    }
+
+    /// Stage 1, observe: every agent's reference and tracking error at t (the world's truth;
+    /// messages carry these errors as they are).
+    fn observe(&self, st: &mut SimState<P>, t: f64) {
+        let w = &mut st.work;
+        // The centres once per step, then each agent's offset and blend.
+        let at = self.plan.at(t);
+        if self.agents() >= PAR_MIN_AGENTS {
+            w.refs.par_iter_mut().enumerate().for_each(|(i, r)| *r = self.plan.reference_from(&at, i));
+        } else {
+            w.refs.iter_mut().enumerate().for_each(|(i, r)| *r = self.plan.reference_from(&at, i));
+        }
+        for i in 0..st.p.len() {
+            w.ep[i] = st.p[i] - w.refs[i].p;
+            w.ev[i] = st.v[i] - w.refs[i].v;
+            w.errors[i] = TrackingError { ep: w.ep[i], ev: w.ev[i] };
+        }
+    }
+
+    /// Agent i's observation for the protocol and the deadlock rule: time, own state and
+    /// reference, its in-neighbours' messages in topology `g`, and — the one sensed state the
+    /// rule reads — its last `blocker`, if that is an agent it senses.
+    #[allow(clippy::too_many_arguments)]
+    fn nominal_observation(
+        &self,
+        (p, v): (&[Vec3], &[Vec3]),
+        w: &Work,
+        g: &Topology,
+        t: f64,
+        i: usize,
+        blocker: Option<Blocker>,
+        obs: &mut Observation,
+    ) {
+        obs.t = t;
+        obs.p = p[i];
+        obs.v = v[i];
+        obs.reference = w.refs[i];
+        obs.neighbours.clear();
+        obs.neighbours.extend(g.in_neighbours(i).iter().map(|&(j, a)| Message {
+            from: j,
+            weight: a,
+            error: w.errors[j],
+        }));
+        obs.sensed.clear();
+        if let Some(Blocker { what: Constraint::Agent { index: j }, .. }) = blocker {
+            let range = self.safety().sensing_range_m.unwrap_or(f64::INFINITY);
+            if (p[i] - p[j]).norm() <= range {
+                obs.sensed.push(Sensed { index: j, p: p[j], v: v[j] });
+            }
+        }
+    }
+
+    /// Stage 2, control: each agent's protocol input, then (filter on) its deadlock rule and the
+    /// filter — per agent against what it senses (decentralized), or one joint QP
+    /// (centralized). Returns what the filter did and the first input that is not finite.
+    fn control(&self, st: &mut SimState<P>, t: f64, mode: usize) -> (FilterStep, Option<Divergence>) {
+        let n = self.agents();
+        let (k, dt) = (st.step, self.sim.dt_s);
+        let g = &self.topologies[mode];
+        let safety = self.safety();
+        let ctrl = &self.controller;
+        // Protocol inputs first: a diverging one stops the run before any filter sees it.
+        let mut commands = std::mem::take(&mut st.work.commands);
+        let (pv, w) = ((&st.p[..], &st.v[..]), &st.work);
+        let each = |obs: &mut Observation, (i, c): (usize, &mut Command)| {
+            self.nominal_observation(pv, w, g, t, i, None, obs);
+            c.protocol = ctrl.protocol(obs);
+        };
+        if n >= PAR_MIN_AGENTS {
+            commands.par_iter_mut().enumerate().for_each_init(Observation::default, each);
+        } else {
+            let mut obs = Observation::default();
+            commands.iter_mut().enumerate().for_each(|x| each(&mut obs, x));
+        }
+        st.work.commands = commands;
+        let w = &mut st.work;
+        w.u_hat.iter_mut().zip(&w.commands).for_each(|(u, c)| *u = c.protocol);
+        let bad = Divergence::find(k, t, &[(Quantity::ProtocolInput, &w.u_hat)]);
+        if bad.is_some() || !safety.enabled {
+            w.u.copy_from_slice(&w.u_hat);
+            return (FilterStep::default(), bad);
+        }
+        // The deadlock rule, agent by agent (serial: cheap, and its counters add up in order).
+        let mut obs = Observation::default();
+        for i in 0..n {
+            let blocker = st.agents[i].blocker();
+            self.nominal_observation((&st.p, &st.v), &st.work, g, t, i, blocker, &mut obs);
+            let protocol = st.work.commands[i].protocol;
+            st.work.u_hat[i] = ctrl.nominal(&mut st.agents[i], &obs, protocol);
+        }
+        let (w, filter) = (&mut st.work, ctrl.safety_filter());
+        let report = match safety.mode {
+            FilterMode::Decentralized => filter.apply_decentralized(
+                &st.p,
+                &st.v,
+                &w.u_hat,
+                dt,
+                &mut st.filter.neighbours,
+                &mut st.agents,
+                &mut w.u,
+            ),
+            FilterMode::Centralized => {
+                let r = filter.apply(&st.p, &st.v, &w.u_hat, dt, &mut st.filter, &mut w.u);
+                st.agents.iter_mut().zip(&st.filter.blockers).for_each(|(a, b)| a.set_blocker(*b));
+                r
+            }
+        };
+        for (i, a) in st.agents.iter_mut().enumerate() {
+            ctrl.record(a, t, w.u[i], w.u_hat[i]);
+        }
+        w.qp.add(&report);
+        if report.infeasible || report.failed {
+            match safety.mode {
+                FilterMode::Centralized if st.filter.joint_relaxed() => (0..n).for_each(|i| w.metrics.relaxed(i, t)),
+                FilterMode::Centralized => {}
+                FilterMode::Decentralized => {
+                    for (i, a) in st.agents.iter().enumerate() {
+                        let r = a.filter_report();
+                        if r.infeasible || r.failed {
+                            w.metrics.relaxed(i, t);
+                        }
+                    }
+                }
+            }
+        }
+        (report, Divergence::find(k, t, &[(Quantity::FilteredInput, &w.u)]))
+    }
+
+    /// Stage 3, measure: closest pair, violations, clearances, tracking windows at t, from the
+    /// true states and the world's neighbour structure.
+    fn measure(&self, st: &mut SimState<P>, t: f64, report: FilterStep) {
+        let safety = self.safety();
+        let w = &mut st.work;
+        // The decentralized stage found the closest listed pair while reading the lists.
+        let closest = if safety.enabled { st.filter.neighbours.closest_listed() } else { None };
+        let lists = st.filter.neighbours.lists_mut();
+        w.metrics.measure(t, &st.p, &st.v, &w.ep, closest, lists, safety.sensing_range_m, report);
+    }
+
+    /// Stage 5, integrate: every plant under its input for dt.
+    fn integrate(&self, st: &mut SimState<P>) {
+        let dt = self.sim.dt_s;
+        for (i, (s, &u)) in st.plant.iter_mut().zip(&st.work.u).enumerate() {
+            self.plant.step(s, u, dt);
+            st.p[i] = self.plant.position(s);
+            st.v[i] = self.plant.velocity(s);
+        }
+        st.step += 1;
+    }
+
+    /// The summary of the run so far (the whole run, after [`Self::run_from`]).
+    pub fn summary(&self, st: &SimState<P>) -> RunSummary {
+        let n = self.agents();
+        let dt = self.sim.dt_s;
+        let safety = self.safety();
+        let cbf = safety.enabled;
+        let ds = safety.safety_distance_m;
+        let w = &st.work;
+        let m = &w.metrics;
         let horizon = crate::tidy(self.steps as f64 * dt);
         let final_error = m.sample.max_error_m;
+        let divergence = w.divergence.clone();
         let end = if divergence.is_none() && m.measured() {
-            let filter = cbf.then_some((&st.filter.blockers[..], &st.last_held_s[..]));
-            Some(EndState::assess(&ep, &ev, &u_hat, &u, filter, ds, &st.deadlock))
+            let filter = cbf.then_some(&st.agents[..]);
+            Some(EndState::assess(&w.ep, &w.ev, &w.u_hat, &w.u, filter, ds))
         } else {
             None
         };
         let (min_d, min_pair, min_t) = (m.min_d, m.min_pair, m.min_t);
         let (violations, violation_episodes, violation_episode_count, environment, tracking_windows) =
-            m.finish(divergence.is_some());
+            m.clone().finish(divergence.is_some());
         RunSummary {
             scenario: self.name.clone(),
             agents: n,
@@ -429,36 +563,85 @@ impl System {
             tracking_windows,
             final_tracking_error_m: final_error,
             end,
-            timing: qp.timing(wall.elapsed().as_secs_f64()),
-            qp: qp.finish(),
+            timing: w.qp.timing(w.wall_s),
+            qp: w.qp.clone().finish(),
             topology_switches: self.schedule.switch_times().iter().filter(|&&t| t < horizon).count(),
             formation_switches: self.plan.phases().iter().skip(1).filter(|p| p.start_s < horizon).count(),
-            deadlock_events: st.deadlock.events,
+            deadlock_events: st.agents.iter().map(|a| a.deadlock().events).sum(),
         }
     }
 }
 
-/// What evolves during a run.
-pub struct SimState {
-    /// Current step k (t = k·dt).
-    pub step: u64,
-    /// Positions (m).
-    pub p: Vec<Vec3>,
-    /// Velocities (m/s).
-    pub v: Vec<Vec3>,
-    /// Filter workspace (solvers, warm starts).
-    pub filter: FilterState,
-    /// Deadlock timers.
-    pub deadlock: DeadlockState,
-    /// ‖u*_i − û_i‖ of the last step (m/s²).
-    pub modification: Vec<f64>,
-    /// The last time the filter changed each agent's input (s); −∞ if it never did.
-    pub last_held_s: Vec<f64>,
+/// Whether a run goes on after a [`System::step`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepOutcome {
+    /// The next step can be taken.
+    Continue,
+    /// The last sample of the horizon was measured.
+    Finished,
+    /// A state or an input stopped being finite (see [`RunSummary::divergence`]).
+    Diverged,
 }
 
-/// The filter holds an agent when it changes its input by more than this fraction of
-/// 1 + ‖û_i‖ (m/s²): above rounding, below anything physical.
-const HELD_REL: f64 = 1e-9;
+/// What evolves during a run.
+pub struct SimState<P: Plant = DoubleIntegrator> {
+    /// Current step k (t = k·dt).
+    pub step: u64,
+    /// Every agent's plant state.
+    plant: Vec<P::State>,
+    /// Positions of the plant states (m).
+    p: Vec<Vec3>,
+    /// Velocities of the plant states (m/s).
+    v: Vec<Vec3>,
+    /// Every agent's controller state.
+    pub agents: Vec<AgentState>,
+    /// The world's filter workspace: the joint QP (centralized) and the neighbour structure.
+    pub filter: FilterState,
+    work: Work,
+}
+
+impl<P: Plant> SimState<P> {
+    /// Positions (m).
+    pub fn positions(&self) -> &[Vec3] {
+        &self.p
+    }
+    /// Velocities (m/s).
+    pub fn velocities(&self) -> &[Vec3] {
+        &self.v
+    }
+    /// Every agent's plant state.
+    pub fn plant_states(&self) -> &[P::State] {
+        &self.plant
+    }
+    /// Starts or stops recording every QP the filter solves ([`FilterState::set_capture`]).
+    pub fn set_capture(&mut self, on: bool) {
+        self.filter.set_capture(on);
+        self.agents.iter_mut().for_each(|a| a.set_capture(on));
+    }
+    /// The QPs recorded since capture started, the joint ones first, then agent by agent.
+    pub fn take_captured(&mut self) -> Vec<crate::qp::FilterQp> {
+        let mut all = self.filter.take_captured();
+        for a in &mut self.agents {
+            all.append(&mut a.take_captured());
+        }
+        all
+    }
+}
+
+/// A step's buffers and the run's accumulators.
+struct Work {
+    refs: Vec<RefState>,
+    errors: Vec<TrackingError>,
+    ep: Vec<Vec3>,
+    ev: Vec<Vec3>,
+    commands: Vec<Command>,
+    u_hat: Vec<Vec3>,
+    u: Vec<Vec3>,
+    metrics: Metrics,
+    qp: QpStats,
+    divergence: Option<Divergence>,
+    wall_s: f64,
+}
 
 /// One recorded sample, borrowed from the simulator.
 #[derive(Debug, Clone, Copy)]
@@ -537,7 +720,7 @@ impl PartialEq for RunTiming {
     }
 }
 
-#[derive(Default)]
+#[derive(Default, Clone)]
 struct QpStats {
     solver: String,
     solves: u64,
@@ -776,15 +959,7 @@ pub struct EndState {
 impl EndState {
     /// Assesses the last step: errors `ep`, `ev`, nominal `u_hat` and applied `u` inputs, and
     /// with the filter its blockers, each agent's last time held, and its settings.
-    fn assess(
-        ep: &[Vec3],
-        ev: &[Vec3],
-        u_hat: &[Vec3],
-        u: &[Vec3],
-        filter: Option<(&[Option<Blocker>], &[f64])>,
-        ds: f64,
-        deadlock: &DeadlockState,
-    ) -> Self {
+    fn assess(ep: &[Vec3], ev: &[Vec3], u_hat: &[Vec3], u: &[Vec3], agents: Option<&[AgentState]>, ds: f64) -> Self {
         let tolerance_m = 0.1 * ds;
         let mut off: Vec<OffReference> = Vec::new();
         let (mut held, mut released) = (0, 0);
@@ -796,12 +971,12 @@ impl EndState {
             }
             let change = (u[i] - u_hat[i]).norm();
             let removed = change / u_hat[i].norm().max(1e-12);
-            let (held_by, last_held_s) = match filter {
-                Some((blockers, last)) if change > HELD_REL * (1.0 + u_hat[i].norm()) => {
+            let (held_by, last_held_s) = match agents.map(|a| &a[i]) {
+                Some(a) if change > HELD_REL * (1.0 + u_hat[i].norm()) => {
                     // A changed input with no row multiplier is the box's doing.
-                    (Some(blockers[i].map_or(Constraint::AccelBox, |b| b.what)), Some(last[i]))
+                    (Some(a.blocker().map_or(Constraint::AccelBox, |b| b.what)), Some(a.last_held_s()))
                 }
-                Some((_, last)) => (None, last[i].is_finite().then_some(last[i])),
+                Some(a) => (None, a.last_held_s().is_finite().then_some(a.last_held_s())),
                 None => (None, None),
             };
             if held_by.is_some() {
@@ -817,7 +992,7 @@ impl EndState {
                 held_by,
                 removed,
                 last_held_s,
-                deadlock_active: deadlock.is_active(i),
+                deadlock_active: agents.is_some_and(|a| a[i].deadlock().is_active()),
             });
         }
         let count = off.len();
@@ -868,7 +1043,7 @@ impl EndState {
             }
             if never_held > 0 {
                 let any_held =
-                    held + released > 0 || filter.is_some_and(|(_, last)| last.iter().any(|t| t.is_finite()));
+                    held + released > 0 || agents.is_some_and(|a| a.iter().any(|a| a.last_held_s().is_finite()));
                 parts.push(if any_held {
                     format!("{never_held} were never held themselves but follow neighbours that were (the protocol couples errors)")
                 } else {
