@@ -1,5 +1,6 @@
-//! Built-in scenarios generated in code (the fixed ones, such as `paper`, are TOML texts in
-//! `scenarios/`).
+//! Built-in scenarios: the TOML texts of the repository's `scenarios/` folder ([`FILES`]) and
+//! scenarios generated in code for a chosen number of agents ([`GENERATED`]). Load one by name
+//! with [`Scenario::builtin`].
 //!
 //! # `sphere-swap`
 //!
@@ -46,6 +47,41 @@ use crate::safety::{DeadlockSettings, FilterMode, SafetySettings, ShareRule, Sol
 use crate::scenario::{AgentSpec, CentreSpec, PhaseSpec, Scenario, TopologySpec};
 use crate::sim::SimSettings;
 use crate::{tidy, Vec3};
+
+/// Built-in scenarios given as TOML texts: (name, text). The files `scenarios/NAME.toml` of
+/// the repository are these very texts, compiled in.
+pub const FILES: &[(&str, &str)] = &[
+    ("paper", include_str!("../../../scenarios/paper.toml")),
+    ("paper-plus", include_str!("../../../scenarios/paper-plus.toml")),
+    ("head-on", include_str!("../../../scenarios/head-on.toml")),
+    ("sphere-swap-20", include_str!("../../../scenarios/sphere-swap-20.toml")),
+    ("hard-switch", include_str!("../../../scenarios/hard-switch.toml")),
+    ("broken-tree", include_str!("../../../scenarios/broken-tree.toml")),
+    ("obstacles", include_str!("../../../scenarios/obstacles.toml")),
+    ("survey", include_str!("../../../scenarios/survey.toml")),
+];
+
+/// A scenario generator: the scenario for a number of agents.
+pub type Generator = fn(usize) -> Scenario;
+
+/// Built-in scenarios generated in code for a chosen number of agents: (name, generator,
+/// default number of agents). [`Scenario::builtin`] uses the default.
+pub const GENERATED: &[(&str, Generator, usize)] = &[("sphere-swap", sphere_swap, 1000)];
+
+/// Every built-in name: [`FILES`] first, then [`GENERATED`], in table order.
+pub(crate) const NAMES: &[&str] = &{
+    let mut names = [""; FILES.len() + GENERATED.len()];
+    let mut k = 0;
+    while k < FILES.len() {
+        names[k] = FILES[k].0;
+        k += 1;
+    }
+    while k < names.len() {
+        names[k] = GENERATED[k - FILES.len()].0;
+        k += 1;
+    }
+    names
+};
 
 /// Parameters of the `sphere-swap` scenario (see the module docs; defaults in brackets).
 #[derive(Debug, Clone, PartialEq)]

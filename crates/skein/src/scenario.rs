@@ -571,7 +571,135 @@ pub struct PhaseSpec {
 #[error("{0}")]
 pub struct ScenarioError(pub Validation);
 
+/// A scenario that could not be loaded: TOML that is not a scenario, or an unknown built-in
+/// name. (A scenario that loads can still fail [`Scenario::validate`].)
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LoadError {
+    /// The text is not TOML, or not a scenario: a syntax error, a missing or unknown key, a
+    /// value of the wrong type.
+    #[error("{}{message}", line_col.map_or(String::new(), |(l, c)| format!("line {l}, column {c}: ")))]
+    Toml {
+        /// toml's message, without its position.
+        message: String,
+        /// Where in the text (1-based line and column, the column counted in characters), when
+        /// toml knows.
+        line_col: Option<(usize, usize)>,
+    },
+    /// No built-in scenario has this name.
+    #[error(
+        "`{name}` is not a built-in scenario (built-ins: {}){}",
+        Scenario::builtin_names().join(", "),
+        suggestion.as_ref().map_or(String::new(), |s| format!("; did you mean `{s}`?"))
+    )]
+    UnknownBuiltin {
+        /// The name asked for.
+        name: String,
+        /// The closest built-in name, if one is close.
+        suggestion: Option<String>,
+    },
+}
+
+/// 1-based line and column (in characters) of byte offset `at` of `text`.
+fn line_col(text: &str, at: usize) -> (usize, usize) {
+    let mut at = at.min(text.len());
+    while !text.is_char_boundary(at) {
+        at -= 1;
+    }
+    let before = &text[..at];
+    let line = before.matches('\n').count() + 1;
+    let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line, column)
+}
+
 impl Scenario {
+    /// Parses a scenario from TOML text (the format of `docs/scenario.md`). This checks the
+    /// syntax, the keys and the types only; [`Scenario::validate`] and [`Scenario::build`]
+    /// check the meaning.
+    ///
+    /// ```
+    /// use skein::scenario::{LoadError, Scenario};
+    ///
+    /// let text = r#"
+    /// name = "pair"
+    /// gains = { k1 = 1.0, k2 = 2.0, k3 = 0.5, k4 = 1.0 }
+    /// agents = [{ p = [0.0, 0.0, 2.0] }, { p = [4.0, 0.0, 2.0] }]
+    /// topologies = [{ kind = "complete", name = "all" }]
+    /// simulation = { duration_s = 1.0 }
+    ///
+    /// [[phases]]
+    /// start_s = 0.0
+    /// centre = { kind = "constant", point = [2.0, 0.0, 2.0] }
+    /// shape = { kind = "line", spacing = 3.0, direction = [1.0, 0.0, 0.0] }
+    /// "#;
+    /// let scenario = Scenario::from_toml_str(text)?;
+    /// assert_eq!(scenario.agent_count(), 2);
+    /// let summary = scenario.build()?.run(true, &mut skein::sim::NoObserver);
+    /// assert_eq!(summary.violations, 0);
+    ///
+    /// // A misspelt key is reported with its place in the text.
+    /// let err = Scenario::from_toml_str("name = \"x\"\ngians = {}\n").unwrap_err();
+    /// assert!(matches!(err, LoadError::Toml { line_col: Some((2, 1)), .. }), "{err}");
+    /// assert!(err.to_string().contains("unknown field `gians`"));
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
+    pub fn from_toml_str(text: &str) -> Result<Scenario, LoadError> {
+        toml::from_str(text).map_err(|e| LoadError::Toml {
+            message: e.message().trim().to_string(),
+            line_col: e.span().map(|s| line_col(text, s.start)),
+        })
+    }
+
+    /// A built-in scenario by name: one of [`Scenario::builtin_names`] — the files of the
+    /// repository's `scenarios/` folder (such as `paper`, the paper's Section 5 simulation) and
+    /// the generated `sphere-swap` at its default size (see [`crate::builtin`]). An unknown
+    /// name is an error that lists the built-ins and suggests the closest.
+    ///
+    /// ```
+    /// use skein::scenario::Scenario;
+    ///
+    /// // The paper's scenario, cut to its first second.
+    /// let paper = Scenario::builtin("paper")?.with_duration(1.0);
+    /// let summary = paper.build()?.run(true, &mut skein::sim::NoObserver);
+    /// assert_eq!(summary.agents, 5);
+    /// assert!(summary.min_distance_m >= 2.0);
+    ///
+    /// let err = Scenario::builtin("papr").unwrap_err();
+    /// assert!(err.to_string().contains("did you mean `paper`?"));
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
+    pub fn builtin(name: &str) -> Result<Scenario, LoadError> {
+        if let Some((_, text)) = crate::builtin::FILES.iter().find(|(n, _)| *n == name) {
+            return Scenario::from_toml_str(text);
+        }
+        if let Some((_, make, agents)) = crate::builtin::GENERATED.iter().find(|g| g.0 == name) {
+            return Ok(make(*agents));
+        }
+        Err(LoadError::UnknownBuiltin {
+            name: name.to_string(),
+            suggestion: did_you_mean(name, Scenario::builtin_names().iter().copied()).map(str::to_string),
+        })
+    }
+
+    /// The names [`Scenario::builtin`] knows: the TOML files first, then the generated ones.
+    pub fn builtin_names() -> &'static [&'static str] {
+        crate::builtin::NAMES
+    }
+
+    /// This scenario with a horizon of `duration_s` (s; a multiple of `simulation.dt_s`).
+    /// Steady-state windows are left as they are: a window past the new end is measured up to
+    /// the end, or has no samples at all, and validation warns of either.
+    pub fn with_duration(mut self, duration_s: f64) -> Self {
+        self.simulation.duration_s = duration_s;
+        self
+    }
+
+    /// This scenario with `simulation.seed` = `seed`, which seeds every random part (random
+    /// topologies and switching without a seed of their own).
+    pub fn with_seed(mut self, seed: u64) -> Self {
+        self.simulation.seed = seed;
+        self
+    }
+
     /// Number of agents.
     pub fn agent_count(&self) -> usize {
         self.agents.len()

@@ -3,7 +3,7 @@ use crate::reference::Sine;
 use crate::safety::{CbfKind, FilterMode, ShareRule};
 use crate::sim::{Frame, Observer};
 
-/// model §8's scenario, written in Rust (the TOML file is tested by the CLI).
+/// model §8's scenario, written in Rust (`scenarios/paper.toml` is held to it below).
 fn paper() -> Scenario {
     let ax = |poly: Vec<f64>, sines: Vec<Sine>| AxisSignal { poly, sines };
     let c0 = CentreSpec::axes(
@@ -511,4 +511,116 @@ fn dt_check_on_a_large_unstructured_graph_uses_lambda_zero_only() {
     sc.topologies = vec![TopologySpec::Ring { name: "ring".into(), weight: 1.0, bidirectional: false }];
     let w = dt_warnings(&sc);
     assert!(w.len() == 1 && !w[0].contains("at least"), "{w:?}");
+}
+
+/// scenarios/NAME.toml of the repository, read from disk (not the compiled-in text).
+fn shipped(name: &str) -> String {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios").join(format!("{name}.toml"));
+    std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+#[test]
+fn builtin_paper_is_the_shipped_file_and_the_scenario_written_in_rust() {
+    let builtin = Scenario::builtin("paper").unwrap();
+    assert_eq!(builtin, Scenario::from_toml_str(&shipped("paper")).unwrap());
+    // The file adds only its description to model §8's scenario.
+    assert!(!builtin.description.is_empty());
+    assert_eq!(Scenario { description: String::new(), ..builtin }, paper());
+}
+
+/// Every file in scenarios/ is a built-in with the same text, and every built-in loads, builds
+/// and has the name it is listed under.
+#[test]
+fn every_builtin_loads_and_builds() {
+    let mut files = Vec::new();
+    for e in std::fs::read_dir(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios")).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "toml") {
+            files.push(p.file_stem().unwrap().to_str().unwrap().to_string());
+        }
+    }
+    files.sort();
+    let mut listed: Vec<String> = crate::builtin::FILES.iter().map(|(n, _)| n.to_string()).collect();
+    listed.sort();
+    assert_eq!(files, listed);
+    for (name, text) in crate::builtin::FILES {
+        assert_eq!(*text, shipped(name), "{name}");
+    }
+    let names = Scenario::builtin_names();
+    let expected: Vec<&str> =
+        crate::builtin::FILES.iter().map(|f| f.0).chain(crate::builtin::GENERATED.iter().map(|g| g.0)).collect();
+    assert_eq!(names, expected.as_slice());
+    for name in names {
+        let sc = Scenario::builtin(name).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(sc.name, *name);
+        sc.build().unwrap_or_else(|e| panic!("{name}: {e}"));
+    }
+    // The generated one at its default size.
+    assert_eq!(Scenario::builtin("sphere-swap").unwrap().agent_count(), 1000);
+}
+
+#[test]
+fn an_unknown_builtin_lists_the_names_and_suggests_the_closest() {
+    let err = Scenario::builtin("paper_plus").unwrap_err();
+    assert_eq!(err, LoadError::UnknownBuiltin { name: "paper_plus".into(), suggestion: Some("paper-plus".into()) });
+    let msg = err.to_string();
+    assert!(msg.starts_with("`paper_plus` is not a built-in scenario (built-ins: paper, paper-plus, "), "{msg}");
+    assert!(msg.contains("sphere-swap)") && msg.ends_with("; did you mean `paper-plus`?"), "{msg}");
+    let err = Scenario::builtin("quadcopter").unwrap_err();
+    assert!(matches!(&err, LoadError::UnknownBuiltin { suggestion: None, .. }), "{err}");
+    assert!(!err.to_string().contains("did you mean"), "{err}");
+    // Names are exact: a file name is not a built-in name.
+    assert!(Scenario::builtin("paper.toml").is_err());
+}
+
+/// toml's position of an error as its own message prints it: "line L, column C".
+fn toml_position(text: &str) -> Option<(usize, usize)> {
+    let shown = toml::from_str::<Scenario>(text).unwrap_err().to_string();
+    let rest = &shown[shown.find("line ")? + 5..];
+    let (line, rest) = rest.split_once(", column ")?;
+    let column: String = rest.chars().take_while(char::is_ascii_digit).collect();
+    Some((line.parse().ok()?, column.parse().ok()?))
+}
+
+#[test]
+fn from_toml_str_places_errors_where_toml_does() {
+    let paper = shipped("paper");
+    let cases = [
+        // An unknown key in a table, on line 3 of its own.
+        (paper.replacen("k4 = 1.0", "k4 = 1.0\nk5 = 0.0", 1), "unknown field `k5`"),
+        // A wrong type.
+        (paper.replacen("gamma = 2.0", "gamma = \"two\"", 1), "invalid type: string"),
+        // A syntax error after a multi-byte character: the column counts characters.
+        (format!("description = \"γ → ∞\" oops\n{paper}"), "expected newline"),
+        // A missing key.
+        (paper.replacen("duration_s = 50.0", "", 1), "missing field `duration_s`"),
+    ];
+    for (text, what) in cases {
+        let err = Scenario::from_toml_str(&text).unwrap_err();
+        let LoadError::Toml { message, line_col } = &err else { panic!("{err:?}") };
+        assert!(message.contains(what), "{what}: {message}");
+        let (line, column) = line_col.unwrap_or_else(|| panic!("{what}: no position"));
+        assert_eq!(Some((line, column)), toml_position(&text), "{what}");
+        assert!(err.to_string().starts_with(&format!("line {line}, column {column}: ")), "{err}");
+    }
+    // The unknown key is placed on its own line.
+    let text = paper.replacen("k4 = 1.0", "k4 = 1.0\nk5 = 0.0", 1);
+    let line = text.lines().position(|l| l == "k5 = 0.0").unwrap() + 1;
+    let err = Scenario::from_toml_str(&text).unwrap_err();
+    assert!(matches!(err, LoadError::Toml { line_col: Some((l, 1)), .. } if l == line), "{err}");
+}
+
+#[test]
+fn from_toml_str_never_panics_on_junk() {
+    for text in ["", "\u{0}", "[[[", "name = \"x\"\n[gains]\nk1 = 1e999999", "agents = [{ p = [1, 2] }]"] {
+        assert!(Scenario::from_toml_str(text).is_err(), "{text:?}");
+    }
+}
+
+#[test]
+fn with_helpers_set_what_they_say() {
+    let sc = Scenario::builtin("paper").unwrap().with_duration(1.0).with_seed(7);
+    assert_eq!(sc.simulation.duration_s, 1.0);
+    assert_eq!(sc.simulation.seed, 7);
+    assert_eq!(sc.build().unwrap().steps(), 100);
 }
