@@ -6,28 +6,11 @@
 //! before a scenario has passed.
 
 use crate::diagnostics::{Located, SourceMap};
+// Built-ins are the library's tables (TOML texts, and generated for `--agents N`): one list.
+use skein::builtin::{FILES, GENERATED};
 use skein::scenario::{Diagnostic, KeyPath, Limits, Scenario, Severity};
 use std::io::Read;
 use std::path::Path;
-
-/// Built-in scenarios: (name, TOML text). The files under scenarios/ are these very texts.
-pub const BUILTINS: &[(&str, &str)] = &[
-    ("paper", include_str!("../../../scenarios/paper.toml")),
-    ("paper-plus", include_str!("../../../scenarios/paper-plus.toml")),
-    ("head-on", include_str!("../../../scenarios/head-on.toml")),
-    ("sphere-swap-20", include_str!("../../../scenarios/sphere-swap-20.toml")),
-    ("hard-switch", include_str!("../../../scenarios/hard-switch.toml")),
-    ("broken-tree", include_str!("../../../scenarios/broken-tree.toml")),
-    ("obstacles", include_str!("../../../scenarios/obstacles.toml")),
-    ("survey", include_str!("../../../scenarios/survey.toml")),
-];
-
-/// A scenario generator: the scenario for a number of agents.
-pub type Generator = fn(usize) -> Scenario;
-
-/// Built-in scenarios generated in code for a chosen number of agents (`run --agents N`):
-/// (name, generator, default agent count). They are validated like files.
-pub const GENERATED: &[(&str, Generator, usize)] = &[("sphere-swap", skein::builtin::sphere_swap, 1000)];
 
 /// Largest scenario file read (bytes).
 pub const MAX_FILE_BYTES: u64 = 16 * 1024 * 1024;
@@ -134,12 +117,12 @@ impl From<Rejected> for BadScenario {
 /// Reads `spec`: a built-in scenario name, or a path to a TOML file (at most
 /// [`MAX_FILE_BYTES`], UTF-8). Returns (origin, text).
 pub fn read_source(spec: &str) -> Result<(String, String), Rejected> {
-    if let Some((name, text)) = BUILTINS.iter().find(|(n, _)| *n == spec) {
+    if let Some((name, text)) = FILES.iter().find(|(n, _)| *n == spec) {
         return Ok((format!("<built-in {name}>"), text.to_string()));
     }
     let path = Path::new(spec);
     if !path.exists() {
-        let names: Vec<&str> = BUILTINS.iter().map(|(n, _)| *n).chain(GENERATED.iter().map(|g| g.0)).collect();
+        let names = Scenario::builtin_names();
         let mut msg = format!("no such file, and not a built-in scenario (built-ins: {})", names.join(", "));
         if let Some(s) = skein::scenario::did_you_mean(spec, names.iter().copied()) {
             msg += &format!("; did you mean `{s}`?");
@@ -234,8 +217,8 @@ pub fn check(spec: &str, overrides: Overrides) -> Result<Checked, Rejected> {
     check_sized(spec, None, overrides)
 }
 
-/// [`check`], with `agents` sizing a generated built-in ([`GENERATED`]); refused for any other
-/// scenario. A generated scenario has no text, so its diagnostics name key paths only.
+/// [`check`], with `agents` sizing a generated built-in ([`GENERATED`]); refused for any
+/// other scenario. A generated scenario has no text, so its diagnostics name key paths only.
 pub fn check_sized(spec: &str, agents: Option<usize>, overrides: Overrides) -> Result<Checked, Rejected> {
     let Some((name, make, default)) = GENERATED.iter().find(|g| g.0 == spec) else {
         if agents.is_some() {

@@ -67,7 +67,7 @@ fn every_shipped_scenario_is_a_builtin_and_validates() {
         let p = e.unwrap().path();
         if p.extension().is_some_and(|x| x == "toml") {
             let name = p.file_stem().unwrap().to_str().unwrap().to_string();
-            let builtin = skein_cli::load::BUILTINS.iter().find(|(n, _)| *n == name);
+            let builtin = skein::builtin::FILES.iter().find(|(n, _)| *n == name);
             let (_, t) = builtin.unwrap_or_else(|| panic!("scenarios/{name}.toml is not a built-in"));
             assert_eq!(*t, std::fs::read_to_string(&p).unwrap(), "{name}");
             names.push(name);
@@ -75,7 +75,7 @@ fn every_shipped_scenario_is_a_builtin_and_validates() {
     }
     names.sort();
     assert!(names.len() >= 6, "{names:?}");
-    assert_eq!(names.len(), skein_cli::load::BUILTINS.len());
+    assert_eq!(names.len(), skein::builtin::FILES.len());
     let tmp = tempfile::tempdir().unwrap();
     let files: Vec<String> = names.iter().map(|n| scenario(n)).collect();
     let mut args = vec!["validate"];
