@@ -76,12 +76,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for w in validation.warnings() {
         println!("warning: {w}");
     }
-    let system = scenario.build()?;
-
     println!("{}: {} agents, {} s", scenario.name, scenario.agent_count(), scenario.simulation.duration_s);
     println!("  filter   min distance   violations   max error [20, 25) s   active steps   deadlock events");
     for cbf in [true, false] {
-        let s = system.run(cbf, &mut NoObserver);
+        // The same scenario with the filter on, then off.
+        let mut variant = scenario.clone();
+        variant.safety.enabled = cbf;
+        let s = variant.build()?.run(&mut NoObserver);
         let window = s.tracking_windows[0].max_error_m.unwrap_or(f64::NAN);
         println!(
             "  {:<6}   {:>10.4} m   {:>10}   {:>18.4} m   {:>12}   {:>15}",

@@ -74,7 +74,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let system = scenario.build()?;
 
     let mut watch = Watch::new(scenario.simulation.duration_s, 1.0);
-    let summary = system.run(true, &mut watch);
+    let summary = system.run(&mut watch);
 
     let hi = watch.closest.iter().copied().fold(d_s, f64::max);
     println!("closest pair per second, ▁ = D_s = {d_s} m … █ = {hi:.2} m:");

@@ -15,7 +15,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // `build` validates the scenario (every problem with its key path) and assembles it.
     let system = scenario.build()?;
     // `true`: the safety filter is on. The observer sees every step; this one ignores them.
-    let summary = system.run(true, &mut NoObserver);
+    let summary = system.run(&mut NoObserver);
 
     println!(
         "{}: {} agents, {} s at dt = {} s, D_s = {} m",

@@ -633,7 +633,7 @@ impl Scenario {
     /// "#;
     /// let scenario = Scenario::from_toml_str(text)?;
     /// assert_eq!(scenario.agent_count(), 2);
-    /// let summary = scenario.build()?.run(true, &mut skein::sim::NoObserver);
+    /// let summary = scenario.build()?.run(&mut skein::sim::NoObserver);
     /// assert_eq!(summary.violations, 0);
     ///
     /// // A misspelt key is reported with its place in the text.
@@ -659,7 +659,7 @@ impl Scenario {
     ///
     /// // The paper's scenario, cut to its first second.
     /// let paper = Scenario::builtin("paper")?.with_duration(1.0);
-    /// let summary = paper.build()?.run(true, &mut skein::sim::NoObserver);
+    /// let summary = paper.build()?.run(&mut skein::sim::NoObserver);
     /// assert_eq!(summary.agents, 5);
     /// assert!(summary.min_distance_m >= 2.0);
     ///
