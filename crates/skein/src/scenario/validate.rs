@@ -373,31 +373,9 @@ fn sensed_neighbours_estimate(sc: &Scenario, r: f64) -> f64 {
     (4.0 * count / sampled).clamp(1.0, n as f64 - 1.0) / 2.0
 }
 
-/// Edit distance with adjacent transpositions (optimal string alignment), for "did you mean".
-fn edit_distance(a: &str, b: &str) -> usize {
-    let (a, b): (Vec<char>, Vec<char>) = (a.chars().collect(), b.chars().collect());
-    let w = b.len() + 1;
-    let mut d = vec![0usize; (a.len() + 1) * w];
-    for i in 0..=a.len() {
-        d[i * w] = i;
-    }
-    for (j, cell) in d.iter_mut().enumerate().take(w) {
-        *cell = j;
-    }
-    for i in 1..=a.len() {
-        for j in 1..=b.len() {
-            let cost = usize::from(a[i - 1] != b[j - 1]);
-            let mut v = (d[(i - 1) * w + j] + 1).min(d[i * w + j - 1] + 1).min(d[(i - 1) * w + j - 1] + cost);
-            if i > 1 && j > 1 && a[i - 1] == b[j - 2] && a[i - 2] == b[j - 1] {
-                v = v.min(d[(i - 2) * w + j - 2] + 1);
-            }
-            d[i * w + j] = v;
-        }
-    }
-    d[a.len() * w + b.len()]
-}
-
-/// The candidate closest to `word`, if it is close enough to be a likely typo.
+/// The candidate closest to `word`, if it is close enough to be a likely typo: case-blind
+/// edit distance with adjacent transpositions (optimal string alignment, so `rign` is one edit
+/// from `ring`) of at most a third of the longer name, ties to the first candidate.
 pub fn did_you_mean<'a>(word: &str, candidates: impl IntoIterator<Item = &'a str>) -> Option<&'a str> {
     if word.chars().count() > 64 {
         return None;
@@ -408,7 +386,7 @@ pub fn did_you_mean<'a>(word: &str, candidates: impl IntoIterator<Item = &'a str
         if c.chars().count() > 64 {
             continue;
         }
-        let d = edit_distance(&lower, &c.to_lowercase());
+        let d = strsim::osa_distance(&lower, &c.to_lowercase());
         let limit = (c.chars().count().max(word.chars().count()) / 3).max(1);
         if d <= limit && !matches!(best, Some((bd, _)) if d >= bd) {
             best = Some((d, c));
@@ -1875,5 +1853,25 @@ impl Checker<'_> {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::did_you_mean;
+
+    #[test]
+    fn did_you_mean_takes_typos_and_leaves_far_names() {
+        let kinds = ["edges", "ring", "star", "complete", "line", "k-nearest", "random"];
+        // A swap of two letters is one edit (plain Levenshtein counts two, over the limit of 1).
+        assert_eq!(did_you_mean("rign", kinds), Some("ring"));
+        assert_eq!(did_you_mean("RING", kinds), Some("ring"), "case does not count");
+        assert_eq!(did_you_mean("k-naerest", kinds), Some("k-nearest"));
+        assert_eq!(did_you_mean("tree", kinds), None, "two edits from `line`, over the limit");
+        assert_eq!(did_you_mean("", kinds), None);
+        assert_eq!(did_you_mean("ring", []), None);
+        // Ties go to the first candidate.
+        assert_eq!(did_you_mean("G0", ["G1", "G2"]), Some("G1"));
+        assert_eq!(did_you_mean(&"r".repeat(65), ["r".repeat(65).as_str()]), None, "long input is not compared");
     }
 }
