@@ -3,9 +3,10 @@
 //!
 //! The library reports semantic problems by key path ([`skein::scenario::KeyPath`]); this module
 //! finds that path in the TOML document (parsed again with `toml_edit`, which keeps spans) to get
-//! the line and column. Deserialization errors from `toml` come with a span instead; this module
-//! finds the key path at that span and rewrites serde's wording ("invalid type: integer `3`,
-//! expected a string") into the same expected/found form, adding "did you mean" for unknown keys.
+//! the line and column. Deserialization errors come with the key path serde was at
+//! (`serde_path_to_error`) and `toml`'s span; this module narrows them to the key or value the
+//! message is about and rewrites serde's wording ("invalid type: integer `3`, expected a
+//! string") into the same expected/found form, adding "did you mean" for unknown keys.
 
 use skein::scenario::{did_you_mean, Diagnostic, KeyPath, PathSeg, Severity};
 use std::fmt;
@@ -204,19 +205,17 @@ impl<'a> SourceMap<'a> {
 
     /// The deepest key path whose node covers byte `offset`.
     pub fn path_at(&self, offset: usize) -> KeyPath {
-        let mut path = KeyPath::root();
-        let Some(mut node) = self.root() else { return path };
-        for _ in 0..64 {
-            let next = node.children().into_iter().find(|(_, ks, c)| c.covers(ks, offset, 0));
-            match next {
-                Some((seg, _, child)) => {
-                    path.0.push(seg);
-                    node = child;
-                }
-                None => break,
-            }
-        }
-        path
+        self.root().map_or_else(KeyPath::root, |n| descend(n, KeyPath::root(), offset).0)
+    }
+
+    /// The deepest key path under `at` whose node covers byte `offset`, or `None` when `at`'s
+    /// node does not cover it. Starting at `at` also finds sub-tables whose header is outside
+    /// their parent's span (`[phases.shape]` after `[[phases]]`).
+    fn path_within(&self, at: &KeyPath, offset: usize) -> Option<KeyPath> {
+        let node = self.node_at(at)?;
+        let here = node.covers(&self.locate_key(at), offset, 0);
+        let (path, deeper) = descend(node, at.clone(), offset);
+        (here || deeper).then_some(path)
     }
 
     /// Inside `path`, the first descendant key named `key` (breadth-first, bounded).
@@ -270,26 +269,6 @@ impl<'a> SourceMap<'a> {
         walk(start, &mut segs, found, &mut budget).then_some(KeyPath(segs))
     }
 
-    /// When `path` is (an element of) one of the scenario's arrays of tables, the first element
-    /// that does not deserialize on its own.
-    fn failing_element(&self, path: &KeyPath) -> Option<KeyPath> {
-        use skein::scenario::{AgentSpec, PhaseSpec, TopologySpec};
-        let Some(PathSeg::Key(key)) = path.segments().first() else { return None };
-        if path.segments().len() > 2 || (path.segments().len() == 2 && path.segments()[1] != PathSeg::Index(0)) {
-            return None;
-        }
-        let check: fn(toml::Value) -> bool = match key.as_str() {
-            "topologies" => |v| v.try_into::<TopologySpec>().is_err(),
-            "agents" => |v| v.try_into::<AgentSpec>().is_err(),
-            "phases" => |v| v.try_into::<PhaseSpec>().is_err(),
-            _ => return None,
-        };
-        let table: toml::Table = toml::from_str(self.text).ok()?;
-        let items = table.get(key)?.as_array()?;
-        let i = items.iter().position(|v| check(v.clone()))?;
-        Some(KeyPath::root().key(key.clone()).index(i))
-    }
-
     /// 1-based line and column (in characters) of byte `offset`.
     pub fn line_col(&self, offset: usize) -> (usize, usize) {
         let offset = floor_boundary(self.text, offset.min(self.text.len()));
@@ -327,34 +306,35 @@ impl<'a> SourceMap<'a> {
         }
     }
 
-    /// Turns a `toml` deserialization or syntax error into a placed diagnostic.
-    pub fn from_toml_error(&self, origin: &str, e: &toml::de::Error) -> Located {
+    /// Turns a `toml` deserialization or syntax error into a placed diagnostic; `at` is where
+    /// serde failed ([`key_path`]).
+    pub fn from_toml_error(&self, origin: &str, e: &toml::de::Error, at: &KeyPath) -> Located {
         let message = e.message().trim().to_string();
-        let mut span = e.span();
-        let mut path = match (&span, &self.doc) {
-            (Some(s), Some(_)) => self.path_at(s.start),
-            _ => KeyPath::root(),
-        };
         let mut d = rewrite_serde_message(&message);
-        // Errors inside an internally tagged array element (`[[topologies]]`) come with the
-        // whole array's span: find the element that fails on its own.
-        if let Some(p) = self.failing_element(&path) {
-            if let Some(s) = self.locate(&p) {
-                span = Some(s);
-            }
-            path = p;
-        }
-        // Narrow a table-wide span to the key or value the message is about, looking in the
-        // node first and then in its ancestors.
+        // `at` is exact down to an internally tagged enum (serde buffers those, so errors inside
+        // carry no deeper path). toml's span is finer when it lies inside `at` (a value, a key),
+        // coarser otherwise (a whole array of tables): then point at `at` itself.
+        let mut span = e.span();
+        let mut path = at.clone();
         if self.doc.is_some() {
+            match span.as_ref().and_then(|s| self.path_within(at, s.start)) {
+                Some(p) => path = p,
+                None => span = self.locate(at).or(span),
+            }
+            // Narrow to the key or value the message is about, looking in the node first and
+            // then in its ancestors, but not above `at`: the error is inside it.
             let mut scope = path.clone();
             let refined = loop {
                 let found = match &d.subject {
+                    // An unknown key that serde's path already ends at.
+                    Subject::Key(k) if matches!(scope.segments().last(), Some(PathSeg::Key(x)) if x == k) => {
+                        Some(scope.clone())
+                    }
                     Subject::Key(k) => self.find_key(&scope, k),
                     Subject::Scalar(f) => self.find_scalar(&scope, f),
                     Subject::None => None,
                 };
-                if found.is_some() || scope.0.pop().is_none() {
+                if found.is_some() || scope.0.len() <= at.0.len() || scope.0.pop().is_none() {
                     break found;
                 }
             };
@@ -386,6 +366,39 @@ impl<'a> SourceMap<'a> {
         }
         placed
     }
+}
+
+/// From `node` at `path`, down through the children that cover byte `offset`; whether it moved.
+fn descend(mut node: Node<'_>, mut path: KeyPath, offset: usize) -> (KeyPath, bool) {
+    let depth = path.0.len();
+    for _ in 0..64 {
+        match node.children().into_iter().find(|(_, ks, c)| c.covers(ks, offset, 0)) {
+            Some((seg, _, child)) => {
+                path.0.push(seg);
+                node = child;
+            }
+            None => break,
+        }
+    }
+    let moved = path.0.len() > depth;
+    (path, moved)
+}
+
+/// serde_path_to_error's path as a scenario key path. Variants of externally tagged enums are
+/// keys in TOML; toml's private key for date-times is dropped (the path ends at the value).
+pub fn key_path(p: &serde_path_to_error::Path) -> KeyPath {
+    use serde_path_to_error::Segment;
+    let mut out = KeyPath::root();
+    for seg in p {
+        out.0.push(match seg {
+            Segment::Seq { index } => PathSeg::Index(*index),
+            Segment::Map { key } | Segment::Enum { variant: key } if !key.starts_with("$__toml_private") => {
+                PathSeg::Key(key.clone())
+            }
+            _ => break,
+        });
+    }
+    out
 }
 
 fn floor_boundary(s: &str, mut i: usize) -> usize {

@@ -180,12 +180,9 @@ pub fn text_of(origin: &str, bytes: Vec<u8>) -> Result<String, Rejected> {
 
 /// Parses, applies `overrides` and validates `text`; `origin` names it in messages.
 pub fn check_source(origin: &str, text: &str, overrides: Overrides) -> Result<Checked, Rejected> {
-    let mut sc = match toml::from_str::<Scenario>(text) {
+    let mut sc = match deserialize(origin, text) {
         Ok(sc) => sc,
-        Err(e) => {
-            let map = SourceMap::new(text);
-            return Err(Rejected { origin: origin.to_string(), diagnostics: vec![map.from_toml_error(origin, &e)] });
-        }
+        Err(d) => return Err(Rejected { origin: origin.to_string(), diagnostics: vec![*d] }),
     };
     let mut overridden: Vec<(KeyPath, &str)> = Vec::new();
     if let Some(d) = overrides.duration_s {
@@ -282,8 +279,15 @@ pub fn check_sized(spec: &str, agents: Option<usize>, overrides: Overrides) -> R
 
 /// Parses TOML text into a scenario without semantic validation; `origin` names the file.
 pub fn parse(origin: &str, text: &str) -> Result<Scenario, BadScenario> {
-    toml::from_str::<Scenario>(text)
-        .map_err(|e| BadScenario(SourceMap::new(text).from_toml_error(origin, &e).to_string()))
+    deserialize(origin, text).map_err(|d| BadScenario(d.to_string()))
+}
+
+/// `toml::from_str`, recording the key path where serde failed, for the message.
+fn deserialize(origin: &str, text: &str) -> Result<Scenario, Box<Located>> {
+    serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
+        let at = crate::diagnostics::key_path(e.path());
+        Box::new(SourceMap::new(text).from_toml_error(origin, e.inner(), &at))
+    })
 }
 
 /// Prints warnings to stderr, one `warning:` block each.
@@ -313,6 +317,44 @@ pub fn load(spec: &str) -> anyhow::Result<(String, Scenario)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A deserialization error is placed by serde's own key path: toml's span alone is the
+    /// whole array of tables inside a tagged element, or a header outside the parent's span, and
+    /// searching it named the first element or a lookalike value elsewhere.
+    #[test]
+    fn deserialization_errors_are_placed_at_serdes_key_path() {
+        let base = include_str!("../tests/malformed/valid-base.toml");
+        let first =
+            |text: &str| check_source("t.toml", text, Overrides::default()).unwrap_err().diagnostics[0].headline();
+        let polygon =
+            "shape = { kind = \"polygon\", radius = 3.0 }\ntransition = { kind = \"smooth\", duration_s = 4.0 }\n";
+        assert!(base.contains(polygon) && base.contains("name = \"ring\"\n"));
+        let line = |text: &str, what: &str| text[..text.find(what).unwrap()].matches('\n').count() + 1;
+
+        // A `true` in a sub-table, with another `true` earlier in the file.
+        let sub =
+            "transition = { kind = \"smooth\", duration_s = 4.0 }\n[phases.shape]\nkind = \"polygon\"\nradius = true\n";
+        let text = base.replace(polygon, sub).replace("name = \"ring\"\n", "name = \"ring\"\nbidirectional = true\n");
+        let l = line(&text, "radius = true");
+        assert_eq!(
+            first(&text),
+            format!("t.toml:{l}:10: phases[1].shape.radius: wrong type: expected a number, found boolean `true`")
+        );
+
+        // A sub-table without its tag: the path names it.
+        let text = base.replace(polygon, &sub.replace("kind = \"polygon\"\n", ""));
+        let l = line(&text, "[phases.shape]");
+        assert!(
+            first(&text).starts_with(&format!("t.toml:{l}:1: phases[1].shape: missing required key `kind`")),
+            "{}",
+            first(&text)
+        );
+
+        // The second of two tagged elements.
+        let text = base.replace("name = \"ring\"\n", "name = 1979-05-27\n");
+        let l = line(&text, "[[topologies]]\nkind = \"ring\"");
+        assert_eq!(first(&text), format!("t.toml:{l}:1: topologies[1]: wrong type: expected a string, found a table"));
+    }
 
     /// The size warning of trajectory.csv is given unless the run does not write it.
     #[test]
