@@ -338,7 +338,7 @@ fn paper_instances() -> Result<Vec<FilterQp>> {
 /// Solves every instance in order `rounds` times with a fresh solver of `choice`; returns every
 /// solve time and the last round's solutions.
 fn replay(qps: &[FilterQp], choice: SolverChoice, rounds: usize) -> Result<(Vec<f64>, Vec<QpSolution>)> {
-    let mut solver = choice.make();
+    let mut solver = choice.general();
     let mut sols = vec![QpSolution::default(); qps.len()];
     // One untimed round: first-touch allocations and caches.
     for (qp, sol) in qps.iter().zip(&mut sols) {

@@ -149,6 +149,8 @@
 //! on: √(h + D²) then loses at most (a_i + a_j)dt²/8 per pair (tested below).
 
 use super::cbf::CbfRow;
+use super::pairs::{AgentAt, AgentRows, AgentShare, JointRows, RowContext};
+use super::{SafetySettings, Sensed, ShareRule};
 use crate::Vec3;
 
 /// Caller mistakes in building a [`BackupAgent`] or a [`BackupBarrier`].
@@ -731,6 +733,147 @@ impl super::Barrier for BackupBarrier {
                 let row = with_hold_term(row, delta, dt);
                 out.push(CbfRow { coeff: row.coeff_i, bound: row.bound });
             });
+        }
+    }
+
+    fn agent_pair_rows(
+        &self,
+        cx: &RowContext<'_>,
+        me: AgentAt,
+        ui: Vec3,
+        sensed: &[Sensed],
+        share: &AgentShare,
+        out: &mut AgentRows<'_>,
+    ) -> f64 {
+        // Each pair's row split around the two backup inputs, ρ_ij to i and ρ_ji to j (the
+        // fixed shares; ½ each with the brake rule): both backups meet their halves. A half no
+        // input of i enters is left out if it holds and counted if it fails.
+        let s = cx.settings;
+        let mut worst: f64 = 0.0;
+        let Ok(bi) = BackupAgent::new(me.p, me.v, s.accel_bound(me.index)) else { return worst };
+        for sj in sensed {
+            let j = sj.index;
+            let Ok(bj) = BackupAgent::new(sj.p, sj.v, s.accel_bound(j)) else { continue };
+            let rho = match share.rule {
+                ShareRule::Fixed => share.fixed_share(j),
+                ShareRule::Brake => 0.5,
+            };
+            let (ub_i, ub_j) = (bi.backup_input(), bj.backup_input());
+            self.filter_pair_rows(cx, &bi, &bj, |r| {
+                let (mine, _) = split(&r, ub_i, ub_j, rho);
+                if mine.coeff.norm_squared() > 0.0 {
+                    worst = worst.max(mine.coeff.dot(&ui) - mine.bound);
+                    out.rows.push(mine);
+                    out.row_j.push(j as u32);
+                } else {
+                    *out.unmet = out.unmet.max(-mine.bound);
+                }
+            });
+        }
+        worst
+    }
+
+    fn joint_pair_rows(
+        &self,
+        cx: &RowContext<'_>,
+        i: AgentAt,
+        j: AgentAt,
+        (ui, uj): (Vec3, Vec3),
+        out: &mut JointRows<'_>,
+    ) -> f64 {
+        // Rows on u_i and u_j separately. A row no input enters (a pair already inside D_s,
+        // stopped or separating) cannot go into the QP: if it fails, the step is infeasible.
+        let s = cx.settings;
+        let before = out.rows.len();
+        let bi = BackupAgent::new(i.p, i.v, s.accel_bound(i.index));
+        let bj = BackupAgent::new(j.p, j.v, s.accel_bound(j.index));
+        if let (Ok(bi), Ok(bj)) = (bi, bj) {
+            self.filter_pair_rows(cx, &bi, &bj, |r| {
+                if r.coeff_i.norm_squared() + r.coeff_j.norm_squared() > 0.0 {
+                    out.rows.push(CbfRow { coeff: r.coeff_i, bound: r.bound });
+                    out.other.push(r.coeff_j);
+                } else {
+                    *out.unmet = out.unmet.max(-r.bound);
+                }
+            });
+        }
+        let mut worst: f64 = 0.0;
+        for (r, cj) in out.rows[before..].iter().zip(&out.other[before..]) {
+            worst = worst.max(r.coeff.dot(&ui) + cj.dot(&uj) - r.bound);
+        }
+        worst
+    }
+
+    /// The agent's own braking path against the half-space, with the hold term of nᵀp ≥ c:
+    /// ½dt²·nᵀu over one hold. An agent whose state is not finite gets the second-order rows
+    /// (the simulator reports it).
+    fn halfspace_rows(&self, cx: &RowContext<'_>, me: AgentAt, n: Vec3, c: f64, out: &mut Vec<CbfRow>) {
+        match BackupAgent::new(me.p, me.v, cx.settings.accel_bound(me.index)) {
+            Ok(a) => {
+                let mut r = self.halfspace_row(&a, n, c + hold_offset(&a, n, cx.dt)).1;
+                r.coeff -= n * (0.5 * cx.dt);
+                out.push(r)
+            }
+            Err(_) => super::cbf::halfspace_rows(cx.settings.gamma, n, c, me.p, me.v, cx.dt, out),
+        }
+    }
+
+    fn backup_input(&self, cx: &RowContext<'_>, me: AgentAt) -> Option<Vec3> {
+        BackupAgent::new(me.p, me.v, cx.settings.accel_bound(me.index)).ok().map(|a| a.backup_input())
+    }
+
+    /// a the smallest bound of any agent, D' = D_s + w·dt + √3·a·dt²: the two braking paths,
+    /// each at most (w/2)²/(2a) long, keep D' apart: R' − (w/2)²/a ≥ D'.
+    fn sensing_speed_ok(&self, s: &SafetySettings, w: f64, re: f64, dt: f64) -> bool {
+        let a = s.smallest_accel_bound();
+        let dd = s.safety_distance_m + w * dt + 3f64.sqrt() * a * dt * dt;
+        re - 0.25 * w * w / a >= dd
+    }
+
+    fn may_drift_between_samples(&self) -> bool {
+        true
+    }
+
+    fn check_settings(&self, s: &SafetySettings) -> Result<(), (&'static str, &'static str)> {
+        let every_agent = !s.agent_accel_max.is_empty() && s.agent_accel_max.iter().all(|a| a.is_some());
+        if s.accel_max.is_none() && !every_agent {
+            return Err(("accel_max", "the backup barrier needs an acceleration bound for every agent"));
+        }
+        Ok(())
+    }
+}
+
+/// Interior braking-path times at which the backup barrier adds rows besides its minimisers.
+const BACKUP_SAMPLES: usize = 4;
+
+impl BackupBarrier {
+    /// Calls `take` with each row of the pair (`bi`, `bj`) as the filter enforces it: one per
+    /// local minimiser of the pair's braking-path distance and [`BACKUP_SAMPLES`] more at
+    /// interior path times (which cover a flat or shifting minimum), with D_s inflated for the
+    /// hold and the hold term ([`with_hold_term`]). While the pair is outside D_s, a bound the
+    /// backup inputs miss (the inflated h a little below 0 after a hold, the hold term, an
+    /// interior time where the distance still falls) is raised to what they achieve, so the QP
+    /// stays feasible; a pair already inside D_s keeps its rows as they are, so that the
+    /// relaxation, if needed, pulls it back out (and is counted).
+    fn filter_pair_rows(&self, cx: &RowContext<'_>, bi: &BackupAgent, bj: &BackupAgent, mut take: impl FnMut(PairRow)) {
+        let (ds, dt) = (cx.settings.safety_distance_m, cx.dt);
+        let dist = hold_distance(bi, bj, ds, dt);
+        let outside = (bi.p() - bj.p()).norm() >= ds;
+        let (ub_i, ub_j) = (bi.backup_input(), bj.backup_input());
+        let mut each = |r: PairRow, delta: Vec3| {
+            let mut r = with_hold_term(r, delta, dt);
+            if outside {
+                r.bound = r.bound.max(r.coeff_i.dot(&ub_i) + r.coeff_j.dot(&ub_j));
+            }
+            take(r);
+        };
+        self.each_pair_row(bi, bj, dist, &mut each);
+        let t_hi = bi.stop_time().max(bj.stop_time());
+        if t_hi > 0.0 {
+            for k in 1..=BACKUP_SAMPLES {
+                let (r, delta) = self.row_at_tau(bi, bj, dist, t_hi * k as f64 / (BACKUP_SAMPLES + 1) as f64);
+                each(r, delta);
+            }
         }
     }
 }

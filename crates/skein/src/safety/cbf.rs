@@ -17,7 +17,42 @@
 //!   step, ‖Δv‖·dt + ½·a·dt² (a = a_i + a_j the braking authority), so h ≥ 0 at a sample implies
 //!   d ≥ D_s throughout the next hold interval.
 
+use super::pairs::{raise, AgentAt, AgentRows, AgentShare, JointRows, RowContext};
+use super::{SafetySettings, Sensed, ShareRule};
 use crate::Vec3;
+use serde::{Deserialize, Serialize};
+
+/// Which barrier the filter enforces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CbfKind {
+    /// h = ‖Δp‖² − D_s², (d/dt + γ)²h ≥ 0 (default).
+    #[default]
+    SecondOrder,
+    /// Braking-distance CBF; needs `accel_max`.
+    Braking,
+    /// Backup-policy barrier ([`super::backup`]): every pair's straight-line braking paths stay D_s
+    /// apart. One backup input per agent serves every pair, obstacle, floor and ceiling at
+    /// once, so the QP is feasible in any crowd whenever every barrier is non-negative. Needs
+    /// an acceleration bound for every agent (`accel_max`, or each agent's own).
+    Backup,
+}
+
+impl CbfKind {
+    /// The barrier of this kind with decay rate `gamma` (1/s): the one place a kind is matched.
+    pub fn barrier(self, gamma: f64) -> Box<dyn Barrier> {
+        match self {
+            CbfKind::SecondOrder => Box::new(SecondOrderCbf { gamma }),
+            CbfKind::Braking => Box::new(BrakingCbf { gamma }),
+            CbfKind::Backup => Box::new(super::backup::BackupBarrier { gamma }),
+        }
+    }
+
+    /// The name scenario files and reports use (the barrier's own).
+    pub fn name(self) -> &'static str {
+        self.barrier(1.0).name()
+    }
+}
 
 /// Relative state of agent i with respect to j: Δp = p_i − p_j (m), Δv = v_i − v_j (m/s).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -37,14 +72,120 @@ pub struct CbfRow {
     pub bound: f64,
 }
 
-/// A barrier kind: its value h and the rows enforced at one sample.
+/// A barrier kind: its value h, the rows enforced at one sample, and what the filter needs of it
+/// — one call per agent (decentralized) or per pair (centralized), so that a kind's rows, its
+/// fused fast paths and its bounds live with the kind. The defaults serve barriers of the
+/// relative state, whose rows are on Δa = u_i − u_j ([`Self::rows`]).
 pub trait Barrier: Send + Sync {
-    /// Short name for reports.
+    /// Short name for reports and scenario files.
     fn name(&self) -> &'static str;
     /// h(Δp, Δv) for keep-out distance `dist` (m) and braking authority `accel` (m/s²).
     fn h(&self, rel: &Relative, dist: f64, accel: f64) -> f64;
     /// Appends the rows to enforce at this sample for a hold of `dt` (s).
     fn rows(&self, rel: &Relative, dist: f64, accel: f64, dt: f64, out: &mut Vec<CbfRow>);
+
+    /// Decentralized: appends agent `me`'s part (by `share`) of the rows of its pair with every
+    /// `sensed` agent; returns the largest violation of those rows at its nominal input `ui`
+    /// (m/s²), at least 0.
+    fn agent_pair_rows(
+        &self,
+        cx: &RowContext<'_>,
+        me: AgentAt,
+        ui: Vec3,
+        sensed: &[Sensed],
+        share: &AgentShare,
+        out: &mut AgentRows<'_>,
+    ) -> f64 {
+        let s = cx.settings;
+        let brake = -2.0 * s.gamma;
+        let mut worst: f64 = 0.0;
+        for sj in sensed {
+            let (j, dp, dv) = (sj.index, me.p - sj.p, me.v - sj.v);
+            let dfall = dv * brake;
+            let before = out.rows.len();
+            self.rows(&Relative { dp, dv }, s.safety_distance_m, cx.braking_accel(), cx.dt, out.rows);
+            for (k, row) in out.rows.iter_mut().enumerate().skip(before) {
+                let r = share.take(*row, j, dfall, k > before);
+                worst = worst.max(r.coeff.dot(&ui) - r.bound);
+                *row = r;
+                out.row_j.push(j as u32);
+            }
+        }
+        worst
+    }
+
+    /// Centralized: appends the rows of the pair (`i`, `j`), i < j, with their coefficients on
+    /// u_i and u_j; returns their largest violation at the nominal inputs `(ui, uj)` (m/s²), at
+    /// least 0.
+    fn joint_pair_rows(
+        &self,
+        cx: &RowContext<'_>,
+        i: AgentAt,
+        j: AgentAt,
+        (ui, uj): (Vec3, Vec3),
+        out: &mut JointRows<'_>,
+    ) -> f64 {
+        let before = out.rows.len();
+        let rel = Relative { dp: i.p - j.p, dv: i.v - j.v };
+        self.rows(&rel, cx.settings.safety_distance_m, cx.braking_accel(), cx.dt, out.rows);
+        joint_delta_rows(out, before, ui, uj)
+    }
+
+    /// Appends agent `me`'s rows of the half-space nᵀp ≥ c (a floor or a ceiling; `n` a unit
+    /// vector, `c` in m).
+    fn halfspace_rows(&self, cx: &RowContext<'_>, me: AgentAt, n: Vec3, c: f64, out: &mut Vec<CbfRow>) {
+        halfspace_rows(cx.settings.gamma, n, c, me.p, me.v, cx.dt, out);
+    }
+
+    /// An input (m/s²) that meets every one of the agent's own rows while it is outside their
+    /// keep-out sets, to which those rows are relaxed (the backup barrier's); `None` for kinds
+    /// without one.
+    fn backup_input(&self, _cx: &RowContext<'_>, _me: AgentAt) -> Option<Vec3> {
+        None
+    }
+
+    /// Whether the kind has a far-field bound ([`Self::far_field_clear`]), so that an unlimited
+    /// sensing range may skip far pairs.
+    fn has_far_field_bound(&self) -> bool {
+        false
+    }
+
+    /// Whether, in an agent's decentralized QP, every row of a pair at distance ≥ `d` (m) closing
+    /// at most at `w` (m/s), of which the agent keeps share ≥ `rho` of the bound, holds for *any*
+    /// input with ‖u_i‖ ≤ `a` (m/s²). Must be sound: `false` when in doubt (the default).
+    fn far_field_clear(&self, _cx: &RowContext<'_>, _d: f64, _rho: f64, _a: f64, _w: f64) -> bool {
+        false
+    }
+
+    /// Whether a pair first sensed at distance `re` (m, the range less two holds of travel)
+    /// closing at `w` (m/s) can still be kept D_s apart ([`SafetySettings::sensing_speed_cap`]).
+    fn sensing_speed_ok(&self, s: &SafetySettings, w: f64, re: f64, dt: f64) -> bool;
+
+    /// What the kind needs of the settings beyond their common checks: `Err((key, why))` names
+    /// the `safety` key at fault.
+    fn check_settings(&self, _s: &SafetySettings) -> Result<(), (&'static str, &'static str)> {
+        Ok(())
+    }
+
+    /// Whether the kind's rows hold only at the samples, so that a pair may drift a little below
+    /// the keep-out distance between them without any QP being relaxed (see
+    /// [`crate::sim::ViolationCause::HoldDrift`]).
+    fn may_drift_between_samples(&self) -> bool {
+        false
+    }
+}
+
+/// For the rows `out.rows[before..]` on Δa = u_i − u_j: their coefficient on u_j, −coeff, and
+/// their largest violation at (`ui`, `uj`), at least 0.
+fn joint_delta_rows(out: &mut JointRows<'_>, before: usize, ui: Vec3, uj: Vec3) -> f64 {
+    let mut worst: f64 = 0.0;
+    for r in &out.rows[before..] {
+        let c = r.coeff;
+        let terms = [c.x * ui.x, c.y * ui.y, c.z * ui.z, -c.x * uj.x, -c.y * uj.y, -c.z * uj.z];
+        worst = worst.max(terms.iter().sum::<f64>() - r.bound);
+        out.other.push(-c);
+    }
+    worst
 }
 
 /// Second-order (exponential) CBF: h = ‖Δp‖² − D², enforce (d/dt + γ)² h ≥ 0 (model §7):
@@ -128,6 +269,137 @@ impl Barrier for SecondOrderCbf {
             out.push(self.row_at(rel, dist, dt));
         }
     }
+
+    fn agent_pair_rows(
+        &self,
+        cx: &RowContext<'_>,
+        me: AgentAt,
+        ui: Vec3,
+        sensed: &[Sensed],
+        share: &AgentShare,
+        out: &mut AgentRows<'_>,
+    ) -> f64 {
+        // The same rows as `rows`, with the per-step terms computed once.
+        let s = cx.settings;
+        let terms = PairTerms::new(s.gamma, s.safety_distance_m, cx.dt);
+        let brake = -2.0 * s.gamma;
+        let (rows, row_j) = (&mut *out.rows, &mut *out.row_j);
+        // One loop per share rule, so that the rule is not tested per row.
+        match share.rule {
+            ShareRule::Fixed => {
+                let take = |r, j, _, _| share.take_fixed(r, j);
+                second_order_sensed(&terms, sensed, me.p, me.v, ui, brake, take, rows, row_j)
+            }
+            ShareRule::Brake => {
+                let take = |r, _, d, e| share.take_brake(r, d, e);
+                second_order_sensed(&terms, sensed, me.p, me.v, ui, brake, take, rows, row_j)
+            }
+        }
+    }
+
+    fn joint_pair_rows(
+        &self,
+        cx: &RowContext<'_>,
+        i: AgentAt,
+        j: AgentAt,
+        (ui, uj): (Vec3, Vec3),
+        out: &mut JointRows<'_>,
+    ) -> f64 {
+        // The barrier's own rows, with the τ = 0 row's vanishing terms left out.
+        let before = out.rows.len();
+        let terms = PairTerms::new(self.gamma, cx.settings.safety_distance_m, cx.dt);
+        let (r0, r1) = second_order_pair(&terms, i.p - j.p, i.v - j.v);
+        out.rows.push(r0);
+        out.rows.extend(r1);
+        joint_delta_rows(out, before, ui, uj)
+    }
+
+    fn has_far_field_bound(&self) -> bool {
+        true
+    }
+
+    /// Both rows (τ = 0 and τ = dt; the τ = dt bound is the weaker): the bound
+    /// k(τ) ≥ γ²(d² − D²) − (4γ + 2γ²τ)·d·w (the ‖Δv‖² terms are ≥ 0) and the coefficient
+    /// ‖c(τ)‖ ≤ d(2 + 4γτ + γ²τ²) + w(6τ + 6γτ² + γ²τ³), so the row holds when
+    /// f(d) = ρ·γ²(d² − D²) − ρ(4γ + 2γ²τ)dw − a·‖c‖ > 0. f is a quadratic in d whose smaller
+    /// root is ≤ 0, so f(d) > 0 for one d > 0 implies it for every larger d.
+    fn far_field_clear(&self, cx: &RowContext<'_>, d: f64, rho: f64, a: f64, w: f64) -> bool {
+        let (g, dd, t) = (cx.settings.gamma, cx.settings.safety_distance_m, cx.dt);
+        let lead = rho * g * g * (d * d - dd * dd);
+        let cross = rho * (4.0 * g + 2.0 * g * g * t) * d * w;
+        let coeff = d * (2.0 + 4.0 * g * t + g * g * t * t) + w * (6.0 * t + 6.0 * g * t * t + g * g * t * t * t);
+        lead - cross - a * coeff > 1e-9 * (1.0 + rho * g * g * d * d)
+    }
+
+    fn sensing_speed_ok(&self, s: &SafetySettings, w: f64, re: f64, _dt: f64) -> bool {
+        let (d, g) = (s.safety_distance_m, s.gamma);
+        re > d && w <= g * (re * re - d * d) / (2.0 * re)
+    }
+}
+
+/// The per-step constants of the second-order rows: the terms at the sample and at the end
+/// of the hold (when dt > 0), and D² (m²).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PairTerms {
+    sample: SecondOrderTerms,
+    hold: Option<SecondOrderTerms>,
+    dist2: f64,
+}
+
+impl PairTerms {
+    pub(crate) fn new(gamma: f64, dist: f64, dt: f64) -> Self {
+        Self {
+            sample: SecondOrderTerms::new(gamma, 0.0),
+            hold: (dt > 0.0).then(|| SecondOrderTerms::new(gamma, dt)),
+            dist2: dist * dist,
+        }
+    }
+}
+
+/// Exactly the rows of [`SecondOrderCbf::rows`] for Δp, Δv (same operations in the same order,
+/// so the same bits — a unit test holds it to that), with the quantities both rows share
+/// computed once: the row at the sample and, when dt > 0, the end-of-hold row.
+#[inline(always)]
+pub(crate) fn second_order_pair(t: &PairTerms, dp: Vec3, dv: Vec3) -> (CbfRow, Option<CbfRow>) {
+    let (pv, vv) = (dp.dot(&dv), dv.norm_squared());
+    let h = dp.norm_squared() - t.dist2;
+    (t.sample.row_without_dv(dp, pv, vv, h), t.hold.map(|k| k.row(dp, dv, pv, vv, h)))
+}
+
+/// Appends agent i's part, by `take` ([`AgentShare`]), of the second-order rows of every sensed
+/// agent to `rows` (with j in `row_j`); returns the largest violation at û_i = `ui`,
+/// at least 0. `brake` = −2γ.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn second_order_sensed(
+    terms: &PairTerms,
+    sensed: &[Sensed],
+    pi: Vec3,
+    vi: Vec3,
+    ui: Vec3,
+    brake: f64,
+    take: impl Fn(CbfRow, usize, Vec3, bool) -> CbfRow,
+    rows: &mut Vec<CbfRow>,
+    row_j: &mut Vec<u32>,
+) -> f64 {
+    let mut worst = 0.0;
+    for sj in sensed {
+        let (j, dp, dv) = (sj.index, pi - sj.p, vi - sj.v);
+        // u_i^f − u_j^f = −2γ·Δv.
+        let dfall = dv * brake;
+        let (r0, r1) = second_order_pair(terms, dp, dv);
+        let r0 = take(r0, j, dfall, false);
+        raise(&mut worst, r0.coeff.dot(&ui) - r0.bound);
+        rows.push(r0);
+        row_j.push(j as u32);
+        if let Some(r1) = r1 {
+            let r1 = take(r1, j, dfall, true);
+            raise(&mut worst, r1.coeff.dot(&ui) - r1.bound);
+            rows.push(r1);
+            row_j.push(j as u32);
+        }
+    }
+    worst
 }
 
 /// Braking-distance CBF (Wang, Ames & Egerstedt 2017; model §7): with a = a_i + a_j, d = ‖Δp‖,
@@ -170,6 +442,41 @@ impl Barrier for BrakingCbf {
         let h = root + pv / d;
         let bound = self.gamma * h * h * h * d + rel.dv.norm_squared() - pv * pv / (d * d) + accel * pv / root;
         out.push(CbfRow { coeff: -rel.dp, bound });
+    }
+
+    fn has_far_field_bound(&self) -> bool {
+        true
+    }
+
+    /// With A = a_i + a_j, the inflated distance D' = D + w·dt + ½A·dt², and r = √(2A(d − D')),
+    /// h ≥ r − w and the bound ≥ γ(r − w)³d − A·w·d/r, so the row holds when
+    /// ρ·(γ(r − w)³ − A·w/r) > a — increasing in d.
+    fn far_field_clear(&self, cx: &RowContext<'_>, d: f64, rho: f64, a: f64, w: f64) -> bool {
+        let (g, dd, t) = (cx.settings.gamma, cx.settings.safety_distance_m, cx.dt);
+        let acc = cx.braking_accel();
+        let gap = d - (dd + w * t + 0.5 * acc * t * t);
+        if gap <= 0.0 || acc <= 0.0 {
+            return false;
+        }
+        let root = (2.0 * acc * gap).sqrt();
+        if root <= w {
+            return false;
+        }
+        let h = root - w;
+        rho * (g * h * h * h - acc * w / root) - a > 1e-9 * (1.0 + a)
+    }
+
+    fn check_settings(&self, s: &SafetySettings) -> Result<(), (&'static str, &'static str)> {
+        match s.accel_max {
+            Some(_) => Ok(()),
+            None => Err(("accel_max", "the braking-distance CBF needs an acceleration bound")),
+        }
+    }
+
+    fn sensing_speed_ok(&self, s: &SafetySettings, w: f64, re: f64, dt: f64) -> bool {
+        let a = 2.0 * s.accel_max.unwrap_or(f64::INFINITY);
+        let dd = s.safety_distance_m + w * dt + 0.5 * a * dt * dt;
+        re > dd && w <= (2.0 * a * (re - dd)).sqrt()
     }
 }
 

@@ -1,6 +1,5 @@
 //! The centralized filter: one QP over all 3N inputs (the paper's eq. 41).
 
-use super::pairs::{second_order_pair, PairTerms};
 use super::relaxation::{reset_vars, solve_with_relaxation};
 use super::*;
 
@@ -26,8 +25,8 @@ impl SafetyFilter {
         let mut worst: f64 = 0.0;
         // The largest deficit of a row that no input enters (backup barrier only).
         let mut unmet: f64 = 0.0;
-        let terms = PairTerms::new(s.gamma, s.safety_distance_m, dt);
-        // Pair rows on Δa = u_i − u_j, i < j.
+        let cx = RowContext { settings: s, dt };
+        // The rows of every pair within range, i < j.
         for i in 0..n {
             for j in (i + 1)..n {
                 let rel = Relative { dp: p[i] - p[j], dv: v[i] - v[j] };
@@ -36,49 +35,12 @@ impl SafetyFilter {
                     continue;
                 }
                 let before = st.rows.len();
-                match s.cbf {
-                    // The barrier's own rows, with the τ = 0 row's vanishing terms left out.
-                    CbfKind::SecondOrder => {
-                        let (r0, r1) = second_order_pair(&terms, rel.dp, rel.dv);
-                        st.rows.push(r0);
-                        st.rows.extend(r1);
-                    }
-                    CbfKind::Braking => {
-                        self.barrier.rows(&rel, s.safety_distance_m, self.braking_accel(), dt, &mut st.rows)
-                    }
-                    CbfKind::Backup => {
-                        // Rows on u_i and u_j separately; the coefficient on u_j goes to `other`.
-                        // A row no input enters (a pair already inside D_s, stopped or
-                        // separating) cannot go into the QP: if it fails, the step is infeasible.
-                        let (bi, bj) = (self.backup_agent(i, p, v), self.backup_agent(j, p, v));
-                        if let (Some(bi), Some(bj)) = (bi, bj) {
-                            self.backup_pair_rows(&bi, &bj, dt, |r| {
-                                if r.coeff_i.norm_squared() + r.coeff_j.norm_squared() > 0.0 {
-                                    st.rows.push(CbfRow { coeff: r.coeff_i, bound: r.bound });
-                                    st.other.push(r.coeff_j);
-                                } else {
-                                    unmet = unmet.max(-r.bound);
-                                }
-                            });
-                        }
-                        let towards = -rel.dp;
-                        let (ui, uj) = (u_hat[i], u_hat[j]);
-                        for (r, cj) in st.rows[before..].iter().zip(&st.other[before..]) {
-                            worst = worst.max(r.coeff.dot(&ui) + cj.dot(&uj) - r.bound);
-                            st.owners.push(RowOwner { i, what: Constraint::Agent { index: j }, towards });
-                        }
-                        continue;
-                    }
-                }
+                let (ai, aj) = (AgentAt { index: i, p: p[i], v: v[i] }, AgentAt { index: j, p: p[j], v: v[j] });
+                let mut out = JointRows { rows: &mut st.rows, other: &mut st.other, unmet: &mut unmet };
+                worst = worst.max(self.barrier.joint_pair_rows(&cx, ai, aj, (u_hat[i], u_hat[j]), &mut out));
                 let towards = -rel.dp;
-                let (ui, uj) = (u_hat[i], u_hat[j]);
-                for r in &st.rows[before..] {
-                    let c = r.coeff;
-                    let terms = [c.x * ui.x, c.y * ui.y, c.z * ui.z, -c.x * uj.x, -c.y * uj.y, -c.z * uj.z];
-                    worst = worst.max(terms.iter().sum::<f64>() - r.bound);
-                    st.owners.push(RowOwner { i, what: Constraint::Agent { index: j }, towards });
-                    st.other.push(-c);
-                }
+                let what = Constraint::Agent { index: j };
+                st.owners.extend((before..st.rows.len()).map(|_| RowOwner { i, what, towards }));
             }
         }
         let pair_count = st.rows.len();
@@ -135,7 +97,7 @@ impl SafetyFilter {
                 c.push(qp.clone());
             }
         }
-        solve_with_relaxation(st.solver.as_mut(), qp, &mut st.sol, s.slack_weight, &mut report);
+        solve_with_relaxation(st.solver.as_mut(), s.solver, qp, &mut st.sol, s.slack_weight, &mut report);
         report.infeasible |= unenforceable.infeasible;
         report.max_slack = report.max_slack.max(unenforceable.max_slack);
         st.joint_relaxed = report.infeasible || report.failed;

@@ -1,7 +1,6 @@
 //! The decentralized filter (model §7.3): one small QP per agent over its own input, with its
 //! share of every sensed pair's bound, solved in parallel.
 
-use super::pairs::{second_order_pair, PairTerms};
 use super::relaxation::{reset_vars, solve_with_relaxation};
 use super::*;
 use rayon::prelude::*;
@@ -223,9 +222,9 @@ impl SafetyFilter {
             NeighbourSearch::Grid => true,
             NeighbourSearch::BruteForce => false,
         };
-        // The backup barrier has no far-field bound: with an unlimited range it scans every
-        // pair (give large swarms a sensing range).
-        let use_grid = use_grid && !(s.cbf == CbfKind::Backup && s.sensing_range_m.is_none());
+        // A barrier without a far-field bound scans every pair with an unlimited range (give
+        // large swarms a sensing range).
+        let use_grid = use_grid && (self.barrier.has_far_field_bound() || s.sensing_range_m.is_some());
         // Search radius and whether skipped far pairs must be checked after the solve.
         let vmax = v.iter().map(|x| x.norm()).fold(0.0, f64::max);
         let (radius, check_far) = match s.sensing_range_m {
@@ -324,84 +323,6 @@ impl SafetyFilter {
         report
     }
 
-    /// Appends agent i's share of the rows of every `sensed` pair to `rows` (with j in `row_j`);
-    /// returns the largest violation of those rows at û_i.
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn pair_rows(
-        &self,
-        sensed: &[Sensed],
-        (pi, vi): (Vec3, Vec3),
-        ui: Vec3,
-        dt: f64,
-        share: AgentShare,
-        rows: &mut Vec<CbfRow>,
-        row_j: &mut Vec<u32>,
-        unmet: &mut f64,
-    ) -> f64 {
-        let s = &self.settings;
-        let brake = -2.0 * s.gamma;
-        let mut worst: f64 = 0.0;
-        match s.cbf {
-            // The same rows as `SecondOrderCbf::rows`, with the per-step terms computed once.
-            CbfKind::SecondOrder => {
-                let terms = PairTerms::new(s.gamma, s.safety_distance_m, dt);
-                // One loop per share rule, so that the rule is not tested per row.
-                match share.rule {
-                    ShareRule::Fixed => {
-                        let take = |r, j, _, _| share.take_fixed(r, j);
-                        worst = second_order_sensed(&terms, sensed, pi, vi, ui, brake, take, rows, row_j);
-                    }
-                    ShareRule::Brake => {
-                        let take = |r, _, d, e| share.take_brake(r, d, e);
-                        worst = second_order_sensed(&terms, sensed, pi, vi, ui, brake, take, rows, row_j);
-                    }
-                }
-            }
-            CbfKind::Braking => {
-                for sj in sensed {
-                    let (j, dp, dv) = (sj.index, pi - sj.p, vi - sj.v);
-                    let dfall = dv * brake;
-                    let before = rows.len();
-                    self.barrier.rows(&Relative { dp, dv }, s.safety_distance_m, self.braking_accel(), dt, rows);
-                    for (k, row) in rows.iter_mut().enumerate().skip(before) {
-                        let r = share.take(*row, j, dfall, k > before);
-                        worst = worst.max(r.coeff.dot(&ui) - r.bound);
-                        *row = r;
-                        row_j.push(j as u32);
-                    }
-                }
-            }
-            // Each pair's row split around the two backup inputs, ρ_ij to i and ρ_ji to j
-            // (the fixed shares; ½ each with the brake rule): both backups meet their halves.
-            // A half no input of i enters is left out if it holds and counted if it fails.
-            CbfKind::Backup => {
-                let i = share.i;
-                let Ok(bi) = backup::BackupAgent::new(pi, vi, s.accel_bound(i)) else { return worst };
-                for sj in sensed {
-                    let j = sj.index;
-                    let Ok(bj) = backup::BackupAgent::new(sj.p, sj.v, s.accel_bound(j)) else { continue };
-                    let rho = match share.rule {
-                        ShareRule::Fixed => share.fixed_share(j),
-                        ShareRule::Brake => 0.5,
-                    };
-                    let (ub_i, ub_j) = (bi.backup_input(), bj.backup_input());
-                    self.backup_pair_rows(&bi, &bj, dt, |r| {
-                        let (mine, _) = backup::split(&r, ub_i, ub_j, rho);
-                        if mine.coeff.norm_squared() > 0.0 {
-                            worst = worst.max(mine.coeff.dot(&ui) - mine.bound);
-                            rows.push(mine);
-                            row_j.push(j as u32);
-                        } else {
-                            *unmet = unmet.max(-mine.bound);
-                        }
-                    });
-                }
-            }
-        }
-        worst
-    }
-
     /// Agent i's filter (model §7.3): builds and solves its QP — min ‖u_i − û_i‖² over its own
     /// input u_i (m/s²), with its share of the rows of every `sensed` agent (increasing index),
     /// its own environment rows and the box — in the scratch `w`, and returns u*_i. Agent i is
@@ -432,7 +353,10 @@ impl SafetyFilter {
         // The largest deficit of a row no input of i enters (backup barrier only).
         let mut unmet = 0.0f64;
         // Largest violation of any row at û_i, as `FilterQp::max_violation` measures it.
-        let mut worst = self.pair_rows(sensed, (pi, vi), ui, dt, share, &mut w.rows, &mut w.row_j, &mut unmet);
+        let cx = RowContext { settings: s, dt };
+        let mut out = AgentRows { rows: &mut w.rows, row_j: &mut w.row_j, unmet: &mut unmet };
+        let me = AgentAt { index: i, p: pi, v: vi };
+        let mut worst = self.barrier.agent_pair_rows(&cx, me, ui, sensed, &share, &mut out);
         let pairs = w.rows.len();
         let fallback = (s.share_rule == ShareRule::Brake).then_some((share.fi, share.drift));
         self.environment_rows(i, pi, vi, dt, speed_limit, fallback, &mut w.rows, &mut w.owners, &mut unmet);
@@ -507,8 +431,8 @@ impl SafetyFilter {
                 o
             }
             None => {
-                let solver = a.solver.get_or_insert_with(|| s.solver.make());
-                solve_with_relaxation(solver.as_mut(), &mut w.qp, &mut w.sol, s.slack_weight, &mut report);
+                let solver = a.solver.get_or_insert_with(|| s.solver.general());
+                solve_with_relaxation(solver.as_mut(), s.solver, &mut w.qp, &mut w.sol, s.slack_weight, &mut report);
                 w.sol.row_mult.iter().enumerate().for_each(|(k, &m)| consider(k, m));
                 Vec3::new(w.sol.x[0], w.sol.x[1], w.sol.x[2])
             }
@@ -537,51 +461,19 @@ impl SafetyFilter {
     /// shares (k > 0 here); with
     /// brake-split shares it keeps gᵀu_i^f + ½(k − gᵀ(u_i^f − u_j^f)) ≥ ½k − γ‖g‖w (clipping the
     /// end-of-hold rows only raises it), which is the fixed-share bound with ρ = ½ and a
-    /// raised by γw. With that:
-    ///
-    /// - Second-order rows (both τ = 0 and τ = dt; the τ = dt bound is the weaker): the bound
-    ///   k(τ) ≥ γ²(d² − D²) − (4γ + 2γ²τ)·d·w (the ‖Δv‖² terms are ≥ 0) and the coefficient
-    ///   ‖c(τ)‖ ≤ d(2 + 4γτ + γ²τ²) + w(6τ + 6γτ² + γ²τ³), so the row holds when
-    ///   f(d) = ρ·γ²(d² − D²) − ρ(4γ + 2γ²τ)dw − a·‖c‖ > 0. f is a quadratic in d whose smaller
-    ///   root is ≤ 0, so f(d) > 0 for one d > 0 implies it for every larger d.
-    /// - Braking rows: with A = a_i + a_j, the inflated distance D' = D + w·dt + ½A·dt², and
-    ///   r = √(2A(d − D')), h ≥ r − w and the bound ≥ γ(r − w)³d − A·w·d/r, so the row holds
-    ///   when ρ·(γ(r − w)³ − A·w/r) > a — increasing in d.
+    /// raised by γw. With that
+    /// each barrier kind's [`Barrier::far_field_clear`] bounds its rows.
     pub fn far_field_clear(&self, d: f64, a: f64, w: f64, dt: f64) -> bool {
         let s = &self.settings;
-        let (g, dd, t) = (s.gamma, s.safety_distance_m, dt);
         let (rho, a) = match s.share_rule {
             // The smaller of the pair's two shares.
             ShareRule::Fixed => (s.share.min(1.0 - s.share), a),
-            ShareRule::Brake => (0.5, a + g * w),
+            ShareRule::Brake => (0.5, a + s.gamma * w),
         };
         if !(d.is_finite() && a.is_finite() && w.is_finite()) {
             return false;
         }
-        match s.cbf {
-            CbfKind::SecondOrder => {
-                let lead = rho * g * g * (d * d - dd * dd);
-                let cross = rho * (4.0 * g + 2.0 * g * g * t) * d * w;
-                let coeff =
-                    d * (2.0 + 4.0 * g * t + g * g * t * t) + w * (6.0 * t + 6.0 * g * t * t + g * g * t * t * t);
-                lead - cross - a * coeff > 1e-9 * (1.0 + rho * g * g * d * d)
-            }
-            CbfKind::Braking => {
-                let acc = self.braking_accel();
-                let gap = d - (dd + w * t + 0.5 * acc * t * t);
-                if gap <= 0.0 || acc <= 0.0 {
-                    return false;
-                }
-                let root = (2.0 * acc * gap).sqrt();
-                if root <= w {
-                    return false;
-                }
-                let h = root - w;
-                rho * (g * h * h * h - acc * w / root) - a > 1e-9 * (1.0 + a)
-            }
-            // No bound is derived for it: it never skips a pair (see `apply_decentralized`).
-            CbfKind::Backup => false,
-        }
+        self.barrier.far_field_clear(&RowContext { settings: s, dt }, d, rho, a, w)
     }
 
     /// A radius, within 0.1 % of the smallest, at which [`Self::far_field_clear`] holds for
@@ -633,106 +525,6 @@ pub(super) fn closest_listed(
     let j = lists.candidates(i).iter().map(|&j| j as usize).find(|&j| j > i && (p[i] - p[j]).norm_squared() == d2)?;
     let d = d2.sqrt();
     (d <= lists.radius()).then_some((d, i, j))
-}
-
-/// How agent i takes its part of a pair row (model §7): a fixed share of the bound — ρ when i
-/// is the pair's lower index, 1 − ρ otherwise, so the two parts add up to the bound — or the
-/// brake split around the common fallback u^f = −2γv (`fi` = u_i^f, m/s²).
-#[derive(Debug, Clone, Copy)]
-pub(super) struct AgentShare {
-    pub(super) rule: ShareRule,
-    /// Agent i's index.
-    pub(super) i: usize,
-    /// ρ, the lower index's share.
-    pub(super) share: f64,
-    pub(super) fi: Vec3,
-    /// The brake split's largest miss of a sample row tolerated as sample-and-hold drift:
-    /// 2γ²D_s·[`crate::sim::metrics::VIOLATION_TOL_M`] (m²/s², the row's γ²h at that depth).
-    pub(super) drift: f64,
-}
-
-impl AgentShare {
-    /// Agent i's part of the row `r` of its pair with agent `j`, where `dfall` = u_i^f − u_j^f
-    /// and `end_of_hold` marks a row after the pair's first, which the brake split may relax
-    /// (see [`ShareRule::Brake`]).
-    #[inline(always)]
-    pub(super) fn take(&self, r: CbfRow, j: usize, dfall: Vec3, end_of_hold: bool) -> CbfRow {
-        match self.rule {
-            ShareRule::Fixed => self.take_fixed(r, j),
-            ShareRule::Brake => self.take_brake(r, dfall, end_of_hold),
-        }
-    }
-
-    /// Agent i's fixed share of its pair with `j`: ρ if i < j, else 1 − ρ.
-    #[inline(always)]
-    pub(super) fn fixed_share(&self, j: usize) -> f64 {
-        if self.i < j {
-            self.share
-        } else {
-            1.0 - self.share
-        }
-    }
-
-    /// [`Self::take`] under [`ShareRule::Fixed`].
-    #[inline(always)]
-    pub(super) fn take_fixed(&self, r: CbfRow, j: usize) -> CbfRow {
-        CbfRow { coeff: r.coeff, bound: r.bound * self.fixed_share(j) }
-    }
-
-    /// [`Self::take`] under [`ShareRule::Brake`].
-    #[inline(always)]
-    pub(super) fn take_brake(&self, r: CbfRow, dfall: Vec3, end_of_hold: bool) -> CbfRow {
-        let slack = r.bound - r.coeff.dot(&dfall);
-        // End-of-hold rows the fallback itself misses are relaxed by that miss, sample rows
-        // only by a drift below the violation tolerance.
-        let slack = if end_of_hold || slack >= -self.drift { slack.max(0.0) } else { slack };
-        CbfRow { coeff: r.coeff, bound: r.coeff.dot(&self.fi) + 0.5 * slack }
-    }
-}
-
-/// `*worst = worst.max(x)` for a `worst` that is never NaN, without `f64::max`'s NaN fix-up
-/// (a NaN `x` leaves `worst` as it is, as `f64::max` would).
-#[inline(always)]
-pub(super) fn raise(worst: &mut f64, x: f64) {
-    if x > *worst {
-        *worst = x;
-    }
-}
-
-/// Appends agent i's part, by `take` ([`AgentShare`]), of the second-order rows of every sensed
-/// agent to `rows` (with j in `row_j`); returns the largest violation at û_i = `ui`,
-/// at least 0. `brake` = −2γ.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-pub(super) fn second_order_sensed(
-    terms: &PairTerms,
-    sensed: &[Sensed],
-    pi: Vec3,
-    vi: Vec3,
-    ui: Vec3,
-    brake: f64,
-    take: impl Fn(CbfRow, usize, Vec3, bool) -> CbfRow,
-    rows: &mut Vec<CbfRow>,
-    row_j: &mut Vec<u32>,
-) -> f64 {
-    let mut worst = 0.0;
-    for sj in sensed {
-        let (j, dp, dv) = (sj.index, pi - sj.p, vi - sj.v);
-        // u_i^f − u_j^f = −2γ·Δv.
-        let dfall = dv * brake;
-        let (r0, r1) = second_order_pair(terms, dp, dv);
-        let r0 = take(r0, j, dfall, false);
-        raise(&mut worst, r0.coeff.dot(&ui) - r0.bound);
-        rows.push(r0);
-        row_j.push(j as u32);
-        if let Some(r1) = r1 {
-            let r1 = take(r1, j, dfall, true);
-            raise(&mut worst, r1.coeff.dot(&ui) - r1.bound);
-            rows.push(r1);
-            row_j.push(j as u32);
-        }
-    }
-    worst
 }
 
 /// Fills `qp` with one agent's QP: target û_i, the box |u|∞ ≤ `box_bound`, one row per `rows`.

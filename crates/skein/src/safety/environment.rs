@@ -38,11 +38,11 @@ impl SafetyFilter {
         // The backup barrier: the agent's own braking path; while the agent is outside the
         // real keep-out set its rows (for the hold-inflated one) are relaxed to what the backup
         // input achieves, so that input stays feasible for every row.
-        let backup =
-            (s.cbf == CbfKind::Backup).then(|| backup::BackupAgent::new(p, v, s.accel_bound(i)).ok()).flatten();
+        let cx = RowContext { settings: s, dt };
+        let me = AgentAt { index: i, p, v };
+        let backup = self.barrier.backup_input(&cx, me);
         let backup_relax = |rows: &mut [CbfRow], outside: bool| {
-            if let (Some(a), true) = (backup, outside) {
-                let ub = a.backup_input();
+            if let (Some(ub), true) = (backup, outside) {
                 rows.iter_mut().for_each(|r| r.bound = r.bound.max(r.coeff.dot(&ub)));
             }
         };
@@ -61,32 +61,16 @@ impl SafetyFilter {
             owners.extend((before..rows.len()).map(|_| RowOwner { i, what, towards }));
         }
         let up = Vec3::z();
-        let bb = backup::BackupBarrier { gamma: s.gamma };
         if let Some(zmin) = s.altitude_min_m {
             let before = rows.len();
-            match backup {
-                // With the hold term of a half-space nᵀp ≥ c: ½dt²·nᵀu over one hold.
-                Some(a) => {
-                    let mut r = bb.floor_row(&a, zmin + backup::hold_offset(&a, up, dt)).1;
-                    r.coeff -= up * (0.5 * dt);
-                    rows.push(r)
-                }
-                None => cbf::halfspace_rows(s.gamma, up, zmin, p, v, dt, rows),
-            }
+            self.barrier.halfspace_rows(&cx, me, up, zmin, rows);
             relax(&mut rows[before..]);
             backup_relax(&mut rows[before..], p.z >= zmin);
             owners.extend((before..rows.len()).map(|_| RowOwner { i, what: Constraint::Floor, towards: -up }));
         }
         if let Some(zmax) = s.altitude_max_m {
             let before = rows.len();
-            match backup {
-                Some(a) => {
-                    let mut r = bb.ceiling_row(&a, zmax - backup::hold_offset(&a, -up, dt)).1;
-                    r.coeff += up * (0.5 * dt);
-                    rows.push(r)
-                }
-                None => cbf::halfspace_rows(s.gamma, -up, -zmax, p, v, dt, rows),
-            }
+            self.barrier.halfspace_rows(&cx, me, -up, -zmax, rows);
             relax(&mut rows[before..]);
             backup_relax(&mut rows[before..], p.z <= zmax);
             owners.extend((before..rows.len()).map(|_| RowOwner { i, what: Constraint::Ceiling, towards: up }));

@@ -22,12 +22,13 @@ pub mod verlet;
 
 use crate::qp::{FilterQp, QpSolution, QpSolver};
 use crate::Vec3;
-pub use cbf::{Barrier, BrakingCbf, CbfRow, Relative, SecondOrderCbf, SecondOrderTerms};
+pub use cbf::{Barrier, BrakingCbf, CbfKind, CbfRow, Relative, SecondOrderCbf, SecondOrderTerms};
 pub use deadlock::{DeadlockAgent, DeadlockSettings, DeadlockState};
 pub use decentralized::{AgentFilter, AgentScratch, NeighbourSearch, Neighbourhood, Sensed, BRUTE_FORCE_MAX_AGENTS};
 pub use grid::SpatialGrid;
+pub use pairs::{AgentAt, AgentRows, AgentShare, JointRows, RowContext};
 use serde::{Deserialize, Serialize};
-pub use settings::{CbfKind, FilterMode, Obstacle, SafetyError, SafetySettings, ShareRule, SolverChoice};
+pub use settings::{FilterMode, Obstacle, SafetyError, SafetySettings, ShareRule, SolverChoice};
 
 /// What the filter did in one step.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -113,9 +114,6 @@ struct RowOwner {
     towards: Vec3,
 }
 
-/// Interior braking-path times at which the backup barrier adds rows besides its minimisers.
-const BACKUP_SAMPLES: usize = 4;
-
 /// The filter's mutable workspace over a whole swarm: the centralized QP's solver (with its warm
 /// start) and buffers, or each agent's [`AgentFilter`] and the neighbour structure, and the
 /// last blockers.
@@ -147,7 +145,7 @@ impl FilterState {
             Vec::new()
         };
         Self {
-            solver: settings.solver.make(),
+            solver: settings.solver.general(),
             qp: FilterQp::new(vec![0.0; 3 * n]),
             sol: QpSolution::default(),
             owners: Vec::new(),
@@ -219,7 +217,7 @@ impl SafetyFilter {
     pub fn new(settings: SafetySettings) -> Result<Self, SafetyError> {
         settings.validate()?;
         let barrier = settings.barrier();
-        let kernel = settings.solver == SolverChoice::DualActiveSet;
+        let kernel = settings.solver.kernel();
         Ok(Self { settings, barrier, kernel })
     }
 

@@ -1,91 +1,130 @@
-//! Pair rows shared by both filter modes: the second-order rows with their per-step terms
-//! computed once, and the backup barrier's rows of a pair.
+//! What a barrier's filter rows are built from and go into, shared by both filter modes and
+//! every barrier kind ([`super::Barrier`]'s filter methods).
 
 use super::*;
 
-/// The per-step constants of the second-order rows: the terms at the sample and at the end
-/// of the hold (when dt > 0), and D² (m²).
+/// What every row of one step depends on besides the agents: the settings and the hold dt.
 #[derive(Debug, Clone, Copy)]
-pub(super) struct PairTerms {
-    sample: SecondOrderTerms,
-    hold: Option<SecondOrderTerms>,
-    dist2: f64,
+pub struct RowContext<'a> {
+    /// The filter's settings.
+    pub settings: &'a SafetySettings,
+    /// The hold (s).
+    pub dt: f64,
 }
 
-impl PairTerms {
-    pub(super) fn new(gamma: f64, dist: f64, dt: f64) -> Self {
-        Self {
-            sample: SecondOrderTerms::new(gamma, 0.0),
-            hold: (dt > 0.0).then(|| SecondOrderTerms::new(gamma, dt)),
-            dist2: dist * dist,
-        }
-    }
-}
-
-/// Exactly the rows of [`SecondOrderCbf::rows`] for Δp, Δv (same operations in the same order,
-/// so the same bits — a unit test holds it to that), with the quantities both rows share
-/// computed once: the row at the sample and, when dt > 0, the end-of-hold row.
-#[inline(always)]
-pub(super) fn second_order_pair(t: &PairTerms, dp: Vec3, dv: Vec3) -> (CbfRow, Option<CbfRow>) {
-    let (pv, vv) = (dp.dot(&dv), dv.norm_squared());
-    let h = dp.norm_squared() - t.dist2;
-    (t.sample.row_without_dv(dp, pv, vv, h), t.hold.map(|k| k.row(dp, dv, pv, vv, h)))
-}
-
-impl SafetyFilter {
-    /// Agent `i` as the backup barrier sees it (`None` for a state that is not finite, which
-    /// the simulator reports).
-    pub(super) fn backup_agent(&self, i: usize, p: &[Vec3], v: &[Vec3]) -> Option<backup::BackupAgent> {
-        backup::BackupAgent::new(p[i], v[i], self.settings.accel_bound(i)).ok()
-    }
-
-    /// Calls `take` with each row of the pair (`bi`, `bj`) under the backup barrier: one per
-    /// local minimiser of the pair's braking-path distance and [`BACKUP_SAMPLES`] more at
-    /// interior path times (which cover a flat or shifting minimum), with D_s inflated for the
-    /// hold and the hold term ([`backup::with_hold_term`]). While the pair is outside D_s, a
-    /// bound the backup inputs miss (the inflated h a little below 0 after a hold, the hold
-    /// term, an interior time where the distance still falls) is raised to what they achieve,
-    /// so the QP stays feasible; a pair already inside D_s keeps its rows as they are, so that
-    /// the relaxation, if needed, pulls it back out (and is counted).
-    pub(super) fn backup_pair_rows(
-        &self,
-        bi: &backup::BackupAgent,
-        bj: &backup::BackupAgent,
-        dt: f64,
-        mut take: impl FnMut(backup::PairRow),
-    ) {
-        let s = &self.settings;
-        let bb = backup::BackupBarrier { gamma: s.gamma };
-        let dist = backup::hold_distance(bi, bj, s.safety_distance_m, dt);
-        let outside = (bi.p() - bj.p()).norm() >= s.safety_distance_m;
-        let (ub_i, ub_j) = (bi.backup_input(), bj.backup_input());
-        let mut each = |r: backup::PairRow, delta: Vec3| {
-            let mut r = backup::with_hold_term(r, delta, dt);
-            if outside {
-                r.bound = r.bound.max(r.coeff_i.dot(&ub_i) + r.coeff_j.dot(&ub_j));
-            }
-            take(r);
-        };
-        bb.each_pair_row(bi, bj, dist, &mut each);
-        let t_hi = bi.stop_time().max(bj.stop_time());
-        if t_hi > 0.0 {
-            for k in 1..=BACKUP_SAMPLES {
-                let (r, delta) = bb.row_at_tau(bi, bj, dist, t_hi * k as f64 / (BACKUP_SAMPLES + 1) as f64);
-                each(r, delta);
-            }
-        }
-    }
-
-    /// Braking authority a_i + a_j of a pair (m/s²): the box guarantees a_max along any direction.
-    pub(super) fn braking_accel(&self) -> f64 {
+impl RowContext<'_> {
+    /// Braking authority a_i + a_j of a pair (m/s²): the box guarantees a_max along any
+    /// direction; 0 without a box.
+    pub fn braking_accel(&self) -> f64 {
         self.settings.accel_max.map_or(0.0, |a| 2.0 * a)
     }
 }
 
-/// [`second_order_pair`] appended to a vector.
+/// An agent as its rows see it: index (0-based), position (m), velocity (m/s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentAt {
+    /// Its index (0-based).
+    pub index: usize,
+    /// Position (m).
+    pub p: Vec3,
+    /// Velocity (m/s).
+    pub v: Vec3,
+}
+
+/// Where one agent's pair rows go (decentralized): the rows on its own input, the neighbour
+/// behind each, and the largest deficit of a row no input of the agent enters (m/s²), which
+/// cannot go into a QP and is counted instead.
+pub struct AgentRows<'a> {
+    /// Rows coeffᵀu_i ≤ bound.
+    pub rows: &'a mut Vec<CbfRow>,
+    /// The neighbour behind each row, grouped by neighbour in the sensed order.
+    pub row_j: &'a mut Vec<u32>,
+    /// Largest deficit of a row left out because no input enters it.
+    pub unmet: &'a mut f64,
+}
+
+/// Where a pair's rows go in the joint QP (centralized): each row's coefficient on u_i in
+/// `rows` (with the bound), on u_j in `other`, and the largest deficit of a row neither input
+/// enters.
+pub struct JointRows<'a> {
+    /// Rows, with their coefficient on u_i.
+    pub rows: &'a mut Vec<CbfRow>,
+    /// Each row's coefficient on u_j.
+    pub other: &'a mut Vec<Vec3>,
+    /// Largest deficit of a row left out because no input enters it.
+    pub unmet: &'a mut f64,
+}
+
+/// How agent i takes its part of a pair row (model §7): a fixed share of the bound — ρ when i
+/// is the pair's lower index, 1 − ρ otherwise, so the two parts add up to the bound — or the
+/// brake split around the common fallback u^f = −2γv (`fi` = u_i^f, m/s²).
+#[derive(Debug, Clone, Copy)]
+pub struct AgentShare {
+    /// The share rule.
+    pub rule: ShareRule,
+    /// Agent i's index.
+    pub i: usize,
+    /// ρ, the lower index's share.
+    pub share: f64,
+    /// Agent i's brake fallback u_i^f = −2γv_i (m/s²).
+    pub fi: Vec3,
+    /// The brake split's largest miss of a sample row tolerated as sample-and-hold drift:
+    /// 2γ²D_s·[`crate::sim::metrics::VIOLATION_TOL_M`] (m²/s², the row's γ²h at that depth).
+    pub drift: f64,
+}
+
+impl AgentShare {
+    /// Agent i's part of the row `r` of its pair with agent `j`, where `dfall` = u_i^f − u_j^f
+    /// and `end_of_hold` marks a row after the pair's first, which the brake split may relax
+    /// (see [`ShareRule::Brake`]).
+    #[inline(always)]
+    pub fn take(&self, r: CbfRow, j: usize, dfall: Vec3, end_of_hold: bool) -> CbfRow {
+        match self.rule {
+            ShareRule::Fixed => self.take_fixed(r, j),
+            ShareRule::Brake => self.take_brake(r, dfall, end_of_hold),
+        }
+    }
+
+    /// Agent i's fixed share of its pair with `j`: ρ if i < j, else 1 − ρ.
+    #[inline(always)]
+    pub fn fixed_share(&self, j: usize) -> f64 {
+        if self.i < j {
+            self.share
+        } else {
+            1.0 - self.share
+        }
+    }
+
+    /// [`Self::take`] under [`ShareRule::Fixed`].
+    #[inline(always)]
+    pub fn take_fixed(&self, r: CbfRow, j: usize) -> CbfRow {
+        CbfRow { coeff: r.coeff, bound: r.bound * self.fixed_share(j) }
+    }
+
+    /// [`Self::take`] under [`ShareRule::Brake`].
+    #[inline(always)]
+    pub fn take_brake(&self, r: CbfRow, dfall: Vec3, end_of_hold: bool) -> CbfRow {
+        let slack = r.bound - r.coeff.dot(&dfall);
+        // End-of-hold rows the fallback itself misses are relaxed by that miss, sample rows
+        // only by a drift below the violation tolerance.
+        let slack = if end_of_hold || slack >= -self.drift { slack.max(0.0) } else { slack };
+        CbfRow { coeff: r.coeff, bound: r.coeff.dot(&self.fi) + 0.5 * slack }
+    }
+}
+
+/// `*worst = worst.max(x)` for a `worst` that is never NaN, without `f64::max`'s NaN fix-up
+/// (a NaN `x` leaves `worst` as it is, as `f64::max` would).
+#[inline(always)]
+pub(crate) fn raise(worst: &mut f64, x: f64) {
+    if x > *worst {
+        *worst = x;
+    }
+}
+
+/// [`super::cbf::second_order_pair`] appended to a vector.
 #[cfg(test)]
 pub(super) fn second_order_rows(g: f64, dist: f64, rel: &Relative, dt: f64, out: &mut Vec<CbfRow>) {
-    let (r0, r1) = second_order_pair(&PairTerms::new(g, dist, dt), rel.dp, rel.dv);
+    let (r0, r1) = super::cbf::second_order_pair(&super::cbf::PairTerms::new(g, dist, dt), rel.dp, rel.dv);
     out.push(r0);
     out.extend(r1);
 }

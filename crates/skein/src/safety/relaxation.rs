@@ -1,8 +1,8 @@
 //! Solving a filter QP honestly: the oracle confirms an `Infeasible` verdict, an infeasible QP
 //! is re-solved with one slack on every row and counted, a failed solve is said.
 
-use super::FilterStep;
-use crate::qp::{ClarabelSolver, FilterQp, QpSolution, QpSolver, QpStatus};
+use super::{FilterStep, SolverChoice};
+use crate::qp::{FilterQp, QpSolution, QpSolver, QpStatus};
 use std::time::Instant;
 
 /// Largest row violation (in the rows' units, m/s² for most) of the oracle's answer that still
@@ -36,11 +36,14 @@ pub(super) fn timed_solve(
     status
 }
 
-/// Solves `qp`; on infeasibility re-solves with one slack s ≥ 0 on every row (cost ½·w·s²),
-/// recording what happened in `report`. Leaves `qp` as it was given. When nothing constrains
-/// the target (no violated row or bound) the solver is skipped.
+/// Solves `qp` with `solver`, the general solver of `choice`; on infeasibility re-solves with
+/// one slack s ≥ 0 on every row (cost ½·w·s²), recording what happened in `report`. Leaves `qp`
+/// as it was given. When nothing constrains the target (no violated row or bound) the solver is
+/// skipped. The oracle of `choice` confirms an `Infeasible` verdict and retries a failed
+/// relaxed solve.
 pub(super) fn solve_with_relaxation(
     solver: &mut dyn QpSolver,
+    choice: SolverChoice,
     qp: &mut FilterQp,
     sol: &mut QpSolution,
     slack_weight: f64,
@@ -58,13 +61,15 @@ pub(super) fn solve_with_relaxation(
     if status == QpStatus::Solved {
         return;
     }
-    if status == QpStatus::Infeasible && solver.name() != ClarabelSolver::NAME {
+    if status == QpStatus::Infeasible {
         // The dedicated solver's verdict rests on a dependence test with a tolerance; in a
         // crowd of nearly parallel rows it can call a feasible QP infeasible. A step is counted
         // infeasible only when the oracle agrees.
-        let oracle = timed_solve(&mut ClarabelSolver::default(), qp, sol, report);
-        if oracle == QpStatus::Solved && qp.max_violation(&sol.x) <= ORACLE_FEASIBILITY_TOL {
-            return;
+        if let Some(mut oracle) = choice.oracle() {
+            let verdict = timed_solve(oracle.as_mut(), qp, sol, report);
+            if verdict == QpStatus::Solved && qp.max_violation(&sol.x) <= ORACLE_FEASIBILITY_TOL {
+                return;
+            }
         }
     }
     report.infeasible |= status == QpStatus::Infeasible;
@@ -86,7 +91,9 @@ pub(super) fn solve_with_relaxation(
     if status != QpStatus::Solved {
         // The relaxed problem is always feasible; a second failure is the solver's. Try the
         // oracle before giving up, and say so.
-        status = ClarabelSolver::default().solve(&relaxed, sol);
+        if let Some(mut oracle) = choice.oracle() {
+            status = oracle.solve(&relaxed, sol);
+        }
         report.failed = true;
     }
     let dt = t0.elapsed().as_secs_f64();

@@ -1,37 +1,10 @@
 //! What the safety filter is configured with: barrier kind, mode, solver, shares, obstacles,
 //! limits (model §7), and the bounds derived from them.
 
-use super::{backup, Barrier, BrakingCbf, Constraint, DeadlockSettings, SecondOrderCbf, INPUT_LIMIT_MPS2};
+use super::{Barrier, CbfKind, Constraint, DeadlockSettings, INPUT_LIMIT_MPS2};
 use crate::qp::{ClarabelSolver, DualActiveSetSolver, QpSolver};
 use crate::Vec3;
 use serde::{Deserialize, Serialize};
-
-/// Which barrier the filter enforces.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum CbfKind {
-    /// h = ‖Δp‖² − D_s², (d/dt + γ)²h ≥ 0 (default).
-    #[default]
-    SecondOrder,
-    /// Braking-distance CBF; needs `accel_max`.
-    Braking,
-    /// Backup-policy barrier ([`backup`]): every pair's straight-line braking paths stay D_s
-    /// apart. One backup input per agent serves every pair, obstacle, floor and ceiling at
-    /// once, so the QP is feasible in any crowd whenever every barrier is non-negative. Needs
-    /// an acceleration bound for every agent (`accel_max`, or each agent's own).
-    Backup,
-}
-
-impl CbfKind {
-    /// The name scenario files and reports use.
-    pub fn name(self) -> &'static str {
-        match self {
-            CbfKind::SecondOrder => "second-order",
-            CbfKind::Braking => "braking",
-            CbfKind::Backup => "backup",
-        }
-    }
-}
 
 /// One QP over all agents, or one small QP per agent with responsibility shares.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -44,24 +17,49 @@ pub enum FilterMode {
     Decentralized,
 }
 
-/// Which QP solver runs the filter.
+/// Which solvers run the filter's QPs: a (kernel, general) pair, and the oracle that checks the
+/// general solver's verdicts.
+///
+/// | choice            | kernel (each agent's QP first)    | general solver            | oracle   |
+/// |-------------------|-----------------------------------|---------------------------|----------|
+/// | `dual-active-set` | the three-variable [`super::project3`] kernel | [`DualActiveSetSolver`], warm-started | Clarabel |
+/// | `clarabel`        | none                              | [`ClarabelSolver`]        | none (it is the oracle) |
+///
+/// The kernel solves a decentralized agent's QP exactly when it can; what it cannot finish
+/// (infeasible rows, its step cap) goes to the general solver, which also solves every
+/// centralized QP and relaxes infeasible ones. An `Infeasible` verdict of the general solver
+/// counts only when the oracle agrees, and a failed relaxed solve is retried by the oracle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SolverChoice {
-    /// The dedicated Goldfarb–Idnani dual active-set solver, warm-started ([`DualActiveSetSolver`])
-    /// (default: it returns Clarabel's optimum, ~100× faster on the filter's QPs).
+    /// The kernel, then the dedicated Goldfarb–Idnani dual active-set solver (default: it
+    /// returns Clarabel's optimum, ~100× faster on the filter's QPs).
     #[default]
     DualActiveSet,
-    /// Clarabel interior point (the oracle).
+    /// Clarabel interior point alone (the oracle).
     Clarabel,
 }
 
 impl SolverChoice {
-    /// A fresh solver of this kind (the same kind serves either filter mode).
-    pub fn make(self) -> Box<dyn QpSolver> {
+    /// Whether each decentralized agent's QP goes to the three-variable kernel first.
+    pub fn kernel(self) -> bool {
+        self == SolverChoice::DualActiveSet
+    }
+
+    /// A fresh general solver (the same kind serves either filter mode).
+    pub fn general(self) -> Box<dyn QpSolver> {
         match self {
             SolverChoice::DualActiveSet => Box::new(DualActiveSetSolver::default()),
             SolverChoice::Clarabel => Box::new(ClarabelSolver::default()),
+        }
+    }
+
+    /// A fresh oracle for the general solver's verdicts; `None` when the general solver is the
+    /// oracle itself.
+    pub fn oracle(self) -> Option<Box<dyn QpSolver>> {
+        match self {
+            SolverChoice::DualActiveSet => Some(Box::new(ClarabelSolver::default())),
+            SolverChoice::Clarabel => None,
         }
     }
 }
@@ -220,22 +218,8 @@ impl SafetySettings {
         if !(self.share.is_finite() && self.share > 0.0 && self.share < 1.0) {
             return Err(SafetyError::Bad { name: "share", value: self.share, why: "must be in (0, 1)" });
         }
-        if self.cbf == CbfKind::Backup
-            && self.accel_max.is_none()
-            && (self.agent_accel_max.is_empty() || self.agent_accel_max.iter().any(|a| a.is_none()))
-        {
-            return Err(SafetyError::Bad {
-                name: "accel_max",
-                value: f64::NAN,
-                why: "the backup barrier needs an acceleration bound for every agent",
-            });
-        }
-        if self.cbf == CbfKind::Braking && self.accel_max.is_none() {
-            return Err(SafetyError::Bad {
-                name: "accel_max",
-                value: f64::NAN,
-                why: "the braking-distance CBF needs an acceleration bound",
-            });
+        if let Err((name, why)) = self.barrier().check_settings(self) {
+            return Err(SafetyError::Bad { name, value: f64::NAN, why });
         }
         for o in &self.obstacles {
             pos("obstacles.radius", o.radius)?;
@@ -293,29 +277,8 @@ impl SafetySettings {
     /// w/2, below what its barrier allows.
     pub fn sensing_speed_cap(&self, dt: f64) -> Option<f64> {
         let r = self.sensing_range_m?;
-        let d = self.safety_distance_m;
-        let g = self.gamma;
-        let smallest_bound = self
-            .agent_accel_max
-            .iter()
-            .map(|a| a.unwrap_or(f64::INFINITY))
-            .fold(self.accel_max.unwrap_or(f64::INFINITY), f64::min);
-        let ok = |w: f64| {
-            let re = r - 2.0 * w * dt;
-            match self.cbf {
-                CbfKind::SecondOrder => re > d && w <= g * (re * re - d * d) / (2.0 * re),
-                CbfKind::Braking => {
-                    let a = 2.0 * self.accel_max.unwrap_or(f64::INFINITY);
-                    let dd = d + w * dt + 0.5 * a * dt * dt;
-                    re > dd && w <= (2.0 * a * (re - dd)).sqrt()
-                }
-                CbfKind::Backup => {
-                    let a = smallest_bound;
-                    let dd = d + w * dt + 3f64.sqrt() * a * dt * dt;
-                    re - 0.25 * w * w / a >= dd
-                }
-            }
-        };
+        let barrier = self.barrier();
+        let ok = |w: f64| barrier.sensing_speed_ok(self, w, r - 2.0 * w * dt, dt);
         if !ok(0.0) {
             return None;
         }
@@ -373,12 +336,16 @@ impl SafetySettings {
         }
     }
 
+    /// The smallest acceleration bound of any agent (m/s²; +∞ if none is bounded).
+    pub fn smallest_accel_bound(&self) -> f64 {
+        self.agent_accel_max
+            .iter()
+            .map(|a| a.unwrap_or(f64::INFINITY))
+            .fold(self.accel_max.unwrap_or(f64::INFINITY), f64::min)
+    }
+
     /// The barrier this configuration enforces.
     pub fn barrier(&self) -> Box<dyn Barrier> {
-        match self.cbf {
-            CbfKind::SecondOrder => Box::new(SecondOrderCbf { gamma: self.gamma }),
-            CbfKind::Braking => Box::new(BrakingCbf { gamma: self.gamma }),
-            CbfKind::Backup => Box::new(backup::BackupBarrier { gamma: self.gamma }),
-        }
+        self.cbf.barrier(self.gamma)
     }
 }

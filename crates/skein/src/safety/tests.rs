@@ -1,4 +1,3 @@
-use super::decentralized::AgentShare;
 use super::pairs::second_order_rows;
 use super::relaxation::solve_with_relaxation;
 use super::*;
@@ -31,13 +30,27 @@ fn infeasible_verdict_is_confirmed_by_the_oracle() {
     qp.rows.push_row([(0, 1.0)]);
     qp.rhs.push(1.0);
     let (mut sol, mut report) = (QpSolution::default(), FilterStep::default());
-    solve_with_relaxation(&mut CallsEverythingInfeasible, &mut qp, &mut sol, 1e6, &mut report);
+    solve_with_relaxation(
+        &mut CallsEverythingInfeasible,
+        SolverChoice::DualActiveSet,
+        &mut qp,
+        &mut sol,
+        1e6,
+        &mut report,
+    );
     assert!(!report.infeasible && !report.failed, "{report:?}");
     assert!((sol.x[0] - 1.0).abs() < 1e-7 && sol.x[1].abs() < 1e-7, "{:?}", sol.x);
     qp.rows.push_row([(0, -1.0)]);
     qp.rhs.push(-2.0);
     let (mut sol, mut report) = (QpSolution::default(), FilterStep::default());
-    solve_with_relaxation(&mut CallsEverythingInfeasible, &mut qp, &mut sol, 1e6, &mut report);
+    solve_with_relaxation(
+        &mut CallsEverythingInfeasible,
+        SolverChoice::DualActiveSet,
+        &mut qp,
+        &mut sol,
+        1e6,
+        &mut report,
+    );
     assert!(report.infeasible && report.max_slack > 0.0, "{report:?}");
 }
 
@@ -370,14 +383,23 @@ mod decentralized {
                 let (mut rows, mut row_j) = (Vec::new(), Vec::new());
                 let sensed = [Sensed { index: other, p: p[other], v: v[other] }];
                 let mut unmet = 0.0;
-                f.pair_rows(&sensed, (p[me], v[me]), Vec3::zeros(), dt, share, &mut rows, &mut row_j, &mut unmet);
+                let cx = RowContext { settings: &settings, dt };
+                let mut out = AgentRows { rows: &mut rows, row_j: &mut row_j, unmet: &mut unmet };
+                let me_at = AgentAt { index: me, p: p[me], v: v[me] };
+                f.barrier().agent_pair_rows(&cx, me_at, Vec3::zeros(), &sensed, &share, &mut out);
                 assert!(row_j.iter().all(|&x| x as usize == other));
                 rows
             };
             let (mine, theirs) = (part(i, j), part(j, i));
             let mut whole = Vec::new();
             let rel = Relative { dp: p[i] - p[j], dv: v[i] - v[j] };
-            f.barrier().rows(&rel, settings.safety_distance_m, f.braking_accel(), dt, &mut whole);
+            f.barrier().rows(
+                &rel,
+                settings.safety_distance_m,
+                RowContext { settings: &settings, dt }.braking_accel(),
+                dt,
+                &mut whole,
+            );
             assert_eq!((mine.len(), theirs.len()), (whole.len(), whole.len()), "case {case}");
             for (k, w) in whole.iter().enumerate() {
                 // j's row is on u_j, with the coefficient of −u_j in the pair's row.

@@ -333,7 +333,7 @@ impl Metrics {
                 joint: safety.mode == crate::safety::FilterMode::Centralized,
                 lookback_s: (5.0 / safety.gamma).max(2.0),
                 sensing_unlimited_speed,
-                backup: safety.cbf == crate::safety::CbfKind::Backup,
+                backup: safety.barrier().may_drift_between_samples(),
             },
             relaxed: Relaxations { agent: vec![f64::NEG_INFINITY; n], any: f64::NEG_INFINITY },
             measured: false,

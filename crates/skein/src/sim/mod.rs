@@ -287,7 +287,7 @@ impl<P: Plant> System<P> {
         let p = plant.iter().map(|s| self.plant.position(s)).collect();
         let v = plant.iter().map(|s| self.plant.velocity(s)).collect();
         let cbf = safety.enabled;
-        let solver = if cbf { safety.solver.make().name().to_string() } else { "none".into() };
+        let solver = if cbf { safety.solver.general().name().to_string() } else { "none".into() };
         SimState {
             step: 0,
             plant,
