@@ -140,7 +140,7 @@ struct Csv {
 }
 
 impl Csv {
-    fn start(path: &Path, agents: usize) -> Result<Self> {
+    fn start(path: &Path, agents: usize, columns: &'static [&'static str]) -> Result<Self> {
         let file = AtomicFile::create(path)?;
         let mut header = String::from("t_s,topology");
         for i in 1..=agents {
@@ -149,9 +149,13 @@ impl Csv {
                     header.push_str(&format!(",{q}{i}_{ax}"));
                 }
             }
+            // The plant's own columns, after the agent's standard ones.
+            for c in columns {
+                header.push_str(&format!(",{c}{i}"));
+            }
         }
         header.push('\n');
-        let width = 1 + 3 * QUANTITIES.len() * agents;
+        let width = 1 + (3 * QUANTITIES.len() + columns.len()) * agents;
         let (tx, rx) = sync_channel::<Chunk>(CHUNKS_IN_FLIGHT);
         let (back_tx, back_rx) = channel::<Chunk>();
         let name = path.display().to_string();
@@ -185,13 +189,15 @@ impl Csv {
             });
         }
         // Rows are cut by width alone: every frame must carry the header's agents.
-        debug_assert_eq!(1 + 3 * QUANTITIES.len() * f.p.len(), self.width);
+        let k = f.columns.len();
+        debug_assert_eq!(1 + (3 * QUANTITIES.len() + k) * f.p.len(), self.width);
         let v = &mut self.chunk.values;
         v.push(f.t);
         for i in 0..f.p.len() {
             for q in [&f.p[i], &f.v[i], &f.u[i], &f.u_hat[i], &f.r[i].p] {
                 v.extend_from_slice(q.as_slice());
             }
+            v.extend_from_slice(&f.extra[k * i..k * (i + 1)]);
         }
         self.chunk.modes.push(f.mode);
         if self.chunk.modes.len() >= self.rows_per_chunk {
@@ -315,8 +321,14 @@ impl Recorder {
     }
 
     /// A recorder for `agents` agents over `steps` steps; writes `csv_path` when given.
-    pub fn new(agents: usize, steps: u64, csv_path: Option<&Path>, progress: bool) -> Result<Self> {
-        let csv = csv_path.map(|p| Csv::start(p, agents)).transpose()?;
+    pub fn new(
+        agents: usize,
+        steps: u64,
+        csv_path: Option<&Path>,
+        columns: &'static [&'static str],
+        progress: bool,
+    ) -> Result<Self> {
+        let csv = csv_path.map(|p| Csv::start(p, agents, columns)).transpose()?;
         let bar = progress.then(|| {
             let b = ProgressBar::new(steps);
             b.set_style(
@@ -412,7 +424,7 @@ mod tests {
         let (agents, steps) = (3usize, 20_000u64);
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("trajectory.csv");
-        let mut rec = Recorder::new(agents, steps, Some(&path), false).unwrap();
+        let mut rec = Recorder::new(agents, steps, Some(&path), &[], false).unwrap();
         let mut seed = 7u64;
         let mut next = move || loop {
             seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
@@ -442,7 +454,19 @@ mod tests {
                 }
             }
             want.push((mode + 1, row));
-            rec.frame(&Frame { step, t, mode, p: &p, v: &v, u: &u, u_hat: &uh, r: &r, metrics: &Default::default() });
+            rec.frame(&Frame {
+                step,
+                t,
+                mode,
+                p: &p,
+                v: &v,
+                u: &u,
+                u_hat: &uh,
+                r: &r,
+                metrics: &Default::default(),
+                extra: &[],
+                columns: &[],
+            });
         }
         assert!(!path.exists(), "trajectory.csv appears only when complete");
         let (_, csv) = rec.finish();
@@ -469,7 +493,7 @@ mod tests {
     #[test]
     fn metrics_between_recorded_frames_reach_the_figures() {
         let steps = 1000u64;
-        let mut rec = Recorder::new(2, steps, None, false).unwrap();
+        let mut rec = Recorder::new(2, steps, None, &[], false).unwrap();
         let (p, r) = ([Vec3::zeros(); 2], [skein::reference::RefState::default(); 2]);
         let quiet = SampleMetrics { closest: Some((3.0, 0, 1)), clearance: vec![(1.0, 0)], ..Default::default() };
         for step in 0..=steps {
@@ -480,7 +504,19 @@ mod tests {
             };
             let t = step as f64 * 0.01;
             if step % 10 == 0 {
-                rec.frame(&Frame { step, t, mode: 0, p: &p, v: &p, u: &p, u_hat: &p, r: &r, metrics: &metrics });
+                rec.frame(&Frame {
+                    step,
+                    t,
+                    mode: 0,
+                    p: &p,
+                    v: &p,
+                    u: &p,
+                    u_hat: &p,
+                    r: &r,
+                    metrics: &metrics,
+                    extra: &[],
+                    columns: &[],
+                });
             }
             rec.metrics(step, t, &metrics);
         }
@@ -498,7 +534,7 @@ mod tests {
         use skein::safety::FilterStep;
 
         let steps = 10_000u64; // 4 steps per sample
-        let mut rec = Recorder::new(2, steps, None, false).unwrap();
+        let mut rec = Recorder::new(2, steps, None, &[], false).unwrap();
         let (p, r) = ([Vec3::zeros(); 2], [skein::reference::RefState::default(); 2]);
         let (mut closest, mut floor) = (f64::INFINITY, f64::INFINITY);
         for step in 0..=steps {
@@ -514,7 +550,19 @@ mod tests {
                 ..Default::default()
             };
             let t = x * 0.01;
-            rec.frame(&Frame { step, t, mode: 0, p: &p, v: &p, u: &p, u_hat: &p, r: &r, metrics: &metrics });
+            rec.frame(&Frame {
+                step,
+                t,
+                mode: 0,
+                p: &p,
+                v: &p,
+                u: &p,
+                u_hat: &p,
+                r: &r,
+                metrics: &metrics,
+                extra: &[],
+                columns: &[],
+            });
         }
         let (plot, _) = rec.finish();
         assert_eq!(plot.t.len(), 2501);
@@ -529,12 +577,42 @@ mod tests {
         assert_eq!(flagged, [1250], "step 5002 is in interval 1250");
     }
 
+    /// A plant's own columns follow each agent's standard ones, named `{column}{agent}`, with
+    /// each agent's values in its own place.
+    #[test]
+    fn plant_columns_follow_each_agent() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("trajectory.csv");
+        const COLUMNS: &[&str] = &["thrust_n", "yaw_rad"];
+        let mut rec = Recorder::new(2, 1, Some(&path), COLUMNS, false).unwrap();
+        let z = [Vec3::zeros(); 2];
+        let r = [skein::reference::RefState::default(); 2];
+        for step in 0..2 {
+            let extra = [10.0 + step as f64, 0.5, 20.0, -0.25];
+            let metrics = Default::default();
+            let (p, v, u, u_hat) = (&z[..], &z[..], &z[..], &z[..]);
+            let (t, mode, metrics) = (step as f64, 0, &metrics);
+            rec.frame(&Frame { step, t, mode, p, v, u, u_hat, r: &r, metrics, extra: &extra, columns: COLUMNS });
+        }
+        let (_, csv) = rec.finish();
+        csv.unwrap().wait().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let rows: Vec<Vec<&str>> = text.lines().map(|l| l.split(',').collect()).collect();
+        let col = |name: &str| rows[0].iter().position(|h| *h == name).unwrap_or_else(|| panic!("no {name}"));
+        assert_eq!(rows[0].len(), 2 + 2 * (15 + 2));
+        assert_eq!(col("thrust_n1"), col("r1_z") + 1);
+        assert_eq!(col("p2_x"), col("yaw_rad1") + 1);
+        assert_eq!(rows[2][col("thrust_n1")], "11");
+        assert_eq!(rows[1][col("yaw_rad2")], "-0.25");
+        assert_eq!(rows[2][col("thrust_n2")], "20");
+    }
+
     /// An unwritable file is an error naming it, however many rows were still to come.
     #[cfg(target_os = "linux")]
     #[test]
     fn write_error_names_the_file() {
         let path = Path::new("/dev/full");
-        let mut rec = Recorder::new(1, 10_000, Some(path), false).unwrap();
+        let mut rec = Recorder::new(1, 10_000, Some(path), &[], false).unwrap();
         let z = [Vec3::zeros()];
         let r = [skein::reference::RefState::default()];
         for step in 0..10_000 {
@@ -549,6 +627,8 @@ mod tests {
                 u_hat: &z,
                 r: &r,
                 metrics: &metrics,
+                extra: &[],
+                columns: &[],
             });
         }
         let (_, csv) = rec.finish();

@@ -14,7 +14,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let scenario = Scenario::builtin("paper")?;
     // `build` validates the scenario (every problem with its key path) and assembles it.
     let system = scenario.build()?;
-    // `true`: the safety filter is on. The observer sees every step; this one ignores them.
+    // The filter runs as `safety.enabled` says (on here). The observer sees every step; this
+    // one ignores them.
     let summary = system.run(&mut NoObserver);
 
     println!(

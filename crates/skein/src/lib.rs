@@ -48,6 +48,14 @@ pub(crate) fn tidy(v: f64) -> f64 {
     }
 }
 
+/// The step index k of time `t` (s) on the grid of step `dt` (s): `Some(k)` when t = k·dt to
+/// within 1e-9 of max(|t|, 1) s and k ≥ 0 — the one test of "on a step boundary" that
+/// validation, switching schedules and the simulator share.
+pub fn step_index(t: f64, dt: f64) -> Option<u64> {
+    let k = (t / dt).round();
+    ((k * dt - t).abs() <= 1e-9 * t.abs().max(1.0) && k >= 0.0).then_some(k as u64)
+}
+
 /// Below this many agents per-agent loops (references, neighbour lists, closest pairs) run on one
 /// thread: the rayon pool's overhead would exceed the work.
 pub(crate) const PAR_MIN_AGENTS: usize = 256;

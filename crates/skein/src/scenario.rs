@@ -16,6 +16,7 @@ pub use validate::{
 };
 
 use crate::graph::{Edge, Topology};
+use crate::plant::{DoubleIntegrator, Plant};
 use crate::protocol::Gains;
 use crate::reference::{AxisSignal, Centre, FormationPlan, Phase, Shape, Transition, WaypointEnds, WaypointPath};
 use crate::safety::SafetySettings;
@@ -822,7 +823,7 @@ impl Scenario {
         if v.has_errors() {
             return Err(ScenarioError(v));
         }
-        match self.assemble() {
+        match self.assemble(DoubleIntegrator) {
             Ok(system) => Ok((system, v)),
             Err(d) => {
                 v.diagnostics.push(*d);
@@ -836,7 +837,20 @@ impl Scenario {
         self.check().map(|(s, _)| s)
     }
 
-    fn assemble(&self) -> Result<System, Box<Diagnostic>> {
+    /// Validates and assembles the system with agents that are `plant`s instead of the
+    /// double integrator (see `examples/custom_plant.rs`).
+    pub fn build_with_plant<P: Plant>(&self, plant: P) -> Result<System<P>, ScenarioError> {
+        let mut v = self.validate();
+        if v.has_errors() {
+            return Err(ScenarioError(v));
+        }
+        self.assemble(plant).map_err(|d| {
+            v.diagnostics.push(*d);
+            ScenarioError(v)
+        })
+    }
+
+    fn assemble<P: Plant>(&self, plant: P) -> Result<System<P>, Box<Diagnostic>> {
         let at = |path: &str, e: String| Box::new(Diagnostic::error(KeyPath::parse(path), e));
         let parts = SystemParts {
             name: self.name.clone(),
@@ -849,7 +863,7 @@ impl Scenario {
             safety: self.safety_settings(),
             sim: self.simulation.clone(),
         };
-        System::new(parts).map_err(|e| {
+        System::with_plant(parts, plant).map_err(|e| {
             use crate::sim::SimError;
             let path = match &e {
                 SimError::Bad { name, .. } if name.starts_with("phases") => "phases".to_string(),

@@ -68,11 +68,6 @@ pub struct Schedule {
     modes: Vec<usize>,
 }
 
-fn on_grid(t: f64, dt: f64) -> Option<u64> {
-    let k = (t / dt).round();
-    ((k * dt - t).abs() <= 1e-9 * t.abs().max(1.0) && k >= 0.0).then_some(k as u64)
-}
-
 impl SwitchingSignal {
     /// Realises the signal on [0, horizon_s] with step `dt_s`, for a set of `mode_count` topologies.
     pub fn schedule(&self, mode_count: usize, horizon_s: f64, dt_s: f64) -> Result<Schedule, SwitchingError> {
@@ -101,7 +96,7 @@ impl SwitchingSignal {
                 let dwell_steps: Vec<u64> = (0..cycle.len())
                     .map(|k| {
                         let d = check_dwell(if dwell_s.len() == 1 { dwell_s[0] } else { dwell_s[k % dwell_s.len()] })?;
-                        on_grid(d, dt_s).ok_or(SwitchingError::OffGrid { time_s: d, dt_s })
+                        crate::step_index(d, dt_s).ok_or(SwitchingError::OffGrid { time_s: d, dt_s })
                     })
                     .collect::<Result<_, _>>()?;
                 for &m in cycle {
@@ -126,7 +121,7 @@ impl SwitchingSignal {
                     if !t.is_finite() || !ok_order {
                         return Err(SwitchingError::TableOrder { index: idx, time_s: t });
                     }
-                    let k = on_grid(t, dt_s).ok_or(SwitchingError::OffGrid { time_s: t, dt_s })?;
+                    let k = crate::step_index(t, dt_s).ok_or(SwitchingError::OffGrid { time_s: t, dt_s })?;
                     if idx > 0 && k == steps[idx - 1] {
                         return Err(SwitchingError::BadDwell { dwell_s: t - entries[idx - 1].0, dt_s });
                     }

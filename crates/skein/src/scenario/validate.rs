@@ -440,8 +440,8 @@ pub fn close_pairs(points: &[Vec3], d: f64, max: usize) -> Vec<(usize, usize, f6
 
 /// Whether `t` is a whole number of steps `dt` (the simulator's tolerance).
 fn on_grid(t: f64, dt: f64) -> bool {
-    let k = (t / dt).round();
-    (k * dt - t).abs() <= 1e-9 * t.abs().max(1.0)
+    // Negative times are reported as such, not as off the grid.
+    crate::step_index(t.abs(), dt).is_some()
 }
 
 fn num(v: f64) -> String {

@@ -124,8 +124,8 @@ pub struct SystemParts {
 }
 
 fn multiple_of(t: f64, dt: f64) -> bool {
-    let k = (t / dt).round();
-    (k * dt - t).abs() <= 1e-9 * t.abs().max(1.0)
+    // Negative times are reported as such, not as off the grid.
+    crate::step_index(t.abs(), dt).is_some()
 }
 
 impl System {
@@ -307,6 +307,7 @@ impl<P: Plant> System<P> {
                 qp: QpStats { solver, ..QpStats::default() },
                 divergence: None,
                 wall_s: 0.0,
+                extra: Vec::new(),
             },
         }
     }
@@ -347,8 +348,13 @@ impl<P: Plant> System<P> {
         self.observe(st, t);
         let (report, bad) = self.control(st, t, mode);
         self.measure(st, t, report);
+        let recorded = k.is_multiple_of(self.sim.record_every as u64) || k == self.steps || bad.is_some();
+        if recorded && !self.plant.columns().is_empty() {
+            st.work.extra.clear();
+            st.plant.iter().for_each(|s| self.plant.values(s, &mut st.work.extra));
+        }
         let w = &st.work;
-        if k.is_multiple_of(self.sim.record_every as u64) || k == self.steps || bad.is_some() {
+        if recorded {
             observer.frame(&Frame {
                 step: k,
                 t,
@@ -359,6 +365,8 @@ impl<P: Plant> System<P> {
                 u_hat: &w.u_hat,
                 r: &w.refs,
                 metrics: &w.metrics.sample,
+                extra: &w.extra,
+                columns: self.plant.columns(),
             });
         }
         observer.metrics(k, t, &w.metrics.sample);
@@ -641,6 +649,8 @@ struct Work {
     qp: QpStats,
     divergence: Option<Divergence>,
     wall_s: f64,
+    /// The plant's further columns at the last recorded frame.
+    extra: Vec<f64>,
 }
 
 /// One recorded sample, borrowed from the simulator.
@@ -664,6 +674,11 @@ pub struct Frame<'a> {
     pub r: &'a [RefState],
     /// What the metrics measured at this step.
     pub metrics: &'a SampleMetrics,
+    /// The plant's further columns ([`Plant::columns`], named in `columns`), agent by agent:
+    /// `columns.len()` values per agent (empty for the double integrator).
+    pub extra: &'a [f64],
+    /// Their names.
+    pub columns: &'static [&'static str],
 }
 
 /// Receives frames, per-step metrics and progress from a run. Every method defaults to doing
