@@ -16,7 +16,8 @@
 //! - [`qp`]: the safety filter's QPs and solvers behind the [`qp::QpSolver`] trait (model §7);
 //! - [`sim`]: the fixed-step simulator and its run summary;
 //! - [`scenario`]: serde scenario descriptions that build a [`sim::System`];
-//! - [`builtin`]: scenarios generated in code, such as the scalable `sphere-swap`.
+//! - [`builtin`]: the built-in scenarios: the shipped files, and ones generated in code such as
+//!   the scalable `sphere-swap`.
 //!
 //! The crate does no I/O: scenario types are serde data, and progress is reported through
 //! callbacks handed in by the caller.

@@ -176,6 +176,30 @@ pub enum TopologySpec {
     },
 }
 
+/// A scenario part that does not assemble: what is wrong, and the key path it concerns —
+/// relative to the part whose builder returned it ([`TopologySpec::build`],
+/// [`CentreSpec::build`]), or full ([`Scenario`]'s builders).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{message}")]
+pub struct BuildError {
+    /// The key path (empty: the part itself).
+    pub key: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+impl BuildError {
+    fn at(key: impl Into<String>, message: impl Into<String>) -> Self {
+        Self { key: key.into(), message: message.into() }
+    }
+
+    /// The same error with its key under `prefix`.
+    fn under(self, prefix: &str) -> Self {
+        let key = if self.key.is_empty() { prefix.to_string() } else { format!("{prefix}.{}", self.key) };
+        Self { key, ..self }
+    }
+}
+
 impl TopologySpec {
     /// The topology's name.
     pub fn name(&self) -> &str {
@@ -227,12 +251,12 @@ impl TopologySpec {
     /// `initial.len()`); a random topology without a seed of its own uses `default_seed`
     /// ([`Scenario::topology`] passes the one `simulation.seed` implies). Call
     /// [`Scenario::validate`] first for messages with key paths.
-    pub fn build(&self, initial: &[Vec3], default_seed: u64) -> Result<Topology, String> {
+    pub fn build(&self, initial: &[Vec3], default_seed: u64) -> Result<Topology, BuildError> {
         let n = initial.len();
         let name = self.name().to_string();
-        let in_range = |id: usize, what: &str| {
+        let in_range = |id: usize, what: &str, key: &str| {
             if id == 0 || id > n {
-                Err(format!("topology {name}: {what} {id} is outside 1..={n}"))
+                Err(BuildError::at(key, format!("topology {name}: {what} {id} is outside 1..={n}")))
             } else {
                 Ok(id - 1)
             }
@@ -254,13 +278,19 @@ impl TopologySpec {
             TopologySpec::Edges { edges, weights, .. } => {
                 if let Some(w) = weights {
                     if w.len() != edges.len() {
-                        return Err(format!("topology {name}: {} weights for {} edges", w.len(), edges.len()));
+                        let why = format!("topology {name}: {} weights for {} edges", w.len(), edges.len());
+                        return Err(BuildError::at("weights", why));
                     }
                 }
                 let mut list = Vec::with_capacity(edges.len());
                 for (k, e) in edges.iter().enumerate() {
                     let weight = weights.as_ref().map_or(1.0, |w| w[k]);
-                    list.push(Edge { from: in_range(e[0], "agent")?, to: in_range(e[1], "agent")?, weight });
+                    let key = format!("edges[{k}]");
+                    list.push(Edge {
+                        from: in_range(e[0], "agent", &key)?,
+                        to: in_range(e[1], "agent", &key)?,
+                        weight,
+                    });
                 }
                 Topology::from_edges(name.clone(), n, &list)
             }
@@ -273,7 +303,7 @@ impl TopologySpec {
                 Topology::from_edges(name.clone(), n, &both(edges, *bidirectional && n > 2))
             }
             TopologySpec::Star { centre, weight, .. } => {
-                let c = in_range(*centre, "star centre")?;
+                let c = in_range(*centre, "star centre", "centre")?;
                 let edges: Vec<Edge> =
                     (0..n).filter(|&i| i != c).map(|i| Edge { from: c, to: i, weight: *weight }).collect();
                 Topology::from_edges(name.clone(), n, &edges)
@@ -295,15 +325,16 @@ impl TopologySpec {
                 Topology::k_nearest(name.clone(), initial, *k, *weight, *mutual)
             }
             TopologySpec::Random { seed, root, probability, weight, weight_max, .. } => {
-                let r = in_range(*root, "root")?;
+                let r = in_range(*root, "root", "root")?;
                 let hi = weight_max.unwrap_or(*weight);
                 if !(hi.is_finite() && hi >= *weight) {
-                    return Err(format!("topology {name}: weight_max {hi} is below weight {weight}"));
+                    let why = format!("topology {name}: weight_max {hi} is below weight {weight}");
+                    return Err(BuildError::at("weight_max", why));
                 }
                 Topology::random_spanning(name.clone(), n, r, *probability, *weight, hi, seed.unwrap_or(default_seed))
             }
         };
-        r.map_err(|e| format!("topology {name}: {e}"))
+        r.map_err(|e| BuildError::at("", format!("topology {name}: {e}")))
     }
 }
 
@@ -500,16 +531,20 @@ impl CentreSpec {
     }
 
     /// The evaluable centre. Call [`Scenario::validate`] first for messages with key paths.
-    pub fn build(&self) -> Result<Centre, String> {
+    pub fn build(&self) -> Result<Centre, BuildError> {
         let kind = self.kind();
         let (required, optional) = kind.keys();
         for k in self.keys_set() {
             if !required.contains(&k) && !optional.contains(&k) {
-                return Err(format!("key `{k}` does not apply to a centre of kind `{}`", kind.as_str()));
+                return Err(BuildError::at(
+                    k,
+                    format!("key `{k}` does not apply to a centre of kind `{}`", kind.as_str()),
+                ));
             }
         }
-        let need3 = |v: Option<[f64; 3]>, k: &str| v.map(Vec3::from).ok_or(format!("missing required key `{k}`"));
-        let need = |v: Option<f64>, k: &str| v.ok_or(format!("missing required key `{k}`"));
+        let missing = |k: &str| BuildError::at(k, format!("missing required key `{k}`"));
+        let need3 = |v: Option<[f64; 3]>, k: &str| v.map(Vec3::from).ok_or_else(|| missing(k));
+        let need = |v: Option<f64>, k: &str| v.ok_or_else(|| missing(k));
         let mut c = match kind {
             CentreKind::Axes => Centre {
                 x: self.x.clone().unwrap_or_default(),
@@ -530,11 +565,10 @@ impl CentreSpec {
                 )
             }
             CentreKind::Waypoints => {
-                let times = self.times_s.clone().ok_or("missing required key `times_s`")?;
-                let points = self.points.clone().ok_or("missing required key `points`")?;
-                Centre::waypoints(
-                    WaypointPath::new(times, points, self.ends.unwrap_or_default()).map_err(|e| e.to_string())?,
-                )
+                let times = self.times_s.clone().ok_or_else(|| missing("times_s"))?;
+                let points = self.points.clone().ok_or_else(|| missing("points"))?;
+                let path = WaypointPath::new(times, points, self.ends.unwrap_or_default());
+                Centre::waypoints(path.map_err(|e| BuildError::at("points", e.to_string()))?)
             }
         };
         c.time_shift_s = self.time_shift_s.unwrap_or(0.0);
@@ -711,15 +745,14 @@ impl Scenario {
         self.agents.iter().map(|a| Vec3::from(a.p)).collect()
     }
 
-    fn mode_index(&self, name: &str) -> Result<usize, String> {
-        self.topologies
-            .iter()
-            .position(|t| t.name() == name)
-            .ok_or_else(|| format!("switching names topology `{name}`, which is not defined"))
+    fn mode_index(&self, name: &str) -> Result<usize, BuildError> {
+        self.topologies.iter().position(|t| t.name() == name).ok_or_else(|| {
+            BuildError::at("switching", format!("switching names topology `{name}`, which is not defined"))
+        })
     }
 
     /// The switching signal with topology names resolved to indices.
-    pub fn switching_signal(&self) -> Result<SwitchingSignal, String> {
+    pub fn switching_signal(&self) -> Result<SwitchingSignal, BuildError> {
         Ok(match &self.switching {
             None => SwitchingSignal::Table { entries: vec![(0.0, 0)] },
             Some(SwitchingSpec::Periodic { cycle, dwell_s }) => SwitchingSignal::Periodic {
@@ -728,7 +761,8 @@ impl Scenario {
                     Dwell::One(d) => vec![*d],
                     Dwell::Each(v) => {
                         if v.len() != cycle.len() {
-                            return Err(format!("switching: {} dwells for a cycle of {}", v.len(), cycle.len()));
+                            let why = format!("switching: {} dwells for a cycle of {}", v.len(), cycle.len());
+                            return Err(BuildError::at("switching.dwell_s", why));
                         }
                         v.clone()
                     }
@@ -738,7 +772,7 @@ impl Scenario {
                 entries: entries
                     .iter()
                     .map(|e| Ok((e.time_s, self.mode_index(&e.topology)?)))
-                    .collect::<Result<_, String>>()?,
+                    .collect::<Result<_, BuildError>>()?,
             },
             Some(SwitchingSpec::Random { topologies, min_dwell_s, max_dwell_s, seed }) => SwitchingSignal::Random {
                 modes: if topologies.is_empty() {
@@ -754,20 +788,21 @@ impl Scenario {
     }
 
     /// The topology set.
-    pub fn build_topologies(&self) -> Result<Vec<Topology>, String> {
+    pub fn build_topologies(&self) -> Result<Vec<Topology>, BuildError> {
         let initial = self.initial_positions();
         (0..self.topologies.len()).map(|k| self.topology(k, &initial)).collect()
     }
 
     /// Topology `k` for agents at `initial`, a random one without its own seed seeded from
     /// `simulation.seed` (+ the number of random topologies before it).
-    pub fn topology(&self, k: usize, initial: &[Vec3]) -> Result<Topology, String> {
+    pub fn topology(&self, k: usize, initial: &[Vec3]) -> Result<Topology, BuildError> {
         let before = self.topologies[..k].iter().filter(|t| matches!(t, TopologySpec::Random { .. })).count();
-        self.topologies[k].build(initial, self.simulation.seed.wrapping_add(before as u64))
+        let seed = self.simulation.seed.wrapping_add(before as u64);
+        self.topologies[k].build(initial, seed).map_err(|e| e.under(&format!("topologies[{k}]")))
     }
 
     /// The formation plan.
-    pub fn build_plan(&self) -> Result<FormationPlan, String> {
+    pub fn build_plan(&self) -> Result<FormationPlan, BuildError> {
         let n = self.agent_count();
         let phases = self
             .phases
@@ -776,13 +811,16 @@ impl Scenario {
             .map(|(k, ph)| {
                 Ok(Phase {
                     start_s: ph.start_s,
-                    centre: ph.centre.build().map_err(|e| format!("phases[{k}].centre: {e}"))?,
-                    offsets: ph.shape.offsets(n).map_err(|e| format!("phases[{k}].shape: {e}"))?,
+                    centre: ph.centre.build().map_err(|e| e.under(&format!("phases[{k}].centre")))?,
+                    offsets: ph
+                        .shape
+                        .offsets(n)
+                        .map_err(|e| BuildError::at(format!("phases[{k}].shape"), e.to_string()))?,
                     transition: ph.transition,
                 })
             })
-            .collect::<Result<Vec<_>, String>>()?;
-        FormationPlan::new(n, phases).map_err(|e| format!("phases: {e}"))
+            .collect::<Result<Vec<_>, BuildError>>()?;
+        FormationPlan::new(n, phases).map_err(|e| BuildError::at("phases", e.to_string()))
     }
 
     /// The safety settings with the agents' own acceleration bounds filled in.
@@ -852,34 +890,19 @@ impl Scenario {
 
     fn assemble<P: Plant>(&self, plant: P) -> Result<System<P>, Box<Diagnostic>> {
         let at = |path: &str, e: String| Box::new(Diagnostic::error(KeyPath::parse(path), e));
+        let placed = |e: BuildError| at(&e.key, e.message);
         let parts = SystemParts {
             name: self.name.clone(),
             initial_p: self.initial_positions(),
             initial_v: self.agents.iter().map(|a| Vec3::from(a.v)).collect(),
-            topologies: self.build_topologies().map_err(|e| at("topologies", e))?,
-            switching: self.switching_signal().map_err(|e| at("switching", e))?,
-            plan: self.build_plan().map_err(|e| at("phases", e))?,
+            topologies: self.build_topologies().map_err(placed)?,
+            switching: self.switching_signal().map_err(placed)?,
+            plan: self.build_plan().map_err(placed)?,
             gains: self.gains,
             safety: self.safety_settings(),
             sim: self.simulation.clone(),
         };
-        System::with_plant(parts, plant).map_err(|e| {
-            use crate::sim::SimError;
-            let path = match &e {
-                SimError::Bad { name, .. } if name.starts_with("phases") => "phases".to_string(),
-                SimError::Bad { name, .. } => format!("simulation.{name}"),
-                SimError::Switching(_) => "switching".into(),
-                SimError::Safety(se) => match se {
-                    #[allow(unreachable_patterns)]
-                    crate::safety::SafetyError::Bad { name, .. } => format!("safety.{name}"),
-                    #[allow(unreachable_patterns)]
-                    _ => "safety".into(),
-                },
-                #[allow(unreachable_patterns)]
-                _ => String::new(),
-            };
-            at(&path, e.to_string())
-        })
+        System::with_plant(parts, plant).map_err(|e| at(&e.key(), e.to_string()))
     }
 }
 

@@ -187,7 +187,23 @@ impl Default for SafetySettings {
 pub enum SafetyError {
     /// A parameter out of range.
     #[error("safety.{name} = {value} is invalid: {why}")]
-    Bad { name: &'static str, value: f64, why: &'static str },
+    Bad {
+        /// The key under `safety`.
+        name: &'static str,
+        /// The value found.
+        value: f64,
+        /// What is wrong with it.
+        why: &'static str,
+    },
+}
+
+impl SafetyError {
+    /// The scenario key path the error concerns (`safety.…`).
+    pub fn key(&self) -> String {
+        match self {
+            SafetyError::Bad { name, .. } => format!("safety.{name}"),
+        }
+    }
 }
 
 impl SafetySettings {

@@ -907,13 +907,7 @@ impl Checker<'_> {
         // Anything the filter itself still rejects (e.g. settings added later).
         if self.errors == 0 {
             if let Err(e) = self.sc.safety_settings().validate() {
-                let path = match &e {
-                    #[allow(unreachable_patterns)]
-                    crate::safety::SafetyError::Bad { name, .. } => p.key(*name),
-                    #[allow(unreachable_patterns)]
-                    _ => p.clone(),
-                };
-                self.push(Diagnostic::error(path, e.to_string()));
+                self.push(Diagnostic::error(KeyPath::parse(&e.key()), e.to_string()));
             }
         }
     }

@@ -68,21 +68,52 @@ fn default_record_every() -> usize {
     1
 }
 
-/// Errors in assembling a system (caller mistakes).
+/// Errors in assembling a system (caller mistakes), each at the scenario key it concerns.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SimError {
-    /// A step or duration out of range.
-    #[error("simulation.{name} = {value}: {why}")]
-    Bad { name: &'static str, value: f64, why: String },
-    /// Sizes that do not agree.
-    #[error("{0}")]
-    Mismatch(String),
+    /// A value out of range at `key` (e.g. `simulation.dt_s`, `phases[2].start_s`, `gains.k3`).
+    #[error("{key} = {value}: {why}")]
+    Bad {
+        /// The scenario key path.
+        key: String,
+        /// The value found.
+        value: f64,
+        /// What is wrong with it.
+        why: String,
+    },
+    /// Parts whose sizes do not agree: `key` is `agents`, `phases` or `topologies[k]`.
+    #[error("{key}: {why}")]
+    Mismatch {
+        /// The scenario key path.
+        key: String,
+        /// What does not agree.
+        why: String,
+    },
     /// Switching signal error.
     #[error("switching: {0}")]
     Switching(#[from] SwitchingError),
     /// Safety settings error.
     #[error("{0}")]
     Safety(#[from] SafetyError),
+}
+
+impl SimError {
+    /// The scenario key path the error concerns.
+    pub fn key(&self) -> String {
+        match self {
+            SimError::Bad { key, .. } | SimError::Mismatch { key, .. } => key.clone(),
+            SimError::Switching(_) => "switching".into(),
+            SimError::Safety(e) => e.key(),
+        }
+    }
+
+    fn bad(key: impl Into<String>, value: f64, why: impl Into<String>) -> Self {
+        SimError::Bad { key: key.into(), value, why: why.into() }
+    }
+
+    fn mismatch(key: impl Into<String>, why: impl Into<String>) -> Self {
+        SimError::Mismatch { key: key.into(), why: why.into() }
+    }
 }
 
 /// Everything about a run that does not change while it runs; `P` is the vehicle model.
@@ -141,77 +172,59 @@ impl<P: Plant> System<P> {
         let n = parts.initial_p.len();
         let sim = parts.sim;
         if !(sim.dt_s.is_finite() && sim.dt_s > 0.0) {
-            return Err(SimError::Bad { name: "dt_s", value: sim.dt_s, why: "must be finite and > 0".into() });
+            return Err(SimError::bad("simulation.dt_s", sim.dt_s, "must be finite and > 0"));
         }
         if !(sim.duration_s.is_finite() && sim.duration_s > 0.0) {
-            return Err(SimError::Bad {
-                name: "duration_s",
-                value: sim.duration_s,
-                why: "must be finite and > 0".into(),
-            });
+            return Err(SimError::bad("simulation.duration_s", sim.duration_s, "must be finite and > 0"));
         }
         let steps_f = (sim.duration_s / sim.dt_s).round();
         if steps_f > MAX_STEPS as f64 {
-            return Err(SimError::Bad {
-                name: "duration_s",
-                value: sim.duration_s,
-                why: format!("needs {steps_f:.0} steps of dt = {} s; at most {MAX_STEPS} are allowed", sim.dt_s),
-            });
+            let why = format!("needs {steps_f:.0} steps of dt = {} s; at most {MAX_STEPS} are allowed", sim.dt_s);
+            return Err(SimError::bad("simulation.duration_s", sim.duration_s, why));
         }
         if !multiple_of(sim.duration_s, sim.dt_s) {
-            return Err(SimError::Bad {
-                name: "duration_s",
-                value: sim.duration_s,
-                why: format!("is not a multiple of dt = {} s", sim.dt_s),
-            });
+            let why = format!("is not a multiple of dt = {} s", sim.dt_s);
+            return Err(SimError::bad("simulation.duration_s", sim.duration_s, why));
         }
         if sim.record_every == 0 {
-            return Err(SimError::Bad { name: "record_every", value: 0.0, why: "must be ≥ 1".into() });
+            return Err(SimError::bad("simulation.record_every", 0.0, "must be ≥ 1"));
         }
-        for w in &sim.windows {
+        for (k, w) in sim.windows.iter().enumerate() {
             if !(w[0].is_finite() && w[1].is_finite() && w[0] < w[1]) {
-                return Err(SimError::Bad {
-                    name: "windows",
-                    value: w[0],
-                    why: format!("window [{}, {}) must have start < end", w[0], w[1]),
-                });
+                let why = format!("window [{}, {}) must have start < end", w[0], w[1]);
+                return Err(SimError::bad(format!("simulation.windows[{k}]"), w[0], why));
             }
         }
         if n == 0 {
-            return Err(SimError::Mismatch("a scenario needs at least one agent".into()));
+            return Err(SimError::mismatch("agents", "a scenario needs at least one agent"));
         }
         if parts.initial_v.len() != n || parts.plan.agents() != n {
-            return Err(SimError::Mismatch(format!(
+            let why = format!(
                 "{n} initial positions, {} initial velocities and a plan for {} agents",
                 parts.initial_v.len(),
                 parts.plan.agents()
-            )));
+            );
+            return Err(SimError::mismatch("agents", why));
         }
         if parts.topologies.is_empty() {
-            return Err(SimError::Mismatch("at least one topology is needed".into()));
+            return Err(SimError::mismatch("topologies", "at least one topology is needed"));
         }
-        for g in &parts.topologies {
+        for (k, g) in parts.topologies.iter().enumerate() {
             if g.agents() != n {
-                return Err(SimError::Mismatch(format!(
-                    "topology {} has {} agents, the scenario {n}",
-                    g.name(),
-                    g.agents()
-                )));
+                let why = format!("topology {} has {} agents, the scenario {n}", g.name(), g.agents());
+                return Err(SimError::mismatch(format!("topologies[{k}]"), why));
             }
         }
         for (k, ph) in parts.plan.phases().iter().enumerate() {
             if !multiple_of(ph.start_s, sim.dt_s) {
-                return Err(SimError::Bad {
-                    name: "phases.start_s",
-                    value: ph.start_s,
-                    why: format!("phase {k} does not start on a step boundary (dt = {} s)", sim.dt_s),
-                });
+                let why = format!("does not start on a step boundary (dt = {} s)", sim.dt_s);
+                return Err(SimError::bad(format!("phases[{k}].start_s"), ph.start_s, why));
             }
         }
         let schedule = parts.switching.schedule(parts.topologies.len(), sim.duration_s, sim.dt_s)?;
-        for k in [parts.gains.k1, parts.gains.k2, parts.gains.k3, parts.gains.k4] {
+        for (name, k) in ["k1", "k2", "k3", "k4"].into_iter().zip(parts.gains.as_array()) {
             if !(k.is_finite() && k >= 0.0) {
-                return Err(SimError::Bad { name: "gains", value: k, why: "gains must be finite and ≥ 0".into() });
+                return Err(SimError::bad(format!("gains.{name}"), k, "gains must be finite and ≥ 0"));
             }
         }
         Ok(Self {
@@ -336,6 +349,18 @@ impl<P: Plant> System<P> {
 
     /// One step k at t = k·dt, as named stages over plain data (see the module docs):
     /// observe, control, measure, record and integrate. Returns whether the run goes on.
+    ///
+    /// ```
+    /// use skein::scenario::Scenario;
+    /// use skein::sim::{NoObserver, StepOutcome};
+    ///
+    /// let system = Scenario::builtin("paper")?.with_duration(2.0).build()?;
+    /// let mut state = system.initial_state();
+    /// while system.step(&mut state, &mut NoObserver) == StepOutcome::Continue {}
+    /// assert_eq!(state.step, system.steps()); // the last sample is measured, not advanced
+    /// assert_eq!(system.summary(&state), system.run(&mut NoObserver));
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
     pub fn step(&self, st: &mut SimState<P>, observer: &mut dyn Observer) -> StepOutcome {
         let k = st.step;
         let t = k as f64 * self.sim.dt_s;
