@@ -53,7 +53,7 @@ pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>, figures: 
     let mut o = String::new();
     let safety = &sc.safety;
     let filter = if s.cbf {
-        format!("CBF on ({}, γ = {}, D_s = {} m)", cbf_name(safety.cbf), safety.gamma, s.safety_distance_m)
+        format!("CBF on ({}, γ = {}, D_s = {} m)", safety.cbf.name(), safety.gamma, s.safety_distance_m)
     } else {
         format!("CBF off (D_s = {} m measured only)", s.safety_distance_m)
     };
@@ -193,8 +193,4 @@ fn episodes_text(count: usize, listed: &[skein::sim::Episode]) -> String {
     let list: Vec<String> = causes.iter().map(|(c, k)| format!("{} ×{k}", name(*c))).collect();
     let more = if count > listed.len() { format!(", first {} listed", listed.len()) } else { String::new() };
     format!(" in {count} episode{} ({}{more})", if count == 1 { "" } else { "s" }, list.join(", "))
-}
-
-fn cbf_name(k: skein::safety::CbfKind) -> &'static str {
-    k.name()
 }

@@ -1,12 +1,9 @@
 //! `skein bench` and the generated `sphere-swap` built-in, end to end (small and quick).
 
 use serde_json::Value;
-use std::path::Path;
-use std::process::{Command, Output};
 
-fn skein(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_skein")).args(args).current_dir(dir).output().expect("skein runs")
-}
+mod common;
+use common::*;
 
 /// The JSON is a list of cases, each with a name and its median seconds.
 #[test]

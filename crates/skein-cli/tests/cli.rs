@@ -1,24 +1,12 @@
 //! End-to-end tests of the `skein` binary, each in its own temporary folder.
 
 use serde_json::Value;
-use std::path::Path;
-use std::process::{Command, Output};
 
-fn skein(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_skein")).args(args).current_dir(dir).output().expect("skein runs")
-}
-
-fn summary(dir: &Path) -> Value {
-    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json written");
-    serde_json::from_str(&text).expect("summary.json is JSON")
-}
+mod common;
+use common::*;
 
 fn f(v: &Value, key: &str) -> f64 {
     v[key].as_f64().unwrap_or_else(|| panic!("{key} missing in {v}"))
-}
-
-fn scenarios_dir() -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios")
 }
 
 /// Must show (issue 2): the paper's run keeps D_s, never relaxes a QP, tracks within 0.15 m.

@@ -3,11 +3,9 @@
 
 use serde_json::Value;
 use std::path::Path;
-use std::process::{Command, Output};
 
-fn skein(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_skein")).args(args).current_dir(dir).output().expect("skein runs")
-}
+mod common;
+use common::*;
 
 /// Runs `args` with `--out o --quiet --no-trajectory` in `dir`, asserting success; returns
 /// summary.json.

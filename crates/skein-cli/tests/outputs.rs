@@ -2,11 +2,10 @@
 //! truncated file under a real name and no temporary file, and its error names the real file.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Command;
 
-fn skein(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_skein")).args(args).current_dir(dir).output().expect("skein runs")
-}
+mod common;
+use common::*;
 
 /// The names in `dir`, sorted.
 fn names(dir: &Path) -> Vec<String> {
