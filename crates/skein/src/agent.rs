@@ -251,6 +251,17 @@ impl AgentController {
     /// from `obs`: another agent only if sensed, an obstacle, the floor or the ceiling from the
     /// agent's own position.
     pub fn nominal(&self, st: &mut AgentState, obs: &Observation, protocol: Vec3) -> Vec3 {
+        self.nominal_sensing(st, obs, &obs.sensed, protocol)
+    }
+
+    /// [`Self::nominal`] with the sensed states given apart from `obs` (`obs.sensed` unread).
+    pub(crate) fn nominal_sensing(
+        &self,
+        st: &mut AgentState,
+        obs: &Observation,
+        sensed: &[Sensed],
+        protocol: Vec3,
+    ) -> Vec3 {
         let s = self.filter.settings();
         let mut u_hat = protocol;
         if !s.enabled {
@@ -262,7 +273,7 @@ impl AgentController {
             let reach = s.deadlock.proximity * s.safety_distance_m;
             near = blocker.is_some_and(|b| {
                 let other = match b.what {
-                    Constraint::Agent { index } => match obs.sensed.iter().find(|x| x.index == index) {
+                    Constraint::Agent { index } => match sensed.iter().find(|x| x.index == index) {
                         Some(x) => Some(x.p),
                         None => return false,
                     },

@@ -69,6 +69,8 @@ pub struct Neighbourhood {
     fell_back: Vec<bool>,
     /// The closest listed pair of the last step, when the stage used the Verlet lists.
     closest: Option<Option<(f64, usize, usize)>>,
+    /// Each agent's û of the last step, when the caller does not keep it.
+    nominal: Vec<Vec3>,
     /// How neighbours are found (default: [`NeighbourSearch::Auto`]).
     pub search: NeighbourSearch,
     /// Unlimited sensing range: agent-steps at which the far-field check failed and the agent's
@@ -154,7 +156,19 @@ pub struct AgentScratch {
 
 /// One agent's slots in the decentralized stage: its filter, its output, its nearest listed
 /// distance² and whether it fell back to every agent.
-type StageItem<'a, A> = ((&'a mut A, &'a mut Vec3), (&'a mut f64, &'a mut bool));
+type StageItem<'a, A> = (((&'a mut A, &'a mut Vec3), &'a mut Vec3), (&'a mut f64, &'a mut bool));
+
+/// Agent i's deadlock stage: (i, its state, what it senses, its protocol input) → û_i (m/s²).
+pub(crate) type NominalStage<'a, A> = dyn Fn(usize, &mut A, &[Sensed], Vec3) -> Vec3 + Sync + 'a;
+
+/// An agent's own stages around its filter solve, run in the decentralized stage's parallel pass
+/// ([`SafetyFilter::apply_decentralized`]).
+pub(crate) struct AgentStages<'a, A> {
+    /// û_i of agent i from what it senses and its protocol input (the deadlock rule).
+    pub nominal: &'a NominalStage<'a, A>,
+    /// The agent applies u*_i instead of û_i (its record).
+    pub applied: &'a (dyn Fn(&mut A, Vec3, Vec3) + Sync),
+}
 
 /// A worker's buffers in the decentralized stage.
 #[derive(Default)]
@@ -163,6 +177,8 @@ struct StageScratch {
     neighbours: Vec<usize>,
     /// The agents sensed this step, increasing index.
     sensed: Vec<Sensed>,
+    /// Verlet candidates within range (the first entries in use).
+    kept: Vec<u32>,
     agent: AgentScratch,
 }
 
@@ -204,6 +220,11 @@ impl SafetyFilter {
     /// **Parallelism.** Agents are solved in parallel with rayon. Each agent's answer depends
     /// only on the shared positions, velocities and inputs and on its own solver's warm start,
     /// so results are bit-identical for any number of threads.
+    ///
+    /// **Agents' own stages.** With `stages`, each agent's deadlock rule runs in the same
+    /// parallel pass, right before its solve and against what it senses, and the agent records
+    /// what it applied right after: `u_hat` holds the protocol inputs and `nominal` receives
+    /// each û_i. Only with a finite sensing range (the far-field radius needs every û first).
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn apply_decentralized<A: AsMut<AgentFilter> + Send>(
         &self,
@@ -214,6 +235,7 @@ impl SafetyFilter {
         hood: &mut Neighbourhood,
         agents: &mut [A],
         out: &mut [Vec3],
+        stages: Option<(&AgentStages<'_, A>, &mut [Vec3])>,
     ) -> FilterStep {
         let s = &self.settings;
         let n = p.len();
@@ -240,15 +262,20 @@ impl SafetyFilter {
         };
         // A finite range: Verlet lists (exact, reused across steps). Unlimited: the grid at the
         // far-field radius, rebuilt every step.
-        let Neighbourhood { grid, lists, nearest2, fell_back, .. } = hood;
+        let Neighbourhood { grid, lists, nearest2, fell_back, nominal: spare, .. } = hood;
         let lists = if use_grid && !check_far && lists.refresh(p, radius) { Some(&*lists) } else { None };
         let grid = if use_grid && lists.is_none() && grid.build(p, radius) { Some(&*grid) } else { None };
         nearest2.resize(n, f64::INFINITY);
         fell_back.resize(n, false);
+        spare.resize(n, Vec3::zeros());
         let range = s.sensing_range_m.unwrap_or(f64::INFINITY);
         let speed_limit = s.speed_limit(dt);
-        let each = |w: &mut StageScratch, (i, ((a, o), (near2, fell))): (usize, StageItem<'_, A>)| {
-            let a = a.as_mut();
+        debug_assert!(!(check_far && stages.is_some()), "agents' own stages need a finite sensing range");
+        let (stages, nominal) = match stages {
+            Some((st, nominal)) => (Some(st), nominal),
+            None => (None, &mut spare[..]),
+        };
+        let each = |w: &mut StageScratch, (i, (((agent, o), nom), (near2, fell))): (usize, StageItem<'_, A>)| {
             *fell = false;
             let pi = p[i];
             let sensed = &mut w.sensed;
@@ -260,21 +287,28 @@ impl SafetyFilter {
                 (Some(l), _) => {
                     let within = verlet::Within::new(radius);
                     let candidates = l.candidates(i);
-                    sensed.resize(candidates.len(), Sensed::default());
+                    // Indices first (kept only grows, so it is not rewritten per agent), then
+                    // the states of the sensed ones alone.
+                    let kept = &mut w.kept;
+                    if kept.len() < candidates.len() {
+                        kept.resize(candidates.len(), 0);
+                    }
                     let above = candidates.partition_point(|&j| j as usize <= i);
                     let mut k = 0;
                     let mut best = f64::INFINITY;
                     for (c, &j) in candidates.iter().enumerate() {
-                        let j = j as usize;
-                        let dp = pi - p[j];
+                        let dp = pi - p[j as usize];
                         let d2 = dp.norm_squared();
                         if c >= above {
                             best = best.min(d2);
                         }
-                        sensed[k] = Sensed { index: j, p: p[j], v: v[j] };
+                        kept[k] = j;
                         k += within.test_branchless(dp, d2) as usize;
                     }
-                    sensed.truncate(k);
+                    sensed.extend(kept[..k].iter().map(|&j| {
+                        let j = j as usize;
+                        Sensed { index: j, p: p[j], v: v[j] }
+                    }));
                     *near2 = best;
                 }
                 (None, Some(g)) => {
@@ -289,7 +323,13 @@ impl SafetyFilter {
                     }))
                 }
             }
-            *o = self.solve_agent(i, pi, v[i], u_hat[i], &w.sensed, dt, a, &mut w.agent, speed_limit);
+            let ui = match stages {
+                Some(st) => (st.nominal)(i, agent, &w.sensed, u_hat[i]),
+                None => u_hat[i],
+            };
+            *nom = ui;
+            let a = agent.as_mut();
+            *o = self.solve_agent(i, pi, v[i], ui, &w.sensed, dt, a, &mut w.agent, speed_limit);
             if check_far && grid.is_some() && !self.far_field_clear(radius, o.norm(), v[i].norm() + vmax, dt) {
                 *fell = true;
                 let first = a.report;
@@ -300,10 +340,14 @@ impl SafetyFilter {
                 a.report.solve_time_s += first.solve_time_s;
                 a.report.max_solve_s = a.report.max_solve_s.max(first.max_solve_s);
             }
+            if let Some(st) = stages {
+                (st.applied)(agent, *o, ui);
+            }
         };
         agents
             .par_iter_mut()
             .zip(out.par_iter_mut())
+            .zip(nominal.par_iter_mut())
             .zip(nearest2.par_iter_mut().zip(fell_back.par_iter_mut()))
             .enumerate()
             .for_each_init(StageScratch::default, each);

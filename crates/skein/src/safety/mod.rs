@@ -24,6 +24,7 @@ use crate::qp::{FilterQp, QpSolution, QpSolver};
 use crate::Vec3;
 pub use cbf::{Barrier, BrakingCbf, CbfKind, CbfRow, Relative, SecondOrderCbf, SecondOrderTerms};
 pub use deadlock::{DeadlockAgent, DeadlockSettings, DeadlockState};
+pub(crate) use decentralized::AgentStages;
 pub use decentralized::{AgentFilter, AgentScratch, NeighbourSearch, Neighbourhood, Sensed, BRUTE_FORCE_MAX_AGENTS};
 pub use grid::SpatialGrid;
 pub use pairs::{AgentAt, AgentRows, AgentShare, JointRows, RowContext};
@@ -245,7 +246,7 @@ impl SafetyFilter {
         match self.settings.mode {
             FilterMode::Centralized => self.apply_centralized(p, v, u_hat, dt, state, out),
             FilterMode::Decentralized => {
-                let r = self.apply_decentralized(p, v, u_hat, dt, &mut state.neighbours, &mut state.agents, out);
+                let r = self.apply_decentralized(p, v, u_hat, dt, &mut state.neighbours, &mut state.agents, out, None);
                 state.blockers.iter_mut().zip(&state.agents).for_each(|(b, a)| *b = a.blocker);
                 r
             }

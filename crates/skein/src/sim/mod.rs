@@ -22,13 +22,14 @@
 
 pub mod metrics;
 
-use crate::agent::{AgentController, AgentState, Command, Message, Observation, HELD_REL};
+use crate::agent::{AgentController, AgentState, Observation, HELD_REL};
 use crate::graph::Topology;
 use crate::plant::{DoubleIntegrator, Plant};
-use crate::protocol::{Gains, TrackingError};
+use crate::protocol::{protocol_input, Gains, TrackingError};
 use crate::reference::{FormationPlan, RefState};
 use crate::safety::{
-    Blocker, Constraint, FilterMode, FilterState, FilterStep, SafetyError, SafetySettings, Sensed, SpatialGrid,
+    AgentStages, Blocker, Constraint, FilterMode, FilterState, FilterStep, SafetyError, SafetySettings, Sensed,
+    SpatialGrid,
 };
 use crate::switching::{Schedule, SwitchingError, SwitchingSignal};
 use crate::{Vec3, PAR_MIN_AGENTS};
@@ -313,8 +314,8 @@ impl<P: Plant> System<P> {
                 errors: vec![TrackingError::default(); n],
                 ep: vec![Vec3::zeros(); n],
                 ev: vec![Vec3::zeros(); n],
-                commands: vec![Command::default(); n],
                 u_hat: vec![Vec3::zeros(); n],
+                protocol: vec![Vec3::zeros(); n],
                 u: vec![Vec3::zeros(); n],
                 metrics: Metrics::new(&self.sim.windows, safety, cbf, n, self.sim.dt_s),
                 qp: QpStats { solver, ..QpStats::default() },
@@ -424,15 +425,13 @@ impl<P: Plant> System<P> {
         }
     }
 
-    /// Agent i's observation for the protocol and the deadlock rule: time, own state and
-    /// reference, its in-neighbours' messages in topology `g`, and — the one sensed state the
-    /// rule reads — its last `blocker`, if that is an agent it senses.
-    #[allow(clippy::too_many_arguments)]
-    fn nominal_observation(
+    /// Agent i's observation for the deadlock rule: time, own state and reference, and — the one
+    /// sensed state the rule reads — its last `blocker`, if that is an agent it senses (the rule
+    /// reads no messages).
+    fn deadlock_observation(
         &self,
         (p, v): (&[Vec3], &[Vec3]),
         w: &Work,
-        g: &Topology,
         t: f64,
         i: usize,
         blocker: Option<Blocker>,
@@ -442,12 +441,6 @@ impl<P: Plant> System<P> {
         obs.p = p[i];
         obs.v = v[i];
         obs.reference = w.refs[i];
-        obs.neighbours.clear();
-        obs.neighbours.extend(g.in_neighbours(i).iter().map(|&(j, a)| Message {
-            from: j,
-            weight: a,
-            error: w.errors[j],
-        }));
         obs.sensed.clear();
         if let Some(Blocker { what: Constraint::Agent { index: j }, .. }) = blocker {
             let range = self.safety().sensing_range_m.unwrap_or(f64::INFINITY);
@@ -457,8 +450,11 @@ impl<P: Plant> System<P> {
         }
     }
 
-    /// Stage 2, control: each agent's protocol input, then (filter on) its deadlock rule and the
-    /// filter — per agent against what it senses (decentralized), or one joint QP
+    /// Stage 2, control: the agents' controller stages over the swarm — each agent's protocol
+    /// input from its in-neighbours' messages ([`AgentController::protocol`]'s
+    /// [`protocol_input`], on the errors as received), then (filter on) its deadlock rule
+    /// ([`AgentController::nominal`]) and the filter: per agent against what it senses
+    /// (decentralized, the solve [`AgentController::control`] makes), or one joint QP
     /// (centralized). Returns what the filter did and the first input that is not finite.
     fn control(&self, st: &mut SimState<P>, t: f64, mode: usize) -> (FilterStep, Option<Divergence>) {
         let n = self.agents();
@@ -467,54 +463,71 @@ impl<P: Plant> System<P> {
         let safety = self.safety();
         let ctrl = &self.controller;
         // Protocol inputs first: a diverging one stops the run before any filter sees it.
-        let mut commands = std::mem::take(&mut st.work.commands);
-        let (pv, w) = ((&st.p[..], &st.v[..]), &st.work);
-        let each = |obs: &mut Observation, (i, c): (usize, &mut Command)| {
-            self.nominal_observation(pv, w, g, t, i, None, obs);
-            c.protocol = ctrl.protocol(obs);
-        };
-        if n >= PAR_MIN_AGENTS {
-            commands.par_iter_mut().enumerate().for_each_init(Observation::default, each);
-        } else {
-            let mut obs = Observation::default();
-            commands.iter_mut().enumerate().for_each(|x| each(&mut obs, x));
-        }
-        st.work.commands = commands;
         let w = &mut st.work;
-        w.u_hat.iter_mut().zip(&w.commands).for_each(|(u, c)| *u = c.protocol);
+        for i in 0..n {
+            let messages = g.in_neighbours(i).iter().map(|&(j, a)| (a, w.errors[j]));
+            w.u_hat[i] = protocol_input(ctrl.gains(), w.errors[i], w.refs[i].a, messages);
+        }
         let bad = Divergence::find(k, t, &[(Quantity::ProtocolInput, &w.u_hat)]);
         if bad.is_some() || !safety.enabled {
             w.u.copy_from_slice(&w.u_hat);
             return (FilterStep::default(), bad);
         }
-        // The deadlock rule, agent by agent (serial: cheap, and its counters add up in order).
-        let mut obs = Observation::default();
-        for i in 0..n {
-            let blocker = st.agents[i].blocker();
-            self.nominal_observation((&st.p, &st.v), &st.work, g, t, i, blocker, &mut obs);
-            let protocol = st.work.commands[i].protocol;
-            st.work.u_hat[i] = ctrl.nominal(&mut st.agents[i], &obs, protocol);
+        // With a finite sensing range the decentralized stage runs each agent's deadlock rule
+        // and record in its parallel pass, against what the agent senses; otherwise they run
+        // here, agent by agent.
+        let fused = safety.mode == FilterMode::Decentralized && safety.sensing_range_m.is_some();
+        if safety.deadlock.enabled && !fused {
+            let mut obs = Observation::default();
+            for i in 0..n {
+                let blocker = st.agents[i].blocker();
+                self.deadlock_observation((&st.p, &st.v), &st.work, t, i, blocker, &mut obs);
+                st.work.u_hat[i] = ctrl.nominal(&mut st.agents[i], &obs, st.work.u_hat[i]);
+            }
         }
         let (w, filter) = (&mut st.work, ctrl.safety_filter());
         let report = match safety.mode {
-            FilterMode::Decentralized => filter.apply_decentralized(
-                &st.p,
-                &st.v,
-                &w.u_hat,
-                dt,
-                &mut st.filter.neighbours,
-                &mut st.agents,
-                &mut w.u,
-            ),
+            FilterMode::Decentralized if fused => {
+                let (p, v, refs) = (&st.p[..], &st.v[..], &w.refs[..]);
+                let deadlock = safety.deadlock.enabled;
+                let nominal = |i: usize, a: &mut AgentState, sensed: &[Sensed], protocol: Vec3| {
+                    if !deadlock {
+                        return protocol;
+                    }
+                    let obs = Observation {
+                        t,
+                        p: p[i],
+                        v: v[i],
+                        reference: refs[i],
+                        neighbours: Vec::new(),
+                        sensed: Vec::new(),
+                    };
+                    ctrl.nominal_sensing(a, &obs, sensed, protocol)
+                };
+                let applied = |a: &mut AgentState, u: Vec3, u_hat: Vec3| ctrl.record(a, t, u, u_hat);
+                let stages = AgentStages { nominal: &nominal, applied: &applied };
+                w.protocol.copy_from_slice(&w.u_hat);
+                let hood = &mut st.filter.neighbours;
+                let stage = Some((&stages, &mut w.u_hat[..]));
+                filter.apply_decentralized(p, v, &w.protocol, dt, hood, &mut st.agents, &mut w.u, stage)
+            }
+            FilterMode::Decentralized => {
+                let hood = &mut st.filter.neighbours;
+                let r = filter.apply_decentralized(&st.p, &st.v, &w.u_hat, dt, hood, &mut st.agents, &mut w.u, None);
+                for (i, a) in st.agents.iter_mut().enumerate() {
+                    ctrl.record(a, t, w.u[i], w.u_hat[i]);
+                }
+                r
+            }
             FilterMode::Centralized => {
                 let r = filter.apply(&st.p, &st.v, &w.u_hat, dt, &mut st.filter, &mut w.u);
                 st.agents.iter_mut().zip(&st.filter.blockers).for_each(|(a, b)| a.set_blocker(*b));
+                for (i, a) in st.agents.iter_mut().enumerate() {
+                    ctrl.record(a, t, w.u[i], w.u_hat[i]);
+                }
                 r
             }
         };
-        for (i, a) in st.agents.iter_mut().enumerate() {
-            ctrl.record(a, t, w.u[i], w.u_hat[i]);
-        }
         w.qp.add(&report);
         if report.infeasible || report.failed {
             match safety.mode {
@@ -667,8 +680,9 @@ struct Work {
     errors: Vec<TrackingError>,
     ep: Vec<Vec3>,
     ev: Vec<Vec3>,
-    commands: Vec<Command>,
     u_hat: Vec<Vec3>,
+    /// The protocol inputs, when a stage turns them into û in place.
+    protocol: Vec<Vec3>,
     u: Vec<Vec3>,
     metrics: Metrics,
     qp: QpStats,
