@@ -322,6 +322,7 @@ impl<P: Plant> System<P> {
                 divergence: None,
                 wall_s: 0.0,
                 extra: Vec::new(),
+                done: None,
             },
         }
     }
@@ -363,6 +364,18 @@ impl<P: Plant> System<P> {
     /// # Ok::<(), Box<dyn std::error::Error>>(())
     /// ```
     pub fn step(&self, st: &mut SimState<P>, observer: &mut dyn Observer) -> StepOutcome {
+        // A finished run stays finished: its last sample is measured once.
+        if let Some(done) = st.work.done {
+            return done;
+        }
+        let outcome = self.step_once(st, observer);
+        if outcome != StepOutcome::Continue {
+            st.work.done = Some(outcome);
+        }
+        outcome
+    }
+
+    fn step_once(&self, st: &mut SimState<P>, observer: &mut dyn Observer) -> StepOutcome {
         let k = st.step;
         let t = k as f64 * self.sim.dt_s;
         // The state a step left behind must be finite before anything is measured on it.
@@ -690,6 +703,8 @@ struct Work {
     wall_s: f64,
     /// The plant's further columns at the last recorded frame.
     extra: Vec<f64>,
+    /// How the run ended, once it has.
+    done: Option<StepOutcome>,
 }
 
 /// One recorded sample, borrowed from the simulator.
@@ -1165,6 +1180,30 @@ mod tests {
 
     /// The grid path of the run metrics gives exactly the brute-force answer (distance, pair,
     /// tie-break), from any starting cell, dense or sparse, with ties.
+    /// After the last sample, further steps change nothing: the run is over.
+    #[test]
+    fn a_finished_run_stays_finished() {
+        let system = crate::scenario::Scenario::builtin("paper").unwrap().with_duration(1.0).build().unwrap();
+        let mut st = system.initial_state();
+        let mut frames = 0;
+        struct Count<'a>(&'a mut usize);
+        impl Observer for Count<'_> {
+            fn frame(&mut self, _: &Frame<'_>) {
+                *self.0 += 1;
+            }
+        }
+        while system.step(&mut st, &mut Count(&mut frames)) == StepOutcome::Continue {}
+        let once = system.summary(&st);
+        let recorded = frames;
+        for _ in 0..3 {
+            assert_eq!(system.step(&mut st, &mut Count(&mut frames)), StepOutcome::Finished);
+        }
+        assert_eq!(frames, recorded, "no frame after the end");
+        assert_eq!(st.step, system.steps());
+        assert_eq!(system.summary(&st), once);
+        assert_eq!(system.run_from(&mut st, &mut NoObserver), once);
+    }
+
     #[test]
     fn grid_min_distance_equals_brute_force() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
