@@ -57,6 +57,12 @@ pub fn step_index(t: f64, dt: f64) -> Option<u64> {
     ((k * dt - t).abs() <= 1e-9 * t.abs().max(1.0) && k >= 0.0).then_some(k as u64)
 }
 
+/// Whether `t` (s) lies on the step grid of `dt` (s), negative times included (validation
+/// reports those as negative, not as off the grid).
+pub(crate) fn on_step_boundary(t: f64, dt: f64) -> bool {
+    step_index(t.abs(), dt).is_some()
+}
+
 /// Below this many agents per-agent loops (references, neighbour lists, closest pairs) run on one
 /// thread: the rayon pool's overhead would exceed the work.
 pub(crate) const PAR_MIN_AGENTS: usize = 256;

@@ -152,7 +152,7 @@ impl DeadlockAgent {
     ///
     /// `ep`, `ev`: its tracking errors now (m, m/s); `modification` = ‖u* − û‖ of its last step
     /// (m/s²); `blocker`: its most binding constraint last step, and `near` whether that is
-    /// within the proximity of the rule (see the module docs; [`super::SafetySettings::gap`]).
+    /// within the proximity of the rule (see the module docs; [`super::SafetySettings::gap_from`]).
     #[allow(clippy::too_many_arguments)]
     pub fn resolve(
         &mut self,
@@ -212,14 +212,16 @@ impl DeadlockAgent {
     }
 }
 
-/// A swarm's stall timers: one [`DeadlockAgent`] per agent, for callers that hold the swarm in
-/// arrays (an agent's own controller keeps its [`DeadlockAgent`]).
+/// A swarm's stall timers, one [`DeadlockAgent`] per agent, over arrays indexed by agent: for the
+/// tests below (each agent's controller keeps its own [`DeadlockAgent`]).
+#[cfg(test)]
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct DeadlockState {
     /// Per agent.
     pub agents: Vec<DeadlockAgent>,
 }
 
+#[cfg(test)]
 impl DeadlockState {
     /// State for `n` agents.
     pub fn new(n: usize) -> Self {

@@ -23,7 +23,7 @@ pub mod verlet;
 use crate::qp::{FilterQp, QpSolution, QpSolver};
 use crate::Vec3;
 pub use cbf::{Barrier, BrakingCbf, CbfKind, CbfRow, Relative, SecondOrderCbf, SecondOrderTerms};
-pub use deadlock::{DeadlockAgent, DeadlockSettings, DeadlockState};
+pub use deadlock::{DeadlockAgent, DeadlockSettings};
 pub(crate) use decentralized::AgentStages;
 pub use decentralized::{AgentFilter, AgentScratch, NeighbourSearch, Neighbourhood, Sensed, BRUTE_FORCE_MAX_AGENTS};
 pub use grid::SpatialGrid;
@@ -140,11 +140,6 @@ pub struct FilterState {
 impl FilterState {
     /// A workspace for `n` agents.
     pub fn new(settings: &SafetySettings, n: usize) -> Self {
-        let agents = if settings.mode == FilterMode::Decentralized {
-            (0..n).map(|_| AgentFilter::default()).collect()
-        } else {
-            Vec::new()
-        };
         Self {
             solver: settings.solver.general(),
             qp: FilterQp::new(vec![0.0; 3 * n]),
@@ -152,7 +147,7 @@ impl FilterState {
             owners: Vec::new(),
             rows: Vec::new(),
             other: Vec::new(),
-            agents,
+            agents: Vec::new(),
             capture: None,
             blockers: vec![None; n],
             neighbours: Neighbourhood::default(),
@@ -246,6 +241,14 @@ impl SafetyFilter {
         match self.settings.mode {
             FilterMode::Centralized => self.apply_centralized(p, v, u_hat, dt, state, out),
             FilterMode::Decentralized => {
+                // Made at the first decentralized step: a simulator keeps its agents' filters
+                // in their own states and never needs these.
+                let capture = state.capture.is_some();
+                state.agents.resize_with(p.len(), || {
+                    let mut a = AgentFilter::default();
+                    a.capture = capture;
+                    a
+                });
                 let r = self.apply_decentralized(p, v, u_hat, dt, &mut state.neighbours, &mut state.agents, out, None);
                 state.blockers.iter_mut().zip(&state.agents).for_each(|(b, a)| *b = a.blocker);
                 r

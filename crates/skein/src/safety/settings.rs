@@ -325,16 +325,6 @@ impl SafetySettings {
         }
     }
 
-    /// How far agent `i` at positions `p` (m) is from the keep-out set of `what`, a
-    /// constraint that holds it (m; negative inside): see [`Self::gap_from`].
-    pub fn gap(&self, p: &[Vec3], i: usize, what: Constraint) -> f64 {
-        let other = match what {
-            Constraint::Agent { index } => Some(p[index]),
-            _ => None,
-        };
-        self.gap_from(p[i], other, what)
-    }
-
     /// How far an agent at `p` (m) is from the keep-out set of `what` (m; negative inside):
     /// ‖p − p_j‖ − D_s for another agent at `other` = p_j (+∞ if `other` is `None`), the
     /// clearance to an obstacle, the floor or the ceiling; +∞ for the speed limit and the box,

@@ -438,12 +438,6 @@ pub fn close_pairs(points: &[Vec3], d: f64, max: usize) -> Vec<(usize, usize, f6
     out
 }
 
-/// Whether `t` is a whole number of steps `dt` (the simulator's tolerance).
-fn on_grid(t: f64, dt: f64) -> bool {
-    // Negative times are reported as such, not as off the grid.
-    crate::step_index(t.abs(), dt).is_some()
-}
-
 fn num(v: f64) -> String {
     if v.is_nan() {
         "NaN".into()
@@ -546,7 +540,7 @@ impl Checker<'_> {
 
     fn on_step(&mut self, path: KeyPath, t: f64, what: &str) {
         if let Some(dt) = self.dt {
-            if !on_grid(t, dt) {
+            if !crate::on_step_boundary(t, dt) {
                 let k = (t / dt).floor();
                 self.push(
                     Diagnostic::error(path, format!("{what} is not a multiple of dt"))
@@ -636,7 +630,7 @@ impl Checker<'_> {
                 );
             } else {
                 self.duration = Some(s.duration_s);
-                if !on_grid(s.duration_s, s.dt_s) {
+                if !crate::on_step_boundary(s.duration_s, s.dt_s) {
                     self.on_step(p.key("duration_s"), s.duration_s, "the duration");
                     self.duration = None;
                 }

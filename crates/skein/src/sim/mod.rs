@@ -155,11 +155,6 @@ pub struct SystemParts {
     pub sim: SimSettings,
 }
 
-fn multiple_of(t: f64, dt: f64) -> bool {
-    // Negative times are reported as such, not as off the grid.
-    crate::step_index(t.abs(), dt).is_some()
-}
-
 impl System {
     /// Validates and assembles a system with double-integrator agents.
     pub fn new(parts: SystemParts) -> Result<Self, SimError> {
@@ -183,7 +178,7 @@ impl<P: Plant> System<P> {
             let why = format!("needs {steps_f:.0} steps of dt = {} s; at most {MAX_STEPS} are allowed", sim.dt_s);
             return Err(SimError::bad("simulation.duration_s", sim.duration_s, why));
         }
-        if !multiple_of(sim.duration_s, sim.dt_s) {
+        if !crate::on_step_boundary(sim.duration_s, sim.dt_s) {
             let why = format!("is not a multiple of dt = {} s", sim.dt_s);
             return Err(SimError::bad("simulation.duration_s", sim.duration_s, why));
         }
@@ -217,7 +212,7 @@ impl<P: Plant> System<P> {
             }
         }
         for (k, ph) in parts.plan.phases().iter().enumerate() {
-            if !multiple_of(ph.start_s, sim.dt_s) {
+            if !crate::on_step_boundary(ph.start_s, sim.dt_s) {
                 let why = format!("does not start on a step boundary (dt = {} s)", sim.dt_s);
                 return Err(SimError::bad(format!("phases[{k}].start_s"), ph.start_s, why));
             }
@@ -526,21 +521,19 @@ impl<P: Plant> System<P> {
             }
             FilterMode::Decentralized => {
                 let hood = &mut st.filter.neighbours;
-                let r = filter.apply_decentralized(&st.p, &st.v, &w.u_hat, dt, hood, &mut st.agents, &mut w.u, None);
-                for (i, a) in st.agents.iter_mut().enumerate() {
-                    ctrl.record(a, t, w.u[i], w.u_hat[i]);
-                }
-                r
+                filter.apply_decentralized(&st.p, &st.v, &w.u_hat, dt, hood, &mut st.agents, &mut w.u, None)
             }
             FilterMode::Centralized => {
                 let r = filter.apply(&st.p, &st.v, &w.u_hat, dt, &mut st.filter, &mut w.u);
                 st.agents.iter_mut().zip(&st.filter.blockers).for_each(|(a, b)| a.set_blocker(*b));
-                for (i, a) in st.agents.iter_mut().enumerate() {
-                    ctrl.record(a, t, w.u[i], w.u_hat[i]);
-                }
                 r
             }
         };
+        if !fused {
+            for (i, a) in st.agents.iter_mut().enumerate() {
+                ctrl.record(a, t, w.u[i], w.u_hat[i]);
+            }
+        }
         w.qp.add(&report);
         if report.infeasible || report.failed {
             match safety.mode {
