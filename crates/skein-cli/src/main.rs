@@ -315,7 +315,7 @@ pub fn run_to(
     let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
     let csv = outputs.trajectory.then(|| dir.join("trajectory.csv"));
-    let columns = skein::plant::Plant::columns(system.plant());
+    let columns = system.columns();
     let mut rec = record::Recorder::new(system.agents(), system.steps(), csv.as_deref(), columns, progress)?;
     rec.keep_plot_data(outputs.figures);
     let summary = system.run(&mut rec);

@@ -140,7 +140,7 @@ struct Csv {
 }
 
 impl Csv {
-    fn start(path: &Path, agents: usize, columns: &'static [&'static str]) -> Result<Self> {
+    fn start(path: &Path, agents: usize, columns: &[&str]) -> Result<Self> {
         let file = AtomicFile::create(path)?;
         let mut header = String::from("t_s,topology");
         for i in 1..=agents {
@@ -321,13 +321,7 @@ impl Recorder {
     }
 
     /// A recorder for `agents` agents over `steps` steps; writes `csv_path` when given.
-    pub fn new(
-        agents: usize,
-        steps: u64,
-        csv_path: Option<&Path>,
-        columns: &'static [&'static str],
-        progress: bool,
-    ) -> Result<Self> {
+    pub fn new(agents: usize, steps: u64, csv_path: Option<&Path>, columns: &[&str], progress: bool) -> Result<Self> {
         let csv = csv_path.map(|p| Csv::start(p, agents, columns)).transpose()?;
         let bar = progress.then(|| {
             let b = ProgressBar::new(steps);

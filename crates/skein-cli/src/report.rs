@@ -125,6 +125,9 @@ pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>, figures: 
             let _ = writeln!(o, "  deadlocks       rule off (safety.deadlock.enabled = false)");
         }
     }
+    if let Some(p) = &s.perturbations {
+        perturbation_lines(&mut o, p);
+    }
     let _ = writeln!(o, "  switches        {} topology, {} formation", s.topology_switches, s.formation_switches);
     let _ = writeln!(o, "  wall time       {:.3} s", s.timing.wall_time_s);
     figures_lines(&mut o, figures);
@@ -132,6 +135,50 @@ pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>, figures: 
         let _ = writeln!(o, "  outputs         {}/", d.display());
     }
     o
+}
+
+/// What the world's perturbations did, one line per kind that was on.
+fn perturbation_lines(o: &mut String, p: &skein::sim::PerturbationReport) {
+    if p.max_position_error_m > 0.0 || p.max_velocity_error_mps > 0.0 {
+        let _ = writeln!(
+            o,
+            "  measurement     largest error {:.4} m, {:.4} m/s",
+            p.max_position_error_m, p.max_velocity_error_mps
+        );
+    }
+    if p.max_wind_mps2 > 0.0 {
+        let _ = writeln!(o, "  wind            largest {:.4} m/s²", p.max_wind_mps2);
+    }
+    if p.max_actuator_deviation_mps2 > 0.0 || p.saturated_agent_steps > 0 {
+        let _ = writeln!(
+            o,
+            "  actuators       delivered up to {:.4} m/s² off the command; saturated at {} agent-steps",
+            p.max_actuator_deviation_mps2, p.saturated_agent_steps
+        );
+    }
+    if let Some(m) = &p.messages {
+        let lost = if m.sent > 0 { 100.0 * m.lost as f64 / m.sent as f64 } else { 0.0 };
+        let _ = writeln!(
+            o,
+            "  links           {} links: {} sent, {} lost ({lost:.1} %), {} not sent (link down or sender out); oldest used {:.3} s",
+            m.links, m.sent, m.lost, m.not_sent, m.max_age_used_s
+        );
+        let total = m.terms_used + m.terms_without_message;
+        if m.terms_without_message > 0 {
+            let _ = writeln!(
+                o,
+                "                  {} of {total} neighbour terms had no message and were left out (agents tracked on their own terms)",
+                m.terms_without_message
+            );
+        }
+    }
+    for d in &p.dropouts {
+        let then = match d.then {
+            skein::sim::AfterDropout::Hold => "holds its last input",
+            skein::sim::AfterDropout::Hover => "hovers",
+        };
+        let _ = writeln!(o, "  dropout         UAV {} at {} s: stops sending and {then}", d.agent, d.at_s);
+    }
 }
 
 /// Two summaries side by side (paper Fig. 3a vs 3b); `figures` is what each run drew.
@@ -186,6 +233,7 @@ fn episodes_text(count: usize, listed: &[skein::sim::Episode]) -> String {
         C::FilterOff => "filter off",
         C::InfeasibleQp => "infeasible QP",
         C::SensedTooLate => "sensed too late (sensing_speed_limit = false)",
+        C::Perturbed => "perturbed world: noise, wind, actuators or a dropout",
         C::Diverging => "the run diverged",
         C::HoldDrift => "sample-and-hold drift of the backup barrier",
         C::Unexplained => "UNEXPLAINED",

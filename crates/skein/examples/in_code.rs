@@ -69,6 +69,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             windows: vec![[20.0, 25.0]],
             seed: 0,
         },
+        disturbances: None,
+        links: None,
+        dropouts: Vec::new(),
     };
 
     // Validation returns every problem with its key path; warnings do not stop a run.

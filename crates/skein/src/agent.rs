@@ -312,6 +312,7 @@ impl AgentController {
             &mut st.filter,
             scratch,
             self.speed_limit,
+            &[],
         );
         self.record(st, obs.t, u, u_hat);
         u

@@ -53,6 +53,7 @@ use crate::{tidy, Vec3};
 pub const FILES: &[(&str, &str)] = &[
     ("paper", include_str!("../../../scenarios/paper.toml")),
     ("paper-plus", include_str!("../../../scenarios/paper-plus.toml")),
+    ("paper-robust", include_str!("../../../scenarios/paper-robust.toml")),
     ("head-on", include_str!("../../../scenarios/head-on.toml")),
     ("sphere-swap-20", include_str!("../../../scenarios/sphere-swap-20.toml")),
     ("hard-switch", include_str!("../../../scenarios/hard-switch.toml")),
@@ -201,6 +202,9 @@ impl SphereSwap {
                 windows: vec![[self.window_start_s(), self.duration_s()]],
                 seed: 0,
             },
+            disturbances: None,
+            links: None,
+            dropouts: Vec::new(),
         }
     }
 }

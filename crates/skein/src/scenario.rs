@@ -20,7 +20,7 @@ use crate::plant::{DoubleIntegrator, Plant};
 use crate::protocol::Gains;
 use crate::reference::{AxisSignal, Centre, FormationPlan, Phase, Shape, Transition, WaypointEnds, WaypointPath};
 use crate::safety::SafetySettings;
-use crate::sim::{SimSettings, System, SystemParts};
+use crate::sim::{Disturbances, Dropout, Links, Perturbations, SimSettings, System, SystemParts};
 use crate::switching::SwitchingSignal;
 use crate::Vec3;
 use serde::{Deserialize, Serialize};
@@ -51,6 +51,16 @@ pub struct Scenario {
     pub safety: SafetySettings,
     /// Step, horizon, windows.
     pub simulation: SimSettings,
+    /// Measurement noise, wind and actuators (model §9) (default: none, the ideal world).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disturbances: Option<Disturbances>,
+    /// Delays, loss and failures of the communication links (model §9) (default: perfect,
+    /// instantaneous links).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub links: Option<Links>,
+    /// Agents that drop out (model §9) (default: none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub dropouts: Vec<Dropout>,
 }
 
 /// One agent's initial state and limits.
@@ -823,6 +833,15 @@ impl Scenario {
         FormationPlan::new(n, phases).map_err(|e| BuildError::at("phases", e.to_string()))
     }
 
+    /// What the world perturbs: `[disturbances]`, `[links]` and `[[dropouts]]` together.
+    pub fn perturbations(&self) -> Perturbations {
+        Perturbations {
+            disturbances: self.disturbances.clone().unwrap_or_default(),
+            links: self.links.clone(),
+            dropouts: self.dropouts.clone(),
+        }
+    }
+
     /// The safety settings with the agents' own acceleration bounds filled in.
     pub fn safety_settings(&self) -> SafetySettings {
         let mut s = self.safety.clone();
@@ -901,6 +920,7 @@ impl Scenario {
             gains: self.gains,
             safety: self.safety_settings(),
             sim: self.simulation.clone(),
+            perturbations: self.perturbations(),
         };
         System::with_plant(parts, plant).map_err(|e| at(&e.key(), e.to_string()))
     }

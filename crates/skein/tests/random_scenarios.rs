@@ -336,6 +336,9 @@ fn scenario(seed: u64) -> Scenario {
             windows: vec![[round(duration - 5.0, 2), duration]],
             seed,
         },
+        disturbances: None,
+        links: None,
+        dropouts: Vec::new(),
     }
 }
 

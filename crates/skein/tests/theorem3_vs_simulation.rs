@@ -51,6 +51,7 @@ fn system(dt: f64, dwell: f64, duration: f64) -> System {
         gains,
         safety: SafetySettings { enabled: false, ..SafetySettings::default() },
         sim: SimSettings { dt_s: dt, duration_s: duration, record_every: 1, windows: vec![], seed: 0 },
+        perturbations: Default::default(),
     })
     .unwrap()
 }

@@ -742,7 +742,7 @@ impl super::Barrier for BackupBarrier {
         me: AgentAt,
         ui: Vec3,
         sensed: &[Sensed],
-        share: &AgentShare,
+        share: &AgentShare<'_>,
         out: &mut AgentRows<'_>,
     ) -> f64 {
         // Each pair's row split around the two backup inputs, ρ_ij to i and ρ_ji to j (the
@@ -756,6 +756,7 @@ impl super::Barrier for BackupBarrier {
             let Ok(bj) = BackupAgent::new(sj.p, sj.v, s.accel_bound(j)) else { continue };
             let rho = match share.rule {
                 ShareRule::Fixed => share.fixed_share(j),
+                ShareRule::Brake if share.is_passive(j) => 1.0,
                 ShareRule::Brake => 0.5,
             };
             let (ub_i, ub_j) = (bi.backup_input(), bj.backup_input());

@@ -93,7 +93,7 @@ pub trait Barrier: Send + Sync {
         me: AgentAt,
         ui: Vec3,
         sensed: &[Sensed],
-        share: &AgentShare,
+        share: &AgentShare<'_>,
         out: &mut AgentRows<'_>,
     ) -> f64 {
         let s = cx.settings;
@@ -276,7 +276,7 @@ impl Barrier for SecondOrderCbf {
         me: AgentAt,
         ui: Vec3,
         sensed: &[Sensed],
-        share: &AgentShare,
+        share: &AgentShare<'_>,
         out: &mut AgentRows<'_>,
     ) -> f64 {
         // The same rows as `rows`, with the per-step terms computed once.
@@ -291,7 +291,7 @@ impl Barrier for SecondOrderCbf {
                 second_order_sensed(&terms, sensed, me.p, me.v, ui, brake, take, rows, row_j)
             }
             ShareRule::Brake => {
-                let take = |r, _, d, e| share.take_brake(r, d, e);
+                let take = |r, j, d, e| if share.is_passive(j) { r } else { share.take_brake(r, d, e) };
                 second_order_sensed(&terms, sensed, me.p, me.v, ui, brake, take, rows, row_j)
             }
         }

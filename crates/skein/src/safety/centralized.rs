@@ -37,10 +37,31 @@ impl SafetyFilter {
                 let before = st.rows.len();
                 let (ai, aj) = (AgentAt { index: i, p: p[i], v: v[i] }, AgentAt { index: j, p: p[j], v: v[j] });
                 let mut out = JointRows { rows: &mut st.rows, other: &mut st.other, unmet: &mut unmet };
-                worst = worst.max(self.barrier.joint_pair_rows(&cx, ai, aj, (u_hat[i], u_hat[j]), &mut out));
-                let towards = -rel.dp;
-                let what = Constraint::Agent { index: j };
-                st.owners.extend((before..st.rows.len()).map(|_| RowOwner { i, what, towards }));
+                let w = self.barrier.joint_pair_rows(&cx, ai, aj, (u_hat[i], u_hat[j]), &mut out);
+                let (pi, pj) = (!st.passive.is_empty() && st.passive[i], !st.passive.is_empty() && st.passive[j]);
+                if pi && pj {
+                    // Neither takes part: nothing to decide.
+                    st.rows.truncate(before);
+                    st.other.truncate(before);
+                    continue;
+                }
+                // The one that still cooperates owns the row whole, the other's input taken as
+                // zero.
+                let (owner, other, towards) = if pi { (j, i, rel.dp) } else { (i, j, -rel.dp) };
+                if pi || pj {
+                    for k in before..st.rows.len() {
+                        if pi {
+                            st.rows[k].coeff = st.other[k];
+                        }
+                        st.other[k] = Vec3::zeros();
+                        let r = st.rows[k];
+                        worst = worst.max(r.coeff.dot(&u_hat[owner]) - r.bound);
+                    }
+                } else {
+                    worst = worst.max(w);
+                }
+                let what = Constraint::Agent { index: other };
+                st.owners.extend((before..st.rows.len()).map(|_| RowOwner { i: owner, what, towards }));
             }
         }
         let pair_count = st.rows.len();

@@ -236,6 +236,7 @@ impl SafetyFilter {
         agents: &mut [A],
         out: &mut [Vec3],
         stages: Option<(&AgentStages<'_, A>, &mut [Vec3])>,
+        passive: &[bool],
     ) -> FilterStep {
         let s = &self.settings;
         let n = p.len();
@@ -329,13 +330,13 @@ impl SafetyFilter {
             };
             *nom = ui;
             let a = agent.as_mut();
-            *o = self.solve_agent(i, pi, v[i], ui, &w.sensed, dt, a, &mut w.agent, speed_limit);
+            *o = self.solve_agent(i, pi, v[i], ui, &w.sensed, dt, a, &mut w.agent, speed_limit, passive);
             if check_far && grid.is_some() && !self.far_field_clear(radius, o.norm(), v[i].norm() + vmax, dt) {
                 *fell = true;
                 let first = a.report;
                 w.sensed.clear();
                 w.sensed.extend((0..n).filter(|&j| j != i).map(|j| Sensed { index: j, p: p[j], v: v[j] }));
-                *o = self.solve_agent(i, pi, v[i], u_hat[i], &w.sensed, dt, a, &mut w.agent, speed_limit);
+                *o = self.solve_agent(i, pi, v[i], u_hat[i], &w.sensed, dt, a, &mut w.agent, speed_limit, passive);
                 a.report.solves += first.solves;
                 a.report.solve_time_s += first.solve_time_s;
                 a.report.max_solve_s = a.report.max_solve_s.max(first.max_solve_s);
@@ -385,6 +386,7 @@ impl SafetyFilter {
         a: &mut AgentFilter,
         w: &mut AgentScratch,
         speed_limit: Option<f64>,
+        passive: &[bool],
     ) -> Vec3 {
         let s = &self.settings;
         w.rows.clear();
@@ -393,7 +395,7 @@ impl SafetyFilter {
         a.report = FilterStep::default();
         a.blocker = None;
         let drift = 2.0 * s.gamma * s.gamma * s.safety_distance_m * crate::sim::metrics::VIOLATION_TOL_M;
-        let share = AgentShare { rule: s.share_rule, i, share: s.share, fi: vi * (-2.0 * s.gamma), drift };
+        let share = AgentShare { rule: s.share_rule, i, share: s.share, fi: vi * (-2.0 * s.gamma), drift, passive };
         // The largest deficit of a row no input of i enters (backup barrier only).
         let mut unmet = 0.0f64;
         // Largest violation of any row at û_i, as `FilterQp::max_violation` measures it.

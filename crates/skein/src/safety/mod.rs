@@ -135,6 +135,9 @@ pub struct FilterState {
     pub neighbours: Neighbourhood,
     /// Centralized: whether the last step's joint QP was relaxed or failed.
     joint_relaxed: bool,
+    /// Per agent, whether it no longer cooperates (it dropped out, model §9): the others take
+    /// its pairs' rows whole, with its acceleration taken as zero. Empty when all cooperate.
+    pub passive: Vec<bool>,
 }
 
 impl FilterState {
@@ -152,6 +155,7 @@ impl FilterState {
             blockers: vec![None; n],
             neighbours: Neighbourhood::default(),
             joint_relaxed: false,
+            passive: Vec::new(),
         }
     }
 
@@ -249,7 +253,8 @@ impl SafetyFilter {
                     a.capture = capture;
                     a
                 });
-                let r = self.apply_decentralized(p, v, u_hat, dt, &mut state.neighbours, &mut state.agents, out, None);
+                let hood = &mut state.neighbours;
+                let r = self.apply_decentralized(p, v, u_hat, dt, hood, &mut state.agents, out, None, &state.passive);
                 state.blockers.iter_mut().zip(&state.agents).for_each(|(b, a)| *b = a.blocker);
                 r
             }

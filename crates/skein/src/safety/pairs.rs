@@ -58,8 +58,12 @@ pub struct JointRows<'a> {
 /// How agent i takes its part of a pair row (model §7): a fixed share of the bound — ρ when i
 /// is the pair's lower index, 1 − ρ otherwise, so the two parts add up to the bound — or the
 /// brake split around the common fallback u^f = −2γv (`fi` = u_i^f, m/s²).
+///
+/// Against an agent that no longer cooperates (`passive`: it dropped out, model §9) agent i
+/// takes the whole row, with the other's acceleration taken as zero: it no longer takes any
+/// part, and what it does is unknown.
 #[derive(Debug, Clone, Copy)]
-pub struct AgentShare {
+pub struct AgentShare<'a> {
     /// The share rule.
     pub rule: ShareRule,
     /// Agent i's index.
@@ -71,9 +75,17 @@ pub struct AgentShare {
     /// The brake split's largest miss of a sample row tolerated as sample-and-hold drift:
     /// 2γ²D_s·[`crate::sim::metrics::VIOLATION_TOL_M`] (m²/s², the row's γ²h at that depth).
     pub drift: f64,
+    /// Per agent, whether it no longer cooperates; empty when every agent does.
+    pub passive: &'a [bool],
 }
 
-impl AgentShare {
+impl AgentShare<'_> {
+    /// Whether agent `j` no longer cooperates.
+    #[inline(always)]
+    pub fn is_passive(&self, j: usize) -> bool {
+        !self.passive.is_empty() && self.passive[j]
+    }
+
     /// Agent i's part of the row `r` of its pair with agent `j`, where `dfall` = u_i^f − u_j^f
     /// and `end_of_hold` marks a row after the pair's first, which the brake split may relax
     /// (see [`ShareRule::Brake`]).
@@ -81,6 +93,7 @@ impl AgentShare {
     pub fn take(&self, r: CbfRow, j: usize, dfall: Vec3, end_of_hold: bool) -> CbfRow {
         match self.rule {
             ShareRule::Fixed => self.take_fixed(r, j),
+            _ if self.is_passive(j) => r,
             ShareRule::Brake => self.take_brake(r, dfall, end_of_hold),
         }
     }
@@ -88,7 +101,9 @@ impl AgentShare {
     /// Agent i's fixed share of its pair with `j`: ρ if i < j, else 1 − ρ.
     #[inline(always)]
     pub fn fixed_share(&self, j: usize) -> f64 {
-        if self.i < j {
+        if self.is_passive(j) {
+            1.0
+        } else if self.i < j {
             self.share
         } else {
             1.0 - self.share

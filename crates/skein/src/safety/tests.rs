@@ -379,6 +379,7 @@ mod decentralized {
                     share: settings.share,
                     drift: 0.0,
                     fi: v[me] * (-2.0 * settings.gamma),
+                    passive: &[],
                 };
                 let (mut rows, mut row_j) = (Vec::new(), Vec::new());
                 let sensed = [Sensed { index: other, p: p[other], v: v[other] }];

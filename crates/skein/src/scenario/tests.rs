@@ -61,6 +61,9 @@ fn paper() -> Scenario {
             windows: vec![[10.0, 20.0], [40.0, 50.0]],
             seed: 0,
         },
+        disturbances: None,
+        links: None,
+        dropouts: Vec::new(),
     }
 }
 

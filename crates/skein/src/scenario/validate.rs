@@ -563,6 +563,7 @@ pub fn validate(sc: &Scenario, limits: &Limits) -> Validation {
     let names = c.check_topology_specs();
     c.check_switching(&names);
     let plan_ok = c.check_phases();
+    c.check_perturbations(sizes_ok);
     if sizes_ok {
         c.check_initial_states();
         c.check_topology_graphs();
@@ -579,7 +580,153 @@ pub fn validate(sc: &Scenario, limits: &Limits) -> Validation {
     Validation { diagnostics: c.out }
 }
 
+/// The most steps a link may delay a message by.
+pub const MAX_DELAY_STEPS: u32 = 100_000;
+
 impl Checker<'_> {
+    /// A probability in [0, 1].
+    fn probability(&mut self, path: KeyPath, v: f64, what: &str) -> bool {
+        if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+            self.error(path, format!("{what} must be a probability"), "a number in [0, 1]", num(v));
+            return false;
+        }
+        true
+    }
+
+    /// `[disturbances]`, `[links]` and `[[dropouts]]` (model §9).
+    fn check_perturbations(&mut self, sizes_ok: bool) {
+        let n = self.sc.agents.len();
+        if let Some(d) = &self.sc.disturbances {
+            let p = KeyPath::root().key("disturbances");
+            if let Some(m) = &d.measurement {
+                let mp = p.key("measurement");
+                let pairs = [
+                    ("position_sigma_m", m.position_sigma_m, "position_bound_m", m.position_bound_m, "m"),
+                    ("velocity_sigma_mps", m.velocity_sigma_mps, "velocity_bound_mps", m.velocity_bound_mps, "m/s"),
+                ];
+                for (sk, sigma, bk, bound, unit) in pairs {
+                    let ok = self.non_negative(mp.key(sk), sigma, &format!("a noise σ ({unit})"), MAX_LENGTH_M);
+                    if let Some(b) = bound {
+                        if self.positive(mp.key(bk), b, &format!("a noise bound ({unit})"), MAX_LENGTH_M)
+                            && ok
+                            && b < 0.25 * sigma
+                        {
+                            self.push(
+                                Diagnostic::error(
+                                    mp.key(bk),
+                                    "the noise bound is too tight for its σ to mean anything",
+                                )
+                                .expected_found(
+                                    format!("at least σ/4 = {} {unit}", 0.25 * sigma),
+                                    format!("{b} {unit}"),
+                                )
+                                .help("a bound much below σ is nearly uniform noise: lower σ instead"),
+                            );
+                        }
+                    }
+                }
+                if m.position_sigma_m == 0.0 && m.velocity_sigma_mps == 0.0 {
+                    self.push(Diagnostic::warning(mp, "both σ are 0: measurements are exact"));
+                }
+            }
+            if let Some(w) = &d.wind {
+                let wp = p.key("wind");
+                self.vec3(wp.key("mean_mps2"), &w.mean_mps2, "a wind acceleration (m/s²)", MAX_RATE);
+                self.non_negative(wp.key("gust_sigma_mps2"), w.gust_sigma_mps2, "the gusts' σ (m/s²)", MAX_RATE);
+                self.positive(wp.key("gust_tau_s"), w.gust_tau_s, "the gusts' correlation time (s)", f64::MAX);
+            }
+            if let Some(a) = &d.actuator {
+                let ap = p.key("actuator");
+                if let Some(m) = a.accel_max_mps2 {
+                    self.positive(ap.key("accel_max_mps2"), m, "the actuator saturation (m/s²)", MAX_RATE);
+                }
+                if let Some(t) = a.lag_tau_s {
+                    self.non_negative(ap.key("lag_tau_s"), t, "the actuator lag (s)", f64::MAX);
+                }
+            }
+        }
+        if let Some(l) = &self.sc.links {
+            let p = KeyPath::root().key("links");
+            for (k, v) in [("delay_steps", l.delay_steps), ("jitter_steps", l.jitter_steps)] {
+                if v > MAX_DELAY_STEPS {
+                    self.error(
+                        p.key(k),
+                        "the delay is too long",
+                        format!("at most {MAX_DELAY_STEPS} steps"),
+                        v.to_string(),
+                    );
+                }
+            }
+            if let Some(a) = l.max_age_s {
+                self.positive(p.key("max_age_s"), a, "the largest message age (s)", f64::MAX);
+            }
+            if let Some(loss) = &l.loss {
+                let lp = p.key("loss");
+                match *loss {
+                    crate::sim::Loss::Bernoulli { p: q } => {
+                        self.probability(lp.key("p"), q, "the loss probability");
+                    }
+                    crate::sim::Loss::GilbertElliott { p_gb, p_bg, loss_good, loss_bad } => {
+                        self.probability(lp.key("p_gb"), p_gb, "P(good → bad)");
+                        self.probability(lp.key("p_bg"), p_bg, "P(bad → good)");
+                        self.probability(lp.key("loss_good"), loss_good, "the good state's loss");
+                        self.probability(lp.key("loss_bad"), loss_bad, "the bad state's loss");
+                    }
+                }
+            }
+            let edges: Option<HashSet<(usize, usize)>> = sizes_ok
+                .then(|| {
+                    self.sc
+                        .build_topologies()
+                        .ok()
+                        .map(|gs| gs.iter().flat_map(|g| g.edges()).map(|e| (e.from + 1, e.to + 1)).collect())
+                })
+                .flatten();
+            for (k, f) in l.failures.iter().enumerate() {
+                let fp = p.key("failures").index(k);
+                let mut ok = true;
+                for (key, a) in [("from", f.from), ("to", f.to)] {
+                    if !(1..=n).contains(&a) {
+                        self.error(fp.key(key), "no such agent", format!("an agent 1..={n}"), a.to_string());
+                        ok = false;
+                    }
+                }
+                let t0 = self.time(fp.key("start_s"), f.start_s, "a failure start");
+                // `end_s = inf` is a link that never comes back.
+                let t1 = f.end_s == f64::INFINITY || self.time(fp.key("end_s"), f.end_s, "a failure end");
+                if t0 && t1 && f.end_s <= f.start_s {
+                    self.error(
+                        fp,
+                        "a link failure must end after it starts",
+                        "[start_s, end_s) with start_s < end_s",
+                        format!("[{}, {})", f.start_s, f.end_s),
+                    );
+                } else if ok && edges.as_ref().is_some_and(|e| !e.contains(&(f.from, f.to))) {
+                    self.push(
+                        Diagnostic::warning(fp, "no topology has this edge: its failure changes nothing")
+                            .expected_found("an edge from → to of some topology", format!("{} → {}", f.from, f.to)),
+                    );
+                }
+            }
+        }
+        let mut seen = HashSet::new();
+        for (k, d) in self.sc.dropouts.iter().enumerate() {
+            let dp = KeyPath::root().key("dropouts").index(k);
+            if !(1..=n).contains(&d.agent) {
+                self.error(dp.key("agent"), "no such agent", format!("an agent 1..={n}"), d.agent.to_string());
+            } else if !seen.insert(d.agent) {
+                self.error(
+                    dp.key("agent"),
+                    "this agent already drops out",
+                    "each agent at most once",
+                    d.agent.to_string(),
+                );
+            }
+            self.time(dp.key("at_s"), d.at_s, "a dropout time");
+            self.positive(dp.key("hover_tau_s"), d.hover_tau_s, "the hover braking time (s)", f64::MAX);
+        }
+    }
+
     fn check_name(&mut self) {
         let name = &self.sc.name;
         let p = KeyPath::root().key("name");

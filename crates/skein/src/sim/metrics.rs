@@ -103,6 +103,12 @@ pub enum ViolationCause {
     /// pair was first sensed closing too fast for its barrier (see
     /// [`SafetySettings::sensing_speed_cap`]).
     SensedTooLate,
+    /// No QP was relaxed, and the world perturbs what the filter assumes (model §9):
+    /// measurement noise, wind, the actuators' lag or saturation, or an agent that dropped out
+    /// and no longer filters. The barrier's guarantee is for exact states and inputs; the
+    /// robust margin (`safety.robust`) covers bounded errors and disturbances only as far as
+    /// its bounds hold.
+    Perturbed,
     /// No QP was relaxed under the backup barrier, whose rows are first-order conditions at
     /// the samples: between them a pair (or an agent and an obstacle) can drift below the
     /// keep-out distance by a small amount (measured below 1 % of D_s in the random-scenario
@@ -163,6 +169,8 @@ struct Attribution {
     sensing_unlimited_speed: bool,
     /// The backup barrier is in use.
     backup: bool,
+    /// The world perturbs what the filter assumes.
+    perturbed: bool,
 }
 
 /// Per-agent times of the last relaxed QP.
@@ -230,6 +238,8 @@ impl Episodes {
             ViolationCause::InfeasibleQp
         } else if at.sensing_unlimited_speed {
             ViolationCause::SensedTooLate
+        } else if at.perturbed {
+            ViolationCause::Perturbed
         } else if at.backup {
             ViolationCause::HoldDrift
         } else {
@@ -311,7 +321,9 @@ pub(super) struct Metrics {
 }
 
 impl Metrics {
-    pub fn new(windows: &[[f64; 2]], safety: &SafetySettings, cbf: bool, n: usize, dt: f64) -> Self {
+    /// Metrics for `n` agents at step `dt` (s); `perturbed` when the world perturbs what the
+    /// filter assumes (for the causes of violations).
+    pub fn new(windows: &[[f64; 2]], safety: &SafetySettings, cbf: bool, n: usize, dt: f64, perturbed: bool) -> Self {
         let env = environment(safety);
         let env_len = env.len();
         let sensing_unlimited_speed = safety.sensing_range_m.is_some() && !safety.sensing_speed_limit;
@@ -334,6 +346,7 @@ impl Metrics {
                 lookback_s: (5.0 / safety.gamma).max(2.0),
                 sensing_unlimited_speed,
                 backup: safety.barrier().may_drift_between_samples(),
+                perturbed,
             },
             relaxed: Relaxations { agent: vec![f64::NEG_INFINITY; n], any: f64::NEG_INFINITY },
             measured: false,

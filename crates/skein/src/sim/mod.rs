@@ -21,6 +21,7 @@
 //! [`AgentController::control`] makes.
 
 pub mod metrics;
+pub mod world;
 
 use crate::agent::{AgentController, AgentState, Observation, HELD_REL};
 use crate::graph::Topology;
@@ -38,6 +39,11 @@ pub use metrics::{EnvironmentReport, Episode, SampleMetrics, TrackingWindow, Vio
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
+pub use world::{
+    Actuator, AfterDropout, Disturbances, Dropout, LinkFailure, Links, Loss, MeasurementNoise, MessageReport,
+    PerturbationReport, Perturbations, Wind,
+};
+use world::{World, WorldState};
 
 /// Largest number of steps a run may take (guards against durations that cannot finish).
 pub const MAX_STEPS: u64 = 100_000_000;
@@ -131,6 +137,9 @@ pub struct System<P: Plant = DoubleIntegrator> {
     sim: SimSettings,
     steps: u64,
     plant: P,
+    world: World,
+    /// The recorded columns beyond the standard ones: the plant's, then the world's.
+    columns: Vec<&'static str>,
 }
 
 /// The parts a [`System`] is built from.
@@ -153,6 +162,8 @@ pub struct SystemParts {
     pub safety: SafetySettings,
     /// Step and horizon.
     pub sim: SimSettings,
+    /// What the world perturbs (model §9); the default is the ideal world.
+    pub perturbations: Perturbations,
 }
 
 impl System {
@@ -223,7 +234,12 @@ impl<P: Plant> System<P> {
                 return Err(SimError::bad(format!("gains.{name}"), k, "gains must be finite and ≥ 0"));
             }
         }
+        let world = World::new(parts.perturbations, &parts.topologies, n, sim.dt_s);
+        let mut columns = plant.columns().to_vec();
+        columns.extend(world.columns());
         Ok(Self {
+            world,
+            columns,
             name: parts.name,
             initial_p: parts.initial_p,
             initial_v: parts.initial_v,
@@ -286,6 +302,16 @@ impl<P: Plant> System<P> {
     pub fn initial_positions(&self) -> &[Vec3] {
         &self.initial_p
     }
+    /// What the world perturbs.
+    pub fn perturbations(&self) -> &Perturbations {
+        &self.world.cfg
+    }
+    /// Names of the recorded columns after each agent's standard ones ([`Frame::extra`]): the
+    /// plant's ([`Plant::columns`]), then the world's (measured state, delivered acceleration,
+    /// wind — each only when it is perturbed).
+    pub fn columns(&self) -> &[&'static str] {
+        &self.columns
+    }
 
     /// A fresh state at t = 0.
     pub fn initial_state(&self) -> SimState<P> {
@@ -304,6 +330,7 @@ impl<P: Plant> System<P> {
             v,
             agents: (0..n).map(|i| self.controller.state(i)).collect(),
             filter: FilterState::new(safety, n),
+            world: self.world.state(self.sim.seed, n),
             work: Work {
                 refs: vec![RefState::default(); n],
                 errors: vec![TrackingError::default(); n],
@@ -312,7 +339,7 @@ impl<P: Plant> System<P> {
                 u_hat: vec![Vec3::zeros(); n],
                 protocol: vec![Vec3::zeros(); n],
                 u: vec![Vec3::zeros(); n],
-                metrics: Metrics::new(&self.sim.windows, safety, cbf, n, self.sim.dt_s),
+                metrics: Metrics::new(&self.sim.windows, safety, cbf, n, self.sim.dt_s, self.world.cfg.affect_safety()),
                 qp: QpStats { solver, ..QpStats::default() },
                 divergence: None,
                 wall_s: 0.0,
@@ -379,13 +406,28 @@ impl<P: Plant> System<P> {
             return StepOutcome::Diverged;
         }
         let mode = self.schedule.mode_at_step(k);
+        if self.world.has_dropouts() {
+            // The filters know who has dropped out (a real swarm detects the silence).
+            let n = self.agents();
+            st.filter.passive.resize(n, false);
+            (0..n).for_each(|i| st.filter.passive[i] = self.world.dropped(i, k));
+        }
         self.observe(st, t);
         let (report, bad) = self.control(st, t, mode);
+        if self.world.has_dropouts() {
+            let (_, v) = st.world.seen(&st.p, &st.v);
+            let v = v.to_vec();
+            self.world.override_dropped(&mut st.world, k, &v, &mut st.work.u, &mut st.work.u_hat);
+        }
+        self.world.actuate(&mut st.world, &st.work.u);
         self.measure(st, t, report);
         let recorded = k.is_multiple_of(self.sim.record_every as u64) || k == self.steps || bad.is_some();
-        if recorded && !self.plant.columns().is_empty() {
+        if recorded && !self.columns.is_empty() {
             st.work.extra.clear();
-            st.plant.iter().for_each(|s| self.plant.values(s, &mut st.work.extra));
+            for (i, s) in st.plant.iter().enumerate() {
+                self.plant.values(s, &mut st.work.extra);
+                self.world.values(&st.world, i, &mut st.work.extra);
+            }
         }
         let w = &st.work;
         if recorded {
@@ -400,7 +442,7 @@ impl<P: Plant> System<P> {
                 r: &w.refs,
                 metrics: &w.metrics.sample,
                 extra: &w.extra,
-                columns: self.plant.columns(),
+                columns: &self.columns,
             });
         }
         observer.metrics(k, t, &w.metrics.sample);
@@ -426,11 +468,15 @@ impl<P: Plant> System<P> {
         } else {
             w.refs.iter_mut().enumerate().for_each(|(i, r)| *r = self.plan.reference_from(&at, i));
         }
+        self.world.measure(&mut st.world, &st.p, &st.v);
+        let (sp, sv) = st.world.seen(&st.p, &st.v);
         for i in 0..st.p.len() {
             w.ep[i] = st.p[i] - w.refs[i].p;
             w.ev[i] = st.v[i] - w.refs[i].v;
-            w.errors[i] = TrackingError { ep: w.ep[i], ev: w.ev[i] };
+            // What the agent's controller uses (and sends): its measured error.
+            w.errors[i] = TrackingError { ep: sp[i] - w.refs[i].p, ev: sv[i] - w.refs[i].v };
         }
+        self.world.communicate(&mut st.world, st.step, &w.errors);
     }
 
     /// Agent i's observation for the deadlock rule: time, own state and reference, and — the one
@@ -472,9 +518,23 @@ impl<P: Plant> System<P> {
         let ctrl = &self.controller;
         // Protocol inputs first: a diverging one stops the run before any filter sees it.
         let w = &mut st.work;
-        for i in 0..n {
-            let messages = g.in_neighbours(i).iter().map(|&(j, a)| (a, w.errors[j]));
-            w.u_hat[i] = protocol_input(ctrl.gains(), w.errors[i], w.refs[i].a, messages);
+        if self.world.cfg.links.is_some() {
+            // Each neighbour's last message received on its link, if there is one.
+            let ws = &mut st.world;
+            for i in 0..n {
+                let mut received = Vec::with_capacity(g.in_neighbours(i).len());
+                for &(j, a) in g.in_neighbours(i) {
+                    if let Some(e) = self.world.message(ws, i, j, k) {
+                        received.push((a, e));
+                    }
+                }
+                w.u_hat[i] = protocol_input(ctrl.gains(), w.errors[i], w.refs[i].a, received.into_iter());
+            }
+        } else {
+            for i in 0..n {
+                let messages = g.in_neighbours(i).iter().map(|&(j, a)| (a, w.errors[j]));
+                w.u_hat[i] = protocol_input(ctrl.gains(), w.errors[i], w.refs[i].a, messages);
+            }
         }
         let bad = Divergence::find(k, t, &[(Quantity::ProtocolInput, &w.u_hat)]);
         if bad.is_some() || !safety.enabled {
@@ -485,18 +545,20 @@ impl<P: Plant> System<P> {
         // and record in its parallel pass, against what the agent senses; otherwise they run
         // here, agent by agent.
         let fused = safety.mode == FilterMode::Decentralized && safety.sensing_range_m.is_some();
+        // The filter sees what the agents measure.
+        let (sp, sv) = st.world.seen(&st.p, &st.v);
         if safety.deadlock.enabled && !fused {
             let mut obs = Observation::default();
             for i in 0..n {
                 let blocker = st.agents[i].blocker();
-                self.deadlock_observation((&st.p, &st.v), &st.work, t, i, blocker, &mut obs);
+                self.deadlock_observation((sp, sv), &st.work, t, i, blocker, &mut obs);
                 st.work.u_hat[i] = ctrl.nominal(&mut st.agents[i], &obs, st.work.u_hat[i]);
             }
         }
         let (w, filter) = (&mut st.work, ctrl.safety_filter());
         let report = match safety.mode {
             FilterMode::Decentralized if fused => {
-                let (p, v, refs) = (&st.p[..], &st.v[..], &w.refs[..]);
+                let (p, v, refs) = (sp, sv, &w.refs[..]);
                 let deadlock = safety.deadlock.enabled;
                 let nominal = |i: usize, a: &mut AgentState, sensed: &[Sensed], protocol: Vec3| {
                     if !deadlock {
@@ -517,14 +579,16 @@ impl<P: Plant> System<P> {
                 w.protocol.copy_from_slice(&w.u_hat);
                 let hood = &mut st.filter.neighbours;
                 let stage = Some((&stages, &mut w.u_hat[..]));
-                filter.apply_decentralized(p, v, &w.protocol, dt, hood, &mut st.agents, &mut w.u, stage)
+                let passive = &st.filter.passive;
+                filter.apply_decentralized(p, v, &w.protocol, dt, hood, &mut st.agents, &mut w.u, stage, passive)
             }
             FilterMode::Decentralized => {
                 let hood = &mut st.filter.neighbours;
-                filter.apply_decentralized(&st.p, &st.v, &w.u_hat, dt, hood, &mut st.agents, &mut w.u, None)
+                let passive = &st.filter.passive;
+                filter.apply_decentralized(sp, sv, &w.u_hat, dt, hood, &mut st.agents, &mut w.u, None, passive)
             }
             FilterMode::Centralized => {
-                let r = filter.apply(&st.p, &st.v, &w.u_hat, dt, &mut st.filter, &mut w.u);
+                let r = filter.apply(sp, sv, &w.u_hat, dt, &mut st.filter, &mut w.u);
                 st.agents.iter_mut().zip(&st.filter.blockers).for_each(|(a, b)| a.set_blocker(*b));
                 r
             }
@@ -557,17 +621,22 @@ impl<P: Plant> System<P> {
     fn measure(&self, st: &mut SimState<P>, t: f64, report: FilterStep) {
         let safety = self.safety();
         let w = &mut st.work;
-        // The decentralized stage found the closest listed pair while reading the lists.
-        let closest = if safety.enabled { st.filter.neighbours.closest_listed() } else { None };
+        // The decentralized stage found the closest listed pair while reading the lists — of
+        // the measured positions, which are not the truth when measurements are noisy.
+        let truth = st.world.p.is_empty();
+        let closest = if safety.enabled && truth { st.filter.neighbours.closest_listed() } else { None };
+        let range = if truth { safety.sensing_range_m } else { None };
         let lists = st.filter.neighbours.lists_mut();
-        w.metrics.measure(t, &st.p, &st.v, &w.ep, closest, lists, safety.sensing_range_m, report);
+        w.metrics.measure(t, &st.p, &st.v, &w.ep, closest, lists, range, report);
     }
 
     /// Stage 5, integrate: every plant under its input for dt.
     fn integrate(&self, st: &mut SimState<P>) {
         let dt = self.sim.dt_s;
+        let perturbed = self.world.perturbs_plant();
         for (i, (s, &u)) in st.plant.iter_mut().zip(&st.work.u).enumerate() {
-            self.plant.step(s, u, dt);
+            let a = if perturbed { st.world.applied(i) } else { u };
+            self.plant.step(s, a, dt);
             st.p[i] = self.plant.position(s);
             st.v[i] = self.plant.velocity(s);
         }
@@ -588,7 +657,14 @@ impl<P: Plant> System<P> {
         let divergence = w.divergence.clone();
         let end = if divergence.is_none() && m.measured() {
             let filter = cbf.then_some(&st.agents[..]);
-            Some(EndState::assess(&w.ep, &w.ev, &w.u_hat, &w.u, filter, ds))
+            let mut end = EndState::assess(&w.ep, &w.ev, &w.u_hat, &w.u, filter, ds);
+            if end.off_reference > 0 && self.world.cfg.any() {
+                end.reason.push_str(
+                    "; the world is perturbed (see `perturbations`): wind, noise, actuator limits, lost messages or \
+                     dropouts keep errors from vanishing whatever the filter does",
+                );
+            }
+            Some(end)
         } else {
             None
         };
@@ -620,6 +696,7 @@ impl<P: Plant> System<P> {
             topology_switches: self.schedule.switch_times().iter().filter(|&&t| t < horizon).count(),
             formation_switches: self.plan.phases().iter().skip(1).filter(|p| p.start_s < horizon).count(),
             deadlock_events: st.agents.iter().map(|a| a.deadlock().events).sum(),
+            perturbations: self.world.cfg.any().then(|| st.world.report().clone()),
         }
     }
 }
@@ -649,6 +726,8 @@ pub struct SimState<P: Plant = DoubleIntegrator> {
     pub agents: Vec<AgentState>,
     /// The world's filter workspace: the joint QP (centralized) and the neighbour structure.
     pub filter: FilterState,
+    /// The world's perturbations: noise and gust streams, actuator lags, links in flight.
+    world: WorldState,
     work: Work,
 }
 
@@ -664,6 +743,11 @@ impl<P: Plant> SimState<P> {
     /// Every agent's plant state.
     pub fn plant_states(&self) -> &[P::State] {
         &self.plant
+    }
+    /// What the agents' controllers use of positions (m) and velocities (m/s): the measured
+    /// states under measurement noise, the true ones without.
+    pub fn measured(&self) -> (&[Vec3], &[Vec3]) {
+        self.world.seen(&self.p, &self.v)
     }
     /// Starts or stops recording every QP the filter solves ([`FilterState::set_capture`]).
     pub fn set_capture(&mut self, on: bool) {
@@ -721,11 +805,11 @@ pub struct Frame<'a> {
     pub r: &'a [RefState],
     /// What the metrics measured at this step.
     pub metrics: &'a SampleMetrics,
-    /// The plant's further columns ([`Plant::columns`], named in `columns`), agent by agent:
-    /// `columns.len()` values per agent (empty for the double integrator).
+    /// The further columns ([`System::columns`], named in `columns`), agent by agent:
+    /// `columns.len()` values per agent (none for the double integrator in an ideal world).
     pub extra: &'a [f64],
-    /// Their names.
-    pub columns: &'static [&'static str],
+    /// Their names ([`System::columns`]).
+    pub columns: &'a [&'static str],
 }
 
 /// Receives frames, per-step metrics and progress from a run. Every method defaults to doing
@@ -876,6 +960,10 @@ pub struct RunSummary {
     pub formation_switches: usize,
     /// Times an agent entered deadlock resolution.
     pub deadlock_events: usize,
+    /// What the world's perturbations did (model §9): the largest measurement error and
+    /// message age, losses, wind, saturation, dropouts; absent in an ideal world.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub perturbations: Option<PerturbationReport>,
     /// How long it took (not serialized: `timing.json`, so that summaries are reproducible).
     #[serde(skip)]
     pub timing: RunTiming,
