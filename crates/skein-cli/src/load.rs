@@ -9,6 +9,7 @@ use crate::diagnostics::{Located, SourceMap};
 // Built-ins are the library's tables (TOML texts, and generated for `--agents N`): one list.
 use skein::builtin::{FILES, GENERATED};
 use skein::scenario::{Diagnostic, KeyPath, Limits, Scenario, Severity};
+use skein::sim::System;
 use std::io::Read;
 use std::path::Path;
 
@@ -163,6 +164,12 @@ pub fn text_of(origin: &str, bytes: Vec<u8>) -> Result<String, Rejected> {
 
 /// Parses, applies `overrides` and validates `text`; `origin` names it in messages.
 pub fn check_source(origin: &str, text: &str, overrides: Overrides) -> Result<Checked, Rejected> {
+    check_source_system(origin, text, overrides).map(|(checked, _)| checked)
+}
+
+/// [`check_source`], also returning the system validation assembled (so that a caller who
+/// runs it does not build it again).
+pub fn check_source_system(origin: &str, text: &str, overrides: Overrides) -> Result<(Checked, System), Rejected> {
     let mut sc = match deserialize(origin, text) {
         Ok(sc) => sc,
         Err(d) => return Err(Rejected { origin: origin.to_string(), diagnostics: vec![*d] }),
@@ -187,13 +194,14 @@ pub fn check_source(origin: &str, text: &str, overrides: Overrides) -> Result<Ch
     match sc.check_with(&overrides.limits()) {
         Ok((system, v)) => {
             let warnings = v.warnings().map(place).collect();
-            Ok(Checked {
+            let checked = Checked {
                 origin: origin.to_string(),
                 steps: system.steps(),
                 dwell_s: system.schedule().dwell_time(),
                 scenario: sc,
                 warnings,
-            })
+            };
+            Ok((checked, system))
         }
         Err(e) => {
             let mut diagnostics: Vec<Located> = e.0.errors().map(place).collect();

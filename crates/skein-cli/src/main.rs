@@ -14,6 +14,7 @@ mod bench;
 mod plots;
 mod record;
 mod report;
+mod sweep;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -145,6 +146,56 @@ enum Command {
         #[arg(long, value_delimiter = ',', value_parser = bench::parse_case)]
         cases: Vec<String>,
     },
+    /// Monte Carlo sweep: N runs of one scenario, run i with seed run_seed(S, i) and its own
+    /// draws of the --vary values and --jitter; writes runs.csv, summary.json, timing.csv and
+    /// figures (README: "Monte Carlo sweeps").
+    Sweep {
+        /// Scenario file or built-in name.
+        scenario: String,
+        /// Number of runs N.
+        #[arg(long)]
+        runs: u64,
+        /// Base seed S (run i's seed is run_seed(S, i)).
+        #[arg(long)]
+        seed: u64,
+        /// Vary a numeric scenario key: KEY=uniform(a,b) | normal(m,s) | choice(x1,x2,…), KEY a
+        /// dotted path such as safety.gamma or agents[2].p[0]. Repeatable.
+        #[arg(long, value_name = "KEY=DIST", value_parser = sweep::vary::parse_spec)]
+        vary: Vec<sweep::vary::VarySpec>,
+        /// Move each agent's initial position by a uniform random point in the ball of this
+        /// radius (m).
+        #[arg(long, value_name = "R")]
+        jitter: Option<f64>,
+        /// Run only the runs i ≡ K (mod N) and write them to <out>/shard-K-of-N/ (default: from
+        /// SLURM_ARRAY_TASK_ID/SLURM_ARRAY_TASK_COUNT or JOB_COMPLETION_INDEX/SKEIN_SHARD_COUNT).
+        #[arg(long, value_name = "K/N", value_parser = sweep::parse_shard)]
+        shard: Option<(u64, u64)>,
+        /// Output folder (default: out/<scenario name>-sweep).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Print only errors (and no progress bar).
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Join the shards of a sweep (folders shard-K-of-N/, or folders holding them) into the
+    /// files an unsharded sweep writes. Missing shards are an error naming their runs.
+    SweepMerge {
+        /// Shard folders, or folders holding shard-K-of-N/ folders.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Output folder (default: the folder holding the shards).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Merge the shards that are there; summary.json says which runs are missing.
+        #[arg(long)]
+        allow_missing: bool,
+        /// Print only errors.
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Run with and without the safety filter and print both summaries side by side.
     Compare {
         /// Scenario file or built-in name.
@@ -245,6 +296,74 @@ fn dispatch(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Bench { json, peers, quick, cases } => bench::run(&bench::Options { json, peers, quick, cases }),
+        Command::Sweep { scenario, runs, seed, vary, jitter, shard, out, threads, quiet } => {
+            let shard = match shard {
+                Some((k, n)) => Some(sweep::Shard { k, n, from: format!("--shard {k}/{n}") }),
+                None => sweep::shard_from_env(|k| std::env::var(k).ok()).map_err(BadScenario)?,
+            };
+            if threads == Some(0) {
+                return Err(BadScenario("--threads 0: expected at least 1 thread".into()).into());
+            }
+            let plan = sweep::Sweep::plan(&scenario, runs, seed, vary, jitter)?;
+            let dir = out.unwrap_or_else(|| Path::new("out").join(format!("{}-sweep", plan.params.scenario)));
+            let indices = match &shard {
+                Some(s) => s.indices(runs),
+                None => (0..runs).collect(),
+            };
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads.unwrap_or(0))
+                .build()
+                .context("cannot start the worker threads")?;
+            let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
+                let b = indicatif::ProgressBar::new(indices.len() as u64);
+                b.set_style(
+                    indicatif::ProgressStyle::with_template(
+                        "{spinner} {bar:40} {pos}/{len} runs  {per_sec}  {elapsed_precise} eta {eta}",
+                    )
+                    .expect("static template"),
+                );
+                b
+            });
+            let t0 = std::time::Instant::now();
+            let (rows, timing) = pool.install(|| plan.execute(&indices, bar.as_ref()))?;
+            let wall = t0.elapsed().as_secs_f64();
+            if let Some(b) = bar {
+                b.finish_and_clear();
+            }
+            match shard {
+                Some(s) => {
+                    let d = sweep::write_shard(&dir, &s, &plan.params, &rows, &timing)?;
+                    if !quiet {
+                        outln!(
+                            "skein sweep {} — shard {} of {} ({}): {} of {} runs in {wall:.1} s; wrote {}/                              (join the shards with `skein sweep-merge {}`)",
+                            plan.params.scenario,
+                            s.k,
+                            s.n,
+                            s.from,
+                            rows.len(),
+                            runs,
+                            d.display(),
+                            dir.display()
+                        )?;
+                    }
+                }
+                None => {
+                    let summary = sweep::write_sweep(&dir, &plan.params, &rows, &timing, None)?;
+                    if !quiet {
+                        out!("{}", sweep::summary_text(&summary, &dir, Some(pool.current_num_threads()), wall))?;
+                    }
+                }
+            }
+            Ok(())
+        }
+        Command::SweepMerge { dirs, out, allow_missing, quiet } => {
+            let m = sweep::merge(&dirs, out.as_deref(), allow_missing)?;
+            if !quiet {
+                outln!("joined {} shards", m.shards)?;
+                out!("{}", sweep::summary_text(&m.summary, &m.dir, None, 0.0))?;
+            }
+            Ok(())
+        }
         Command::Compare { scenario, out, duration } => {
             let (name, sc) = load_with(&scenario, duration)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(format!("{name}-compare")));
