@@ -19,6 +19,8 @@
 //!   written; variants without trajectory.csv, with summary.json alone (`--no-trajectory
 //!   --no-figures`: like the Python peer, numbers only) and with Clarabel instead of the
 //!   default solver.
+//! - `sweep/paper`: a Monte Carlo sweep of the built-in `paper` (32 runs of 50 s, γ uniform in
+//!   [1, 3]) on every core, in process: runs per second and the time 1000 runs would take.
 //! - `peer/python-paper` (with `--peers`): the Python reference of bench/peers/ (numpy + a
 //!   cvxopt QP each step), as a process, with its ratio to `skein run paper`. Skipped, with a
 //!   note, when python3 cannot import numpy and cvxopt.
@@ -81,6 +83,7 @@ pub fn case_names() -> Vec<String> {
         ]
         .map(String::from),
     );
+    v.push("sweep/paper".into());
     v.push("peer/python-paper".into());
     v
 }
@@ -272,6 +275,12 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
             extra.insert("violations".into(), v["violations"].clone());
         }
         say(Case { name: name.into(), median_s: med, extra }, &mut cases);
+    }
+
+    // A Monte Carlo sweep of the paper on every core.
+    if wanted("sweep/paper") {
+        progress("sweep/paper");
+        say(sweep_case(opts.quick)?, &mut cases);
     }
 
     // The Python peer.
@@ -497,6 +506,36 @@ fn sphere_swap_case(name: &str, n: usize, quick: bool) -> Result<Case> {
     Ok(Case { name: name.into(), median_s: med, extra })
 }
 
+/// `sweep/paper`: runs of the built-in `paper` (5 agents, 50 s) with γ uniform in [1, 3], on
+/// every core, as `skein sweep paper --runs 32 --seed 1 --vary 'safety.gamma=uniform(1,3)'`
+/// runs them (validation of every run first, then the runs; no files). The median is the
+/// sweep's wall time per run; `runs_per_s` and the time 1000 such runs would take follow.
+fn sweep_case(quick: bool) -> Result<Case> {
+    let runs: u64 = if quick { 4 } else { 32 };
+    let mut vary = vec![crate::sweep::vary::parse_spec("safety.gamma=uniform(1,3)").map_err(anyhow::Error::msg)?];
+    if quick {
+        vary.push(crate::sweep::vary::parse_spec("simulation.duration_s=choice(5)").map_err(anyhow::Error::msg)?);
+    }
+    let plan = crate::sweep::Sweep::plan("paper", runs, 1, vary, None)?;
+    let indices: Vec<u64> = (0..runs).collect();
+    let t0 = Instant::now();
+    let (rows, timing) = plan.execute(&indices, None)?;
+    let wall = t0.elapsed().as_secs_f64();
+    let summary = crate::sweep::summarize(&plan.params, &rows, None);
+    let mut per_run: Vec<f64> = timing.iter().map(|t| t.wall_s).collect();
+    let mut extra = Map::new();
+    extra.insert("runs".into(), json!(runs));
+    extra.insert("sim_s".into(), json!(if quick { 5.0 } else { 50.0 }));
+    extra.insert("wall_s".into(), json!(wall));
+    extra.insert("runs_per_s".into(), json!(runs as f64 / wall));
+    extra.insert("projected_1000_runs_s".into(), json!(1000.0 * wall / runs as f64));
+    extra.insert("median_run_loop_s".into(), json!(median(&mut per_run)));
+    extra.insert("completed".into(), json!(summary.counts.completed));
+    extra.insert("with_violation".into(), json!(summary.counts.with_violation));
+    extra.insert("threads".into(), json!(rayon::current_num_threads()));
+    Ok(Case { name: "sweep/paper".into(), median_s: wall / runs as f64, extra })
+}
+
 /// The paper scenario with Clarabel instead of the default dedicated solver, as a TOML file in
 /// `dir`.
 fn write_paper_with_clarabel(dir: &Path) -> Result<PathBuf> {
@@ -601,6 +640,16 @@ fn table(cases: &[Case]) -> String {
                 c.extra["repetitions"],
                 c.extra.get("qp_solver").and_then(Value::as_str).unwrap_or("?"),
                 fmt_s(g("simulation_s").unwrap_or(f64::NAN))
+            ),
+            "sweep/paper" => format!(
+                "per run; {:.1} runs/s on {} threads ({} runs of {} s in {}; 1000 runs ≈ {}), run loop median {}",
+                g("runs_per_s").unwrap_or(f64::NAN),
+                c.extra["threads"],
+                c.extra["runs"],
+                g("sim_s").unwrap_or(f64::NAN),
+                fmt_s(g("wall_s").unwrap_or(f64::NAN)),
+                fmt_s(g("projected_1000_runs_s").unwrap_or(f64::NAN)),
+                fmt_s(g("median_run_loop_s").unwrap_or(f64::NAN)),
             ),
             "peer/python-paper" => {
                 let mut d = "whole process".to_string();

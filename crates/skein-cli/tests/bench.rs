@@ -25,6 +25,21 @@ fn bench_json_lists_named_cases_with_medians() {
     assert_eq!(cases[1]["agents"], 10);
 }
 
+/// `sweep/paper` reports runs per second and the projection to 1000 runs.
+#[test]
+fn bench_sweep_reports_runs_per_second() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = skein(tmp.path(), &["bench", "--json", "--quick", "--cases", "sweep/paper"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let cases: Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    let c = &cases[0];
+    assert_eq!(c["name"], "sweep/paper");
+    assert_eq!(c["runs"], 4);
+    assert_eq!(c["completed"], 4);
+    assert!(c["runs_per_s"].as_f64().unwrap() > 0.0, "{c}");
+    assert!(c["projected_1000_runs_s"].as_f64().unwrap() > 0.0, "{c}");
+}
+
 /// An unknown case is a command-line error (exit status 2, issue 11), before anything runs;
 /// the message lists the prefixes and cases, and suggests the nearest.
 #[test]
@@ -35,7 +50,7 @@ fn bench_refuses_unknown_cases() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(out.stdout.is_empty());
     assert!(err.contains("`no-such-case` matches no case"), "{err}");
-    assert!(err.contains("prefixes: qp, filter-step, sphere-swap, run, peer;"), "{err}");
+    assert!(err.contains("prefixes: qp, filter-step, sphere-swap, run, sweep, peer;"), "{err}");
     assert!(err.contains("cases: qp/paper/clarabel, qp/paper/dual-active-set, filter-step/10,"), "{err}");
     assert!(!err.contains("bench: "), "nothing ran: {err}");
     // One bad entry among good ones, an empty entry, and a near miss.
