@@ -103,7 +103,24 @@ pub const FIGURES: &[(&str, Source)] = &[
     ("tracking_max_m", Source::PerWindow(|w| w.max_error_m.map_or(Cell::Missing, Cell::Float))),
     ("final_tracking_error_m", Source::Run(|s| Cell::Float(s.final_tracking_error_m))),
     ("deadlock_events", Source::Run(|s| count(s.deadlock_events))),
+    // The world's perturbations (docs/model.md §9); empty in an ideal world.
+    ("max_position_error_m", Source::Run(|s| perturbed(s, |p| Cell::Float(p.max_position_error_m)))),
+    ("max_velocity_error_mps", Source::Run(|s| perturbed(s, |p| Cell::Float(p.max_velocity_error_mps)))),
+    ("max_wind_mps2", Source::Run(|s| perturbed(s, |p| Cell::Float(p.max_wind_mps2)))),
+    ("messages_lost", Source::Run(|s| messages(s, |m| count(m.lost)))),
+    ("max_message_age_s", Source::Run(|s| messages(s, |m| Cell::Float(m.max_age_used_s)))),
+    ("terms_without_message", Source::Run(|s| messages(s, |m| count(m.terms_without_message)))),
 ];
+
+/// A figure of the run's perturbation report, missing without one.
+fn perturbed(s: &RunSummary, f: fn(&skein::sim::PerturbationReport) -> Cell) -> Cell {
+    s.perturbations.as_ref().map_or(Cell::Missing, f)
+}
+
+/// A figure of the run's message report, missing without links.
+fn messages(s: &RunSummary, f: fn(&skein::sim::MessageReport) -> Cell) -> Cell {
+    s.perturbations.as_ref().and_then(|p| p.messages.as_ref()).map_or(Cell::Missing, f)
+}
 
 /// The name of a window column: `tracking_max_m[10,20)`.
 pub fn window_column(name: &str, w: [f64; 2]) -> String {
