@@ -131,6 +131,23 @@ pub trait Barrier: Send + Sync {
         joint_delta_rows(out, before, ui, uj)
     }
 
+    /// Appends agent `me`'s rows for the obstacle of keep-out radius `radius` (m) centred at
+    /// `centre` (m); returns how many of them are rows at the sample (the rest, end-of-hold
+    /// rows, which the brake split may relax). The default: [`Self::rows`] on the agent's state
+    /// relative to the centre with its own bound as the braking authority, one sample row.
+    fn obstacle_rows(
+        &self,
+        cx: &RowContext<'_>,
+        me: AgentAt,
+        centre: Vec3,
+        radius: f64,
+        out: &mut Vec<CbfRow>,
+    ) -> usize {
+        let rel = Relative { dp: me.p - centre, dv: me.v };
+        self.rows(&rel, radius, cx.settings.accel_bound(me.index), cx.dt, out);
+        1
+    }
+
     /// Appends agent `me`'s rows of the half-space nᵀp ≥ c (a floor or a ceiling; `n` a unit
     /// vector, `c` in m).
     fn halfspace_rows(&self, cx: &RowContext<'_>, me: AgentAt, n: Vec3, c: f64, out: &mut Vec<CbfRow>) {

@@ -25,11 +25,12 @@ impl SafetyFilter {
         let start = rows.len();
         // Rows before these may have no owners (decentralized pair rows): owners[k − offset].
         let offset = rows.len() - owners.len();
-        let relax = |rows: &mut [CbfRow]| {
+        // The first `samples` rows of a constraint are rows at the sample, the rest end-of-hold.
+        let relax = |rows: &mut [CbfRow], samples: usize| {
             if let Some((fi, drift)) = fallback {
                 for (k, r) in rows.iter_mut().enumerate() {
                     let miss = r.coeff.dot(&fi) - r.bound;
-                    if miss > 0.0 && (k > 0 || miss <= drift) {
+                    if miss > 0.0 && (k >= samples || miss <= drift) {
                         r.bound += miss;
                     }
                 }
@@ -53,8 +54,8 @@ impl SafetyFilter {
                 continue;
             }
             let before = rows.len();
-            self.barrier.rows(&rel, o.radius, s.accel_bound(i), dt, rows);
-            relax(&mut rows[before..]);
+            let samples = self.barrier.obstacle_rows(&cx, me, c, o.radius, rows);
+            relax(&mut rows[before..], samples);
             backup_relax(&mut rows[before..], rel.dp.norm() >= o.radius);
             let towards = (c - p).try_normalize(1e-12).unwrap_or(Vec3::x());
             let what = Constraint::Obstacle { index: k };
@@ -64,14 +65,14 @@ impl SafetyFilter {
         if let Some(zmin) = s.altitude_min_m {
             let before = rows.len();
             self.barrier.halfspace_rows(&cx, me, up, zmin, rows);
-            relax(&mut rows[before..]);
+            relax(&mut rows[before..], 1);
             backup_relax(&mut rows[before..], p.z >= zmin);
             owners.extend((before..rows.len()).map(|_| RowOwner { i, what: Constraint::Floor, towards: -up }));
         }
         if let Some(zmax) = s.altitude_max_m {
             let before = rows.len();
             self.barrier.halfspace_rows(&cx, me, -up, -zmax, rows);
-            relax(&mut rows[before..]);
+            relax(&mut rows[before..], 1);
             backup_relax(&mut rows[before..], p.z <= zmax);
             owners.extend((before..rows.len()).map(|_| RowOwner { i, what: Constraint::Ceiling, towards: up }));
         }
