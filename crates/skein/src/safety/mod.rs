@@ -17,6 +17,7 @@ pub mod grid;
 mod pairs;
 pub mod project3;
 mod relaxation;
+pub mod robust;
 mod settings;
 pub mod verlet;
 
@@ -28,8 +29,11 @@ pub(crate) use decentralized::AgentStages;
 pub use decentralized::{AgentFilter, AgentScratch, NeighbourSearch, Neighbourhood, Sensed, BRUTE_FORCE_MAX_AGENTS};
 pub use grid::SpatialGrid;
 pub use pairs::{AgentAt, AgentRows, AgentShare, JointRows, RowContext};
+pub use robust::{RobustSecondOrderCbf, StateErrors};
 use serde::{Deserialize, Serialize};
-pub use settings::{FilterMode, Obstacle, SafetyError, SafetySettings, ShareRule, SolverChoice};
+pub use settings::{
+    FilterMode, Obstacle, RobustMargin, SafetyError, SafetySettings, ShareRule, SolverChoice, ROBUST_NEEDS_SECOND_ORDER,
+};
 
 /// What the filter did in one step.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]

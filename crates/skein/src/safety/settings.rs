@@ -1,6 +1,7 @@
 //! What the safety filter is configured with: barrier kind, mode, solver, shares, obstacles,
 //! limits (model §7), and the bounds derived from them.
 
+use super::robust::{RobustSecondOrderCbf, StateErrors};
 use super::{Barrier, CbfKind, Constraint, DeadlockSettings, INPUT_LIMIT_MPS2};
 use crate::qp::{ClarabelSolver, DualActiveSetSolver, QpSolver};
 use crate::Vec3;
@@ -105,6 +106,66 @@ pub struct Obstacle {
     pub radius: f64,
 }
 
+/// `[safety.robust]`: bounds on what the filter cannot see (model §7, "Robust margins"). With
+/// it set, the second-order barrier's rows are computed on the measured states and tightened
+/// so that they imply the condition on the true ones ([`super::robust`]). Each bound is
+/// finite and ≥ 0 (default 0); all three 0 gives the plain rows exactly.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobustMargin {
+    /// β_p: bound on each agent's position error ‖p̂_i − p_i‖ (Euclidean, m).
+    pub position_error_m: f64,
+    /// β_v: bound on each agent's velocity error ‖v̂_i − v_i‖ (m/s).
+    pub velocity_error_mps: f64,
+    /// d: bound on each agent's disturbance acceleration ‖w_i‖ (m/s²), acting on the plant on
+    /// top of the held input.
+    pub disturbance_mps2: f64,
+}
+
+impl RobustMargin {
+    /// The keys under `safety.robust` with their values.
+    pub fn parameters(&self) -> [(&'static str, f64); 3] {
+        [
+            ("position_error_m", self.position_error_m),
+            ("velocity_error_mps", self.velocity_error_mps),
+            ("disturbance_mps2", self.disturbance_mps2),
+        ]
+    }
+
+    /// Checks that every bound is finite and ≥ 0 (errors keyed `safety.robust.…`).
+    pub fn validate(&self) -> Result<(), SafetyError> {
+        for (key, v) in self.parameters() {
+            if !(v.is_finite() && v >= 0.0) {
+                let name = match key {
+                    "position_error_m" => "robust.position_error_m",
+                    "velocity_error_mps" => "robust.velocity_error_mps",
+                    _ => "robust.disturbance_mps2",
+                };
+                return Err(SafetyError::Bad { name, value: v, why: "must be finite and ≥ 0" });
+            }
+        }
+        Ok(())
+    }
+
+    /// The bounds on a pair's relative state: E_p = 2β_p, E_v = 2β_v, D = 2d.
+    pub fn pair(&self) -> StateErrors {
+        StateErrors {
+            position_m: 2.0 * self.position_error_m,
+            velocity_mps: 2.0 * self.velocity_error_mps,
+            disturbance_mps2: 2.0 * self.disturbance_mps2,
+        }
+    }
+
+    /// The bounds on one agent's state against something fixed: β_p, β_v, d.
+    pub fn agent(&self) -> StateErrors {
+        StateErrors {
+            position_m: self.position_error_m,
+            velocity_mps: self.velocity_error_mps,
+            disturbance_mps2: self.disturbance_mps2,
+        }
+    }
+}
+
 /// Settings of the safety filter (model §7). Defaults follow the paper (model §8).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -149,6 +210,9 @@ pub struct SafetySettings {
     pub sensing_speed_limit: bool,
     /// Deadlock detection and resolution.
     pub deadlock: DeadlockSettings,
+    /// `[safety.robust]`: measurement-error and disturbance bounds the second-order barrier's
+    /// rows are tightened for (default: none, the plain rows). Only with `cbf = "second-order"`.
+    pub robust: Option<RobustMargin>,
     /// Per-agent per-axis acceleration bounds (m/s²); agent i's box is the smaller of its entry
     /// and `accel_max` (see [`SafetySettings::accel_bound`]). Empty for none. Filled from the
     /// scenario's `[[agents]]`, never read from the `[safety]` table. The braking-distance
@@ -177,10 +241,15 @@ impl Default for SafetySettings {
             speed_max_mps: None,
             sensing_speed_limit: true,
             deadlock: DeadlockSettings::default(),
+            robust: None,
             agent_accel_max: Vec::new(),
         }
     }
 }
+
+/// Why `safety.robust` is refused with another barrier kind.
+pub const ROBUST_NEEDS_SECOND_ORDER: &str =
+    "the robust margin applies to the second-order barrier (cbf = \"second-order\"); the braking and backup barriers have none";
 
 /// Errors in safety settings.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -195,13 +264,21 @@ pub enum SafetyError {
         /// What is wrong with it.
         why: &'static str,
     },
+    /// A setting that does not go with the rest (no single value is at fault).
+    #[error("safety.{name}: {why}")]
+    Conflict {
+        /// The key under `safety`.
+        name: &'static str,
+        /// What it conflicts with.
+        why: &'static str,
+    },
 }
 
 impl SafetyError {
     /// The scenario key path the error concerns (`safety.…`).
     pub fn key(&self) -> String {
         match self {
-            SafetyError::Bad { name, .. } => format!("safety.{name}"),
+            SafetyError::Bad { name, .. } | SafetyError::Conflict { name, .. } => format!("safety.{name}"),
         }
     }
 }
@@ -233,6 +310,12 @@ impl SafetySettings {
         }
         if !(self.share.is_finite() && self.share > 0.0 && self.share < 1.0) {
             return Err(SafetyError::Bad { name: "share", value: self.share, why: "must be in (0, 1)" });
+        }
+        if let Some(m) = &self.robust {
+            m.validate()?;
+            if self.cbf != CbfKind::SecondOrder {
+                return Err(SafetyError::Conflict { name: "robust", why: ROBUST_NEEDS_SECOND_ORDER });
+            }
         }
         if let Err((name, why)) = self.barrier().check_settings(self) {
             return Err(SafetyError::Bad { name, value: f64::NAN, why });
@@ -350,8 +433,12 @@ impl SafetySettings {
             .fold(self.accel_max.unwrap_or(f64::INFINITY), f64::min)
     }
 
-    /// The barrier this configuration enforces.
+    /// The barrier this configuration enforces: the kind's, or with `robust` set (and the
+    /// second-order kind) [`RobustSecondOrderCbf`].
     pub fn barrier(&self) -> Box<dyn Barrier> {
-        self.cbf.barrier(self.gamma)
+        match (self.robust, self.cbf) {
+            (Some(margin), CbfKind::SecondOrder) => Box::new(RobustSecondOrderCbf { gamma: self.gamma, margin }),
+            _ => self.cbf.barrier(self.gamma),
+        }
     }
 }
