@@ -624,3 +624,39 @@ fn with_helpers_set_what_they_say() {
     assert_eq!(sc.simulation.seed, 7);
     assert_eq!(sc.build().unwrap().steps(), 100);
 }
+
+/// `[safety.robust]` in a scenario file: parsed, validated, and bad values rejected with their
+/// key — through the validation path, and an unknown key through serde.
+#[test]
+fn robust_margin_round_trips_through_a_scenario_file() {
+    let paper = shipped("paper");
+    let anchor = "deadlock = { enabled = false }\n";
+    assert!(paper.contains(anchor));
+    let with = |table: &str| paper.replacen(anchor, &format!("{anchor}\n[safety.robust]\n{table}\n"), 1);
+    let sc =
+        Scenario::from_toml_str(&with("position_error_m = 0.05\nvelocity_error_mps = 0.1\ndisturbance_mps2 = 0.5"))
+            .unwrap();
+    let m = sc.safety.robust.expect("parsed");
+    assert_eq!((m.position_error_m, m.velocity_error_mps, m.disturbance_mps2), (0.05, 0.1, 0.5));
+    assert!(errors(&sc).is_empty(), "{:?}", errors(&sc));
+    assert!(sc.build().is_ok());
+    // Each key must be finite and ≥ 0, keyed.
+    for (key, bad) in [("position_error_m", "-0.1"), ("velocity_error_mps", "nan"), ("disturbance_mps2", "inf")] {
+        let sc = Scenario::from_toml_str(&with(&format!("{key} = {bad}"))).unwrap();
+        let e = errors(&sc);
+        assert!(e.iter().any(|e| e.starts_with(&format!("safety.robust.{key}: "))), "{key}: {e:?}");
+        assert!(sc.build().is_err(), "{key}");
+    }
+    // Another barrier kind.
+    let mut sc = Scenario::from_toml_str(&with("position_error_m = 0.05")).unwrap();
+    sc.safety.cbf = CbfKind::Braking;
+    sc.safety.accel_max = Some(5.0);
+    let e = errors(&sc);
+    assert!(
+        e.iter().any(|e| e.starts_with("safety.robust: the robust margin applies to the second-order barrier")),
+        "{e:?}"
+    );
+    // An unknown key is refused by the parser.
+    let err = Scenario::from_toml_str(&with("position_eror_m = 0.1")).unwrap_err();
+    assert!(err.to_string().contains("unknown field `position_eror_m`"), "{err}");
+}

@@ -898,6 +898,23 @@ impl Checker<'_> {
         for (k, v) in s.deadlock.parameters() {
             self.non_negative(dp.key(k), v, &format!("deadlock.{k}"), MAX_RATE);
         }
+        if let Some(m) = &s.robust {
+            let rp = p.key("robust");
+            let what = [
+                "the position-error bound β_p (m)",
+                "the velocity-error bound β_v (m/s)",
+                "the disturbance bound d (m/s²)",
+            ];
+            for ((k, v), what) in m.parameters().into_iter().zip(what) {
+                self.non_negative(rp.key(k), v, what, MAX_RATE);
+            }
+            if s.cbf != CbfKind::SecondOrder {
+                self.push(Diagnostic::error(rp, crate::safety::ROBUST_NEEDS_SECOND_ORDER).expected_found(
+                    "cbf = \"second-order\" with [safety.robust]",
+                    format!("cbf = \"{}\"", s.cbf.name()),
+                ));
+            }
+        }
         // Anything the filter itself still rejects (e.g. settings added later).
         if self.errors == 0 {
             if let Err(e) = self.sc.safety_settings().validate() {
