@@ -19,8 +19,9 @@
 //!   written; variants without trajectory.csv, with summary.json alone (`--no-trajectory
 //!   --no-figures`: like the Python peer, numbers only) and with Clarabel instead of the
 //!   default solver.
-//! - `sweep/paper`: a Monte Carlo sweep of the built-in `paper` (32 runs of 50 s, γ uniform in
-//!   [1, 3]) on every core, in process: runs per second and the time 1000 runs would take.
+//! - `sweep/paper-robust`: a Monte Carlo sweep of the built-in `paper-robust` (64 runs of 50 s:
+//!   noise, gusts and bursty loss drawn from each run's seed) on every core, in process: runs
+//!   per second and the time 1000 runs would take.
 //! - `peer/python-paper` (with `--peers`): the Python reference of bench/peers/ (numpy + a
 //!   cvxopt QP each step), as a process, with its ratio to `skein run paper`. Skipped, with a
 //!   note, when python3 cannot import numpy and cvxopt.
@@ -83,7 +84,7 @@ pub fn case_names() -> Vec<String> {
         ]
         .map(String::from),
     );
-    v.push("sweep/paper".into());
+    v.push("sweep/paper-robust".into());
     v.push("peer/python-paper".into());
     v
 }
@@ -278,8 +279,8 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
     }
 
     // A Monte Carlo sweep of the paper on every core.
-    if wanted("sweep/paper") {
-        progress("sweep/paper");
+    if wanted("sweep/paper-robust") {
+        progress("sweep/paper-robust");
         say(sweep_case(opts.quick)?, &mut cases);
     }
 
@@ -506,17 +507,17 @@ fn sphere_swap_case(name: &str, n: usize, quick: bool) -> Result<Case> {
     Ok(Case { name: name.into(), median_s: med, extra })
 }
 
-/// `sweep/paper`: runs of the built-in `paper` (5 agents, 50 s) with γ uniform in [1, 3], on
-/// every core, as `skein sweep paper --runs 32 --seed 1 --vary 'safety.gamma=uniform(1,3)'`
+/// `sweep/paper-robust`: runs of the built-in `paper-robust` (5 agents, 50 s, measurement
+/// noise, gusts and bursty loss) on every core, as `skein sweep paper-robust --runs 64 --seed 1`
 /// runs them (validation of every run first, then the runs; no files). The median is the
 /// sweep's wall time per run; `runs_per_s` and the time 1000 such runs would take follow.
 fn sweep_case(quick: bool) -> Result<Case> {
-    let runs: u64 = if quick { 4 } else { 32 };
-    let mut vary = vec![crate::sweep::vary::parse_spec("safety.gamma=uniform(1,3)").map_err(anyhow::Error::msg)?];
+    let runs: u64 = if quick { 4 } else { 64 };
+    let mut vary = Vec::new();
     if quick {
         vary.push(crate::sweep::vary::parse_spec("simulation.duration_s=choice(5)").map_err(anyhow::Error::msg)?);
     }
-    let plan = crate::sweep::Sweep::plan("paper", runs, 1, vary, None)?;
+    let plan = crate::sweep::Sweep::plan("paper-robust", runs, 1, vary, None)?;
     let indices: Vec<u64> = (0..runs).collect();
     let t0 = Instant::now();
     let (rows, timing) = plan.execute(&indices, None)?;
@@ -533,7 +534,7 @@ fn sweep_case(quick: bool) -> Result<Case> {
     extra.insert("completed".into(), json!(summary.counts.completed));
     extra.insert("with_violation".into(), json!(summary.counts.with_violation));
     extra.insert("threads".into(), json!(rayon::current_num_threads()));
-    Ok(Case { name: "sweep/paper".into(), median_s: wall / runs as f64, extra })
+    Ok(Case { name: "sweep/paper-robust".into(), median_s: wall / runs as f64, extra })
 }
 
 /// The paper scenario with Clarabel instead of the default dedicated solver, as a TOML file in
@@ -641,7 +642,7 @@ fn table(cases: &[Case]) -> String {
                 c.extra.get("qp_solver").and_then(Value::as_str).unwrap_or("?"),
                 fmt_s(g("simulation_s").unwrap_or(f64::NAN))
             ),
-            "sweep/paper" => format!(
+            "sweep/paper-robust" => format!(
                 "per run; {:.1} runs/s on {} threads ({} runs of {} s in {}; 1000 runs ≈ {}), run loop median {}",
                 g("runs_per_s").unwrap_or(f64::NAN),
                 c.extra["threads"],

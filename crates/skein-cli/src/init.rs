@@ -92,6 +92,11 @@ pub const SAFETY_KEYS: &[KeyDoc] = &[
     unset("altitude_max_m", "50.0", "ceiling (m); unset: none"),
     unset("speed_max_mps", "8.0", "speed limit ‖v_i‖ ≤ v_max (m/s); unset: none"),
     key("sensing_speed_limit", "with a sensing range, hold agents to the speed the range can protect (false: off)"),
+    unset(
+        "robust",
+        "{ position_error_m = 0.1, velocity_error_mps = 0.1, disturbance_mps2 = 0.5 }",
+        "second-order barrier on measured states, tightened for these error and disturbance bounds (docs/model.md §7.10); unset: none",
+    ),
 ];
 
 /// The comments of `[safety.deadlock]` ([`skein::safety::DeadlockSettings`]).
@@ -116,7 +121,7 @@ pub const SIMULATION_KEYS: &[KeyDoc] = &[
         "windows",
         "steady-state windows [start, end) (s) whose largest tracking error is reported, e.g. [[15.0, 20.0]]",
     ),
-    key("seed", "seed of every random topology or switching signal without its own seed"),
+    key("seed", "seed of every random topology or switching signal without its own seed, and of every perturbation"),
 ];
 
 /// The duration of the full template's run (s): `duration_s` has no default.

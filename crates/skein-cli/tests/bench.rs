@@ -25,15 +25,15 @@ fn bench_json_lists_named_cases_with_medians() {
     assert_eq!(cases[1]["agents"], 10);
 }
 
-/// `sweep/paper` reports runs per second and the projection to 1000 runs.
+/// `sweep/paper-robust` reports runs per second and the projection to 1000 runs.
 #[test]
 fn bench_sweep_reports_runs_per_second() {
     let tmp = tempfile::tempdir().unwrap();
-    let out = skein(tmp.path(), &["bench", "--json", "--quick", "--cases", "sweep/paper"]);
+    let out = skein(tmp.path(), &["bench", "--json", "--quick", "--cases", "sweep/paper-robust"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let cases: Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
     let c = &cases[0];
-    assert_eq!(c["name"], "sweep/paper");
+    assert_eq!(c["name"], "sweep/paper-robust");
     assert_eq!(c["runs"], 4);
     assert_eq!(c["completed"], 4);
     assert!(c["runs_per_s"].as_f64().unwrap() > 0.0, "{c}");
