@@ -79,7 +79,8 @@ fn results_do_not_depend_on_threads_or_shards() {
     assert_eq!(runs.lines().count(), 10);
     assert!(runs.starts_with(
         "run,seed,safety.gamma,gains.k3,status,min_distance_m,violations,violation_episodes,infeasible_steps,\
-         failed_steps,\"tracking_max_m[1,2)\",\"tracking_max_m[3,4)\",final_tracking_error_m,deadlock_events\n"
+         failed_steps,\"tracking_max_m[1,2)\",\"tracking_max_m[3,4)\",final_tracking_error_m,deadlock_events,\
+         max_position_error_m,max_velocity_error_mps,max_wind_mps2,messages_lost,max_message_age_s,terms_without_message\n"
     ));
     assert!(!runs.contains("wall"), "no wall time in runs.csv");
     let summary: serde_json::Value = serde_json::from_str(&read(&dir.join("one/summary.json"))).unwrap();

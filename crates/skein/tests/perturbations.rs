@@ -251,6 +251,11 @@ fn failures_and_dropouts_are_counted_and_avoided() {
         let m = s.perturbations.unwrap().messages.unwrap();
         // UAV 3 sends on its out-links of any topology (3→5 in G1, 3→4 in G2, 3→2 in G3).
         assert_eq!(m.not_sent, 3 * (4001 - 2100), "{mode}");
+        // Perfect links or none: a dropped-out agent sends nothing either way.
+        let mut without = sc.clone();
+        without.links = None;
+        let (a, b) = (run(&sc).1, run(&without).1);
+        assert!(a.p == b.p, "{mode}: a dropped agent still sent without [links]");
     }
 }
 

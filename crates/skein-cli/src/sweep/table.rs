@@ -435,7 +435,8 @@ mod tests {
         assert_eq!(
             h.join(","),
             "run,seed,safety.gamma,status,min_distance_m,violations,violation_episodes,infeasible_steps,failed_steps,\
-             tracking_max_m[10,20),tracking_max_m[40,50),final_tracking_error_m,deadlock_events"
+             tracking_max_m[10,20),tracking_max_m[40,50),final_tracking_error_m,deadlock_events,max_position_error_m,\
+             max_velocity_error_mps,max_wind_mps2,messages_lost,max_message_age_s,terms_without_message"
         );
         let row = Row {
             run: 3,
@@ -452,6 +453,12 @@ mod tests {
                 Cell::Float(0.011),
                 Cell::Float(1e-9),
                 Cell::Int(2),
+                Cell::Float(0.21),
+                Cell::Float(0.2),
+                Cell::Float(1.3),
+                Cell::Int(6400),
+                Cell::Float(0.25),
+                Cell::Missing,
             ],
         };
         let text = runs_csv(&h, std::slice::from_ref(&row));

@@ -586,7 +586,11 @@ pub const MAX_DELAY_STEPS: u32 = 100_000;
 impl Checker<'_> {
     /// A probability in [0, 1].
     fn probability(&mut self, path: KeyPath, v: f64, what: &str) -> bool {
-        if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+        if !v.is_finite() {
+            self.error(path, format!("{what} must be a finite number"), "a probability in [0, 1]", num(v));
+            return false;
+        }
+        if !(0.0..=1.0).contains(&v) {
             self.error(path, format!("{what} must be a probability"), "a number in [0, 1]", num(v));
             return false;
         }

@@ -338,6 +338,7 @@ impl<P: Plant> System<P> {
                 ev: vec![Vec3::zeros(); n],
                 u_hat: vec![Vec3::zeros(); n],
                 protocol: vec![Vec3::zeros(); n],
+                received: Vec::new(),
                 u: vec![Vec3::zeros(); n],
                 metrics: Metrics::new(&self.sim.windows, safety, cbf, n, self.sim.dt_s, self.world.cfg.affect_safety()),
                 qp: QpStats { solver, ..QpStats::default() },
@@ -518,17 +519,18 @@ impl<P: Plant> System<P> {
         let ctrl = &self.controller;
         // Protocol inputs first: a diverging one stops the run before any filter sees it.
         let w = &mut st.work;
-        if self.world.cfg.links.is_some() {
+        if self.world.links_cfg.is_some() {
             // Each neighbour's last message received on its link, if there is one.
             let ws = &mut st.world;
+            let received = &mut w.received;
             for i in 0..n {
-                let mut received = Vec::with_capacity(g.in_neighbours(i).len());
+                received.clear();
                 for &(j, a) in g.in_neighbours(i) {
                     if let Some(e) = self.world.message(ws, i, j, k) {
                         received.push((a, e));
                     }
                 }
-                w.u_hat[i] = protocol_input(ctrl.gains(), w.errors[i], w.refs[i].a, received.into_iter());
+                w.u_hat[i] = protocol_input(ctrl.gains(), w.errors[i], w.refs[i].a, received.iter().copied());
             }
         } else {
             for i in 0..n {
@@ -773,6 +775,8 @@ struct Work {
     u_hat: Vec<Vec3>,
     /// The protocol inputs, when a stage turns them into û in place.
     protocol: Vec<Vec3>,
+    /// One agent's messages as received (weight, error), with lossy links.
+    received: Vec<(f64, TrackingError)>,
     u: Vec<Vec3>,
     metrics: Metrics,
     qp: QpStats,

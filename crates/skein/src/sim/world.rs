@@ -346,6 +346,9 @@ type LinkSpec = (usize, usize, Vec<(u64, u64)>);
 #[derive(Debug, Clone)]
 pub(crate) struct World {
     pub cfg: Perturbations,
+    /// The links messages travel on: `[links]`, or perfect ones when agents drop out (their
+    /// neighbours keep the last message they sent, as with any link).
+    pub links_cfg: Option<Links>,
     dt: f64,
     /// Links by receiver: (sender, link index), by sender.
     by_receiver: Vec<Vec<(usize, usize)>>,
@@ -390,7 +393,8 @@ impl World {
     pub fn new(cfg: Perturbations, topologies: &[Topology], n: usize, dt: f64) -> Self {
         let mut by_receiver: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
         let mut links = Vec::new();
-        if let Some(l) = &cfg.links {
+        let links_cfg = cfg.links.clone().or_else(|| (!cfg.dropouts.is_empty()).then(Links::default));
+        if let Some(l) = &links_cfg {
             let mut edges = std::collections::BTreeSet::new();
             for g in topologies {
                 for i in 0..n {
@@ -416,7 +420,7 @@ impl World {
                 dropout[d.agent - 1] = Some((step_at(d.at_s, dt), *d));
             }
         }
-        Self { cfg, dt, by_receiver, links, dropout }
+        Self { cfg, links_cfg, dt, by_receiver, links, dropout }
     }
 
     /// A fresh world state for a run seeded by `seed`.
@@ -461,8 +465,7 @@ impl World {
             last_cmd: vec![Vec3::zeros(); n],
             report: PerturbationReport {
                 messages: self
-                    .cfg
-                    .links
+                    .links_cfg
                     .as_ref()
                     .map(|_| MessageReport { links: self.links.len(), ..MessageReport::default() }),
                 dropouts,
@@ -539,7 +542,7 @@ impl World {
     /// Communication at step `k`: every agent that has not dropped out sends its error
     /// `errors[j]` on each link that is up; messages arrive as the links decide.
     pub fn communicate(&self, ws: &mut WorldState, k: u64, errors: &[TrackingError]) {
-        let Some(cfg) = &self.cfg.links else { return };
+        let Some(cfg) = &self.links_cfg else { return };
         let m = ws.report.messages.as_mut().expect("links have a report");
         for link in &mut ws.links {
             let j = link.from;
@@ -587,7 +590,7 @@ impl World {
         let m = ws.report.messages.as_mut().expect("links have a report");
         let used = link.latest.and_then(|(sent, e)| {
             let age = (k - sent) as f64 * self.dt;
-            self.cfg.links.as_ref().and_then(|l| l.max_age_s).is_none_or(|a| age <= a).then_some((age, e))
+            self.links_cfg.as_ref().and_then(|l| l.max_age_s).is_none_or(|a| age <= a).then_some((age, e))
         });
         match used {
             Some((age, e)) => {
