@@ -6,14 +6,19 @@
 //!
 //! ```text
 //! σ   ← schedule.mode_at_step(k)                 // switches sit on step boundaries
-//! 1. observe    r_i ← plan.reference(i, t); e_i ← (p_i − r_ip, v_i − r_iv)     model §4
+//! 1. observe    r_i ← plan.reference(i, t); e_i ← (p̂_i − r_ip, v̂_i − r_iv)     model §4
+//!               (p̂, v̂ the measured states: the truth, or with noise, model §9); every
+//!               agent sends e_i on its links, which deliver, delay or lose it (model §9)
 //! 2. control    û_i ← protocol(e_i, messages e_j of G_σ's in-neighbours)       paper eq. 3
 //!               û_i ← deadlock rule(û_i)             model §7, only with the filter on
 //!               u*_i ← filter: agent i's QP against what it senses (decentralized, after
 //!                      the world's neighbour search), or one joint QP (centralized)
+//!               dropped-out agents: u*_i ← their autopilot's input (model §9)
+//!    actuate    a_i ← actuator(u*_i) (lag, saturation); w_i ← wind          model §9
 //! 3. measure    closest pair, violations, clearances, tracking windows at t (true states)
-//! 4. record     observer.frame(t, p, v, u*, û, r)
-//! 5. integrate  plant step of every agent under u*_i for dt    model §2 (not at the last sample)
+//! 4. record     observer.frame(t, p, v, u*, û, r, and what the world perturbed)
+//! 5. integrate  plant step of every agent under a_i + w_i (u*_i in an ideal world) for dt
+//!               model §2 (not at the last sample)
 //! ```
 //!
 //! Stage 2 runs the [`AgentController`] stages over the swarm: [`AgentController::protocol`],
