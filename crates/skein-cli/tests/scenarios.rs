@@ -233,6 +233,53 @@ fn survey_uses_generators_and_per_agent_limits() {
 }
 
 /// A swarm too large for memory is refused at once, from arithmetic, with the numbers.
+/// paper-robust: the perturbations report what they did and stay within their settings, the
+/// violations the unmargined filter lets through are attributed to the perturbed world, what
+/// the controllers measured is recorded beside the truth within the noise's bound, and the
+/// robust position margin at that bound keeps D_s in the same run.
+#[test]
+fn paper_robust_reports_its_perturbations_and_the_margin_keeps_ds() {
+    let (tmp, s, _) = run(&[&scenario("paper-robust")]);
+    let p = &s["perturbations"];
+    let bound = 0.15 * 3f64.sqrt();
+    assert!(f(p, "max_position_error_m") > 0.1 && f(p, "max_position_error_m") <= bound, "{p}");
+    assert!(f(p, "max_velocity_error_mps") <= bound);
+    assert!(f(p, "max_wind_mps2") > 0.2);
+    let m = &p["messages"];
+    let lost = f(m, "lost") / f(m, "sent");
+    assert!((0.07..0.13).contains(&lost), "10 % bursty loss, got {lost}");
+    assert!(f(m, "max_age_used_s") > 0.0);
+    let violations = s["violations"].as_u64().unwrap();
+    assert!(violations > 0, "the unmargined filter lets pairs in under noise (seed 0)");
+    for e in s["violation_episodes"].as_array().unwrap() {
+        assert_eq!(e["cause"], "perturbed", "{e}");
+    }
+    // trajectory.csv: each agent's 15 standard columns, then p̂, v̂, the actuator's output and
+    // the wind.
+    let csv = std::fs::read_to_string(tmp.path().join("o/trajectory.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    assert_eq!(header.len(), 2 + 5 * (15 + 12));
+    assert_eq!(&header[17..20], &["pmeas_x1", "pmeas_y1", "pmeas_z1"]);
+    assert_eq!(&header[26..29], &["wind_x1", "wind_y1", "wind_z1"]);
+    for line in csv.lines().skip(1).step_by(97) {
+        let c: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+        for i in 0..5 {
+            let at = 2 + 27 * i;
+            for ax in 0..3 {
+                assert!((c[at + 15 + ax] - c[at + ax]).abs() <= 0.15, "agent {} axis {ax}: {line}", i + 1);
+            }
+        }
+    }
+    // The same run with the robust position margin at the noise's bound keeps D_s.
+    let text =
+        std::fs::read_to_string(scenario("paper-robust")).unwrap() + "\n[safety.robust]\nposition_error_m = 0.26\n";
+    std::fs::write(tmp.path().join("margin.toml"), text).unwrap();
+    let (_, r, _) = run(&[tmp.path().join("margin.toml").to_str().unwrap()]);
+    assert_eq!(r["violations"], 0, "{}", r["min_distance_m"]);
+    assert_eq!(r["qp"]["infeasible_steps"], 0);
+    assert!(f(&r, "min_distance_m") > f(&s, "min_distance_m"));
+}
+
 #[test]
 fn oversized_swarm_is_refused_before_allocating() {
     let tmp = tempfile::tempdir().unwrap();
