@@ -302,3 +302,35 @@ then = "hover"
     let typo = text.replace("gust_tau_s = 0.0", "gust_tau = 1.0");
     assert!(Scenario::from_toml_str(&typo).unwrap_err().to_string().contains("gust_tau"));
 }
+
+/// A system assembled in code, bypassing scenario validation, still refuses perturbations it
+/// could not run — a negative noise bound would make the truncated draws loop for ever — with
+/// the key.
+#[test]
+fn systems_refuse_perturbations_they_cannot_run() {
+    let mut sc = paper(1.0);
+    sc.disturbances = Some(Disturbances {
+        measurement: Some(MeasurementNoise {
+            position_sigma_m: 0.1,
+            position_bound_m: Some(-1.0),
+            ..Default::default()
+        }),
+        ..Disturbances::default()
+    });
+    assert!(sc.build().is_err(), "validation refuses it");
+    // The parts as the scenario would build them, handed to System::new directly.
+    let system_parts = skein::sim::SystemParts {
+        name: "x".into(),
+        initial_p: sc.initial_positions(),
+        initial_v: vec![Vec3::zeros(); 5],
+        topologies: sc.build_topologies().unwrap(),
+        switching: sc.switching_signal().unwrap(),
+        plan: sc.build_plan().unwrap(),
+        gains: sc.gains,
+        safety: sc.safety_settings(),
+        sim: sc.simulation.clone(),
+        perturbations: sc.perturbations(),
+    };
+    let e = skein::sim::System::new(system_parts).err().expect("System::new refuses a negative bound");
+    assert_eq!(e.key(), "disturbances.measurement.position_bound_m", "{e}");
+}

@@ -119,7 +119,7 @@ impl SimError {
         }
     }
 
-    fn bad(key: impl Into<String>, value: f64, why: impl Into<String>) -> Self {
+    pub(crate) fn bad(key: impl Into<String>, value: f64, why: impl Into<String>) -> Self {
         SimError::Bad { key: key.into(), value, why: why.into() }
     }
 
@@ -239,6 +239,7 @@ impl<P: Plant> System<P> {
                 return Err(SimError::bad(format!("gains.{name}"), k, "gains must be finite and ≥ 0"));
             }
         }
+        parts.perturbations.check(n)?;
         let world = World::new(parts.perturbations, &parts.topologies, n, sim.dt_s);
         let mut columns = plant.columns().to_vec();
         columns.extend(world.columns());

@@ -250,6 +250,87 @@ impl Perturbations {
     }
 }
 
+impl Perturbations {
+    /// The checks a [`crate::sim::System`] needs to run (scenario validation makes them too,
+    /// placed at their lines): for `n` agents, every σ, bound, time constant, probability, agent
+    /// and time in range — a bound below σ/4 would make the truncated draws (rejection) crawl,
+    /// a negative one would never end.
+    pub fn check(&self, n: usize) -> Result<(), super::SimError> {
+        use super::SimError;
+        let bad = |key: &str, v: f64, why: &str| Err(SimError::bad(key, v, why));
+        let d = &self.disturbances;
+        if let Some(m) = d.measurement {
+            for (key, sigma, bkey, bound) in [
+                ("position_sigma_m", m.position_sigma_m, "position_bound_m", m.position_bound_m),
+                ("velocity_sigma_mps", m.velocity_sigma_mps, "velocity_bound_mps", m.velocity_bound_mps),
+            ] {
+                if !(sigma.is_finite() && sigma >= 0.0) {
+                    return bad(&format!("disturbances.measurement.{key}"), sigma, "must be finite and ≥ 0");
+                }
+                if let Some(b) = bound.filter(|b| !(b.is_finite() && *b > 0.0 && *b >= 0.25 * sigma)) {
+                    return bad(&format!("disturbances.measurement.{bkey}"), b, "must be finite, > 0 and ≥ σ/4");
+                }
+            }
+        }
+        if let Some(w) = d.wind {
+            if let Some(&x) = w.mean_mps2.iter().find(|x| !x.is_finite()) {
+                return bad("disturbances.wind.mean_mps2", x, "must be finite");
+            }
+            if !(w.gust_sigma_mps2.is_finite() && w.gust_sigma_mps2 >= 0.0) {
+                return bad("disturbances.wind.gust_sigma_mps2", w.gust_sigma_mps2, "must be finite and ≥ 0");
+            }
+            if !(w.gust_tau_s.is_finite() && w.gust_tau_s > 0.0) {
+                return bad("disturbances.wind.gust_tau_s", w.gust_tau_s, "must be finite and > 0");
+            }
+        }
+        if let Some(a) = d.actuator {
+            if let Some(m) = a.accel_max_mps2.filter(|m| !(m.is_finite() && *m > 0.0)) {
+                return bad("disturbances.actuator.accel_max_mps2", m, "must be finite and > 0");
+            }
+            if let Some(t) = a.lag_tau_s.filter(|t| !(t.is_finite() && *t >= 0.0)) {
+                return bad("disturbances.actuator.lag_tau_s", t, "must be finite and ≥ 0");
+            }
+        }
+        if let Some(l) = &self.links {
+            let probabilities: Vec<(&str, f64)> = match l.loss {
+                None => Vec::new(),
+                Some(Loss::Bernoulli { p }) => vec![("p", p)],
+                Some(Loss::GilbertElliott { p_gb, p_bg, loss_good, loss_bad }) => {
+                    vec![("p_gb", p_gb), ("p_bg", p_bg), ("loss_good", loss_good), ("loss_bad", loss_bad)]
+                }
+            };
+            for (key, p) in probabilities {
+                if !(0.0..=1.0).contains(&p) {
+                    return bad(&format!("links.loss.{key}"), p, "must be a probability in [0, 1]");
+                }
+            }
+            if let Some(a) = l.max_age_s.filter(|a| a.is_nan() || *a <= 0.0) {
+                return bad("links.max_age_s", a, "must be > 0");
+            }
+            for (k, f) in l.failures.iter().enumerate() {
+                if !(1..=n).contains(&f.from) || !(1..=n).contains(&f.to) {
+                    return bad(&format!("links.failures[{k}]"), f.from.max(f.to) as f64, "no such agent");
+                }
+                if !(f.start_s >= 0.0 && f.end_s > f.start_s) {
+                    return bad(&format!("links.failures[{k}].end_s"), f.end_s, "must come after start_s ≥ 0");
+                }
+            }
+        }
+        for (k, x) in self.dropouts.iter().enumerate() {
+            if !(1..=n).contains(&x.agent) {
+                return bad(&format!("dropouts[{k}].agent"), x.agent as f64, "no such agent");
+            }
+            if !(x.at_s.is_finite() && x.at_s >= 0.0) {
+                return bad(&format!("dropouts[{k}].at_s"), x.at_s, "must be finite and ≥ 0");
+            }
+            if !(x.hover_tau_s.is_finite() && x.hover_tau_s > 0.0) {
+                return bad(&format!("dropouts[{k}].hover_tau_s"), x.hover_tau_s, "must be finite and > 0");
+            }
+        }
+        Ok(())
+    }
+}
+
 /// What the perturbations did over a run (`summary.json`, `perturbations`).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct PerturbationReport {
