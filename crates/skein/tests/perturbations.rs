@@ -334,3 +334,108 @@ fn systems_refuse_perturbations_they_cannot_run() {
     let e = skein::sim::System::new(system_parts).err().expect("System::new refuses a negative bound");
     assert_eq!(e.key(), "disturbances.measurement.position_bound_m", "{e}");
 }
+
+/// Random perturbed worlds nobody tuned — every kind of perturbation at random strengths, both
+/// filter modes, with and without the robust margin — never panic or hang, reproduce bit for
+/// bit, keep their reports consistent with their settings, and explain every violation (in a
+/// world that perturbs the filter's assumptions, `perturbed`; never `unexplained`).
+/// `SKEIN_RANDOM_WORLDS=N` runs N instead of 40.
+#[test]
+fn random_perturbed_worlds_are_reported_truthfully() {
+    use rand::{Rng, SeedableRng};
+    use skein::sim::ViolationCause;
+    let count: u64 = std::env::var("SKEIN_RANDOM_WORLDS").ok().and_then(|v| v.parse().ok()).unwrap_or(40);
+    for case in 0..count {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(case);
+        let mut sc = paper(30.0);
+        sc.simulation.seed = rng.random();
+        if rng.random_bool(0.5) {
+            sc.safety.mode = skein::safety::FilterMode::Decentralized;
+        }
+        let bound = rng.random_bool(0.5).then(|| rng.random_range(0.02..0.3));
+        let sigma = rng.random_range(0.0..0.1);
+        let measurement = rng.random_bool(0.7).then(|| MeasurementNoise {
+            position_sigma_m: sigma,
+            velocity_sigma_mps: rng.random_range(0.0..0.1),
+            position_bound_m: bound.map(|b: f64| b.max(0.25 * sigma)),
+            velocity_bound_mps: None,
+        });
+        let wind = rng.random_bool(0.6).then(|| Wind {
+            mean_mps2: [rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5), rng.random_range(-0.2..0.2)],
+            gust_sigma_mps2: rng.random_range(0.0..0.5),
+            gust_tau_s: rng.random_range(0.2..5.0),
+        });
+        let actuator = rng.random_bool(0.4).then(|| Actuator {
+            accel_max_mps2: rng.random_bool(0.5).then(|| rng.random_range(3.0..20.0)),
+            lag_tau_s: rng.random_bool(0.5).then(|| rng.random_range(0.0..0.3)),
+        });
+        sc.disturbances = Some(Disturbances { measurement, wind, actuator });
+        let full_loss = rng.random_bool(0.1);
+        if rng.random_bool(0.7) {
+            let loss = if full_loss {
+                Some(Loss::Bernoulli { p: 1.0 })
+            } else if rng.random_bool(0.5) {
+                Some(Loss::Bernoulli { p: rng.random_range(0.0..0.5) })
+            } else {
+                Some(Loss::GilbertElliott {
+                    p_gb: rng.random_range(0.0..0.1),
+                    p_bg: rng.random_range(0.05..0.5),
+                    loss_good: rng.random_range(0.0..0.05),
+                    loss_bad: rng.random_range(0.5..1.0),
+                })
+            };
+            let start = rng.random_range(0.0..25.0);
+            sc.links = Some(Links {
+                delay_steps: rng.random_range(0..6),
+                jitter_steps: rng.random_range(0..4),
+                loss,
+                max_age_s: rng.random_bool(0.3).then(|| rng.random_range(0.05..2.0)),
+                failures: vec![LinkFailure {
+                    from: 1,
+                    to: 2,
+                    start_s: start,
+                    end_s: start + rng.random_range(0.5..5.0),
+                }],
+            });
+        }
+        if rng.random_bool(0.3) {
+            let then = if rng.random_bool(0.5) { AfterDropout::Hover } else { AfterDropout::Hold };
+            sc.dropouts = vec![Dropout {
+                agent: rng.random_range(1..=5),
+                at_s: rng.random_range(0.0..28.0),
+                then,
+                hover_tau_s: 1.0,
+            }];
+        }
+        if rng.random_bool(0.3) {
+            sc.safety.robust = Some(skein::safety::RobustMargin {
+                position_error_m: bound.map_or(0.1, |b| b * 3f64.sqrt()),
+                velocity_error_mps: 0.0,
+                disturbance_mps2: 0.0,
+            });
+        }
+        let what = format!("case {case} (mode {:?}, robust {})", sc.safety.mode, sc.safety.robust.is_some());
+        let system = sc.build().unwrap_or_else(|e| panic!("{what}: {e}"));
+        let s = system.run(&mut NoObserver);
+        assert_eq!(s, system.run(&mut NoObserver), "{what}: not reproducible");
+        // Nothing drawn on: the ideal world, with no report.
+        let Some(r) = s.perturbations.as_ref() else {
+            assert!(!sc.perturbations().any(), "{what}: a perturbed run reports");
+            assert!(s.violation_episodes.iter().all(|e| e.cause != ViolationCause::Unexplained), "{what}");
+            continue;
+        };
+        if let Some(b) = sc.disturbances.as_ref().and_then(|d| d.measurement).and_then(|m| m.position_bound_m) {
+            assert!(r.max_position_error_m <= b * 3f64.sqrt() + 1e-12, "{what}");
+        }
+        if let Some(m) = &r.messages {
+            assert!(m.lost <= m.sent, "{what}");
+            assert_eq!((m.sent + m.not_sent) % (system.steps() + 1), 0, "{what}: every link, every step");
+            if full_loss && sc.links.is_some() {
+                assert_eq!(m.terms_used, 0, "{what}");
+            }
+        }
+        for e in &s.violation_episodes {
+            assert_ne!(e.cause, ViolationCause::Unexplained, "{what}: {e:?}");
+        }
+    }
+}
