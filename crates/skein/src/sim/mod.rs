@@ -422,9 +422,7 @@ impl<P: Plant> System<P> {
         self.observe(st, t);
         let (report, bad) = self.control(st, t, mode);
         if self.world.has_dropouts() {
-            let (_, v) = st.world.seen(&st.p, &st.v);
-            let v = v.to_vec();
-            self.world.override_dropped(&mut st.world, k, &v, &mut st.work.u, &mut st.work.u_hat);
+            self.world.override_dropped(&mut st.world, k, &st.v, &mut st.work.u, &mut st.work.u_hat);
         }
         self.world.actuate(&mut st.world, &st.work.u);
         self.measure(st, t, report);

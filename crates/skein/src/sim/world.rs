@@ -687,8 +687,8 @@ impl World {
     }
 
     /// Dropped-out agents at step `k`: their input becomes their autopilot's (hold: the input
-    /// of the step before the dropout; hover), in `u` and `u_hat` alike; `v` is what they
-    /// measure of their own velocity.
+    /// of the step before the dropout; hover on what they measure of their own velocity — `v`,
+    /// the true velocities, without measurement noise), in `u` and `u_hat` alike.
     pub fn override_dropped(&self, ws: &mut WorldState, k: u64, v: &[Vec3], u: &mut [Vec3], u_hat: &mut [Vec3]) {
         for (i, d) in self.dropout.iter().enumerate() {
             let Some((at, d)) = d else { continue };
@@ -698,7 +698,7 @@ impl World {
             let input = match d.then {
                 // The input it applied at the step before (none at t = 0).
                 AfterDropout::Hold => *ws.held[i].get_or_insert(ws.last_cmd[i]),
-                AfterDropout::Hover => -v[i] / d.hover_tau_s,
+                AfterDropout::Hover => -(if ws.v.is_empty() { v[i] } else { ws.v[i] }) / d.hover_tau_s,
             };
             u[i] = input;
             u_hat[i] = input;
@@ -708,11 +708,14 @@ impl World {
     /// The actuators and the wind at step `k`: from the commanded inputs `u`, what each plant
     /// gets over the step, into `ws.delivered` (actuator) and `ws.wind`.
     pub fn actuate(&self, ws: &mut WorldState, u: &[Vec3]) {
-        if !self.perturbs_plant() && !self.has_dropouts() {
+        // A dropout that holds takes the command of the step before.
+        if self.has_dropouts() {
+            ws.last_cmd.copy_from_slice(u);
+        }
+        if !self.perturbs_plant() {
             return;
         }
         let d = &self.cfg.disturbances;
-        ws.last_cmd.copy_from_slice(u);
         let r = &mut ws.report;
         match d.actuator {
             Some(a) => {
