@@ -220,7 +220,7 @@ fn part_name(p: Part) -> &'static str {
     }
 }
 
-fn verdict(r: &AnalysisReport) -> String {
+pub fn verdict(r: &AnalysisReport) -> String {
     let failing: Vec<&str> =
         r.topologies.iter().filter(|t| t.theorem1.is_some_and(|t| !t.holds)).map(|t| t.name.as_str()).collect();
     if !failing.is_empty() {

@@ -11,6 +11,7 @@
 
 mod analyze;
 mod bench;
+mod html;
 mod plots;
 mod record;
 mod report;
@@ -64,6 +65,19 @@ enum Command {
         /// Number of agents of a generated built-in (sphere-swap; default 1000).
         #[arg(long)]
         agents: Option<usize>,
+        /// Also write report.html: the summary, the analysis, the figures and a 3-D replay, in
+        /// one file that opens offline.
+        #[arg(long)]
+        report: bool,
+    },
+    /// Write report.html for a finished run from its outputs (summary.json, scenario.toml,
+    /// trajectory.csv and the figures in OUT_DIR).
+    Report {
+        /// The run's output folder.
+        dir: PathBuf,
+        /// Print only errors.
+        #[arg(long)]
+        quiet: bool,
     },
     /// Check scenario files without running them: every problem with FILE:LINE:COL, key path,
     /// expected and found. Exit status 2 when any is invalid.
@@ -238,17 +252,28 @@ fn main() -> ExitCode {
 
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory, no_figures, agents } => {
+        Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory, no_figures, agents, report } => {
             let overrides = load::Overrides { duration_s: duration, no_trajectory };
             let (name, sc) = load::load_sized(&scenario, agents, overrides)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(&name));
-            let outputs = Outputs { trajectory: !no_trajectory, figures: !no_figures };
-            let (summary, figures) = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), outputs)?;
+            let outputs = Outputs { trajectory: !no_trajectory, figures: !no_figures, report };
+            let progress = !quiet && std::io::stderr().is_terminal();
+            let (summary, figures) = run_to(&sc, &dir, !no_cbf, progress, outputs)?;
             note_figures(figures.as_ref());
             if !quiet {
                 out!("{}", report::summary_text(&summary, &sc, Some(&dir), figures.as_ref()))?;
+                if report {
+                    outln!("  report          {}", dir.join("report.html").display())?;
+                }
             }
             diverged(&summary)
+        }
+        Command::Report { dir, quiet } => {
+            let path = report_from(&dir)?;
+            if !quiet {
+                outln!("wrote {}", path.display())?;
+            }
+            Ok(())
         }
         Command::Validate { scenarios, strict, quiet } => {
             skein_cli::validate::run(&scenarios, &skein_cli::validate::ValidateOptions { strict, quiet })
@@ -392,18 +417,21 @@ fn load_with(spec: &str, duration: Option<f64>) -> Result<(String, Scenario)> {
     Ok(load::load_with(spec, load::Overrides { duration_s: duration, ..Default::default() })?)
 }
 
-/// Which optional outputs a run writes (summary.json and timing.json are always written).
+/// Which optional outputs a run writes (summary.json, timing.json and scenario.toml are always
+/// written).
 #[derive(Debug, Clone, Copy)]
 pub struct Outputs {
     /// trajectory.csv.
     pub trajectory: bool,
     /// The SVG figures.
     pub figures: bool,
+    /// report.html.
+    pub report: bool,
 }
 
 impl Outputs {
-    /// Everything.
-    pub const ALL: Outputs = Outputs { trajectory: true, figures: true };
+    /// trajectory.csv and the figures.
+    pub const ALL: Outputs = Outputs { trajectory: true, figures: true, report: false };
 }
 
 /// Says on stderr which figures were not drawn and why (with --quiet too, like warnings).
@@ -437,13 +465,21 @@ pub fn run_to(
     let columns = system.columns();
     let mut rec = record::Recorder::new(system.agents(), system.steps(), csv.as_deref(), columns, progress)?;
     rec.keep_plot_data(outputs.figures);
+    if outputs.report {
+        rec.replay = Some(html::replay::Replay::new(system.agents(), system.steps()));
+    }
     let summary = system.run(&mut rec);
     // The figures and summary are made while the writer thread finishes trajectory.csv.
+    let replay = rec.replay.take();
     let (plot, csv) = rec.finish();
     let json = serde_json::to_string_pretty(&summary)?;
     let timing = serde_json::to_string_pretty(&summary.timing)?;
+    // The scenario as run (with the filter off when it was), so that `skein report` and a
+    // rerun start from exactly what ran.
+    let toml = toml::to_string(sc).context("cannot write the scenario as TOML")?;
     let written = skein_cli::atomic::write(&dir.join("summary.json"), json + "\n")
-        .and_then(|()| skein_cli::atomic::write(&dir.join("timing.json"), timing + "\n"));
+        .and_then(|()| skein_cli::atomic::write(&dir.join("timing.json"), timing + "\n"))
+        .and_then(|()| skein_cli::atomic::write(&dir.join("scenario.toml"), toml));
     let names: Vec<String> = system.topologies().iter().map(|t| t.name().to_string()).collect();
     let drawn = written.and_then(|()| match outputs.figures {
         true => plots::draw_all(dir, &plot, &names, &summary).map(Some),
@@ -452,5 +488,84 @@ pub fn run_to(
     if let Some(csv) = csv {
         csv.wait()?;
     }
-    Ok((summary, drawn?))
+    let drawn = drawn?;
+    if let Some(replay) = replay {
+        let figures = match &drawn {
+            Some(d) => d.written.iter().map(|p| html::read_figure(p)).collect::<Result<_>>()?,
+            None => Vec::new(),
+        };
+        let text = report::summary_text(&summary, sc, Some(dir), drawn.as_ref());
+        let analysis = analyze::run_analysis(&system, &skein::analysis::AnalysisSettings::default());
+        let page = html::Report {
+            summary: &summary,
+            system: &system,
+            summary_text: text,
+            analysis: Some(analysis),
+            samples: replay.finish(),
+            figures,
+        };
+        html::write(dir, &page)?;
+    }
+    Ok((summary, drawn))
+}
+
+/// `skein report DIR`: report.html from a finished run's outputs. Figures older than its
+/// summary.json are from an earlier run into the same folder and are left out (the page says
+/// so).
+fn report_from(dir: &Path) -> Result<PathBuf> {
+    let file = |name: &str| dir.join(name);
+    let read = |name: &str| {
+        std::fs::read_to_string(file(name)).with_context(|| {
+            format!("cannot read {} (is {} the output folder of `skein run`?)", file(name).display(), dir.display())
+        })
+    };
+    let mut summary: RunSummary = serde_json::from_str(&read("summary.json")?)
+        .with_context(|| format!("{}: not a skein summary", file("summary.json").display()))?;
+    // Wall time is kept out of summary.json (so that summaries reproduce), in timing.json.
+    if let Ok(text) = std::fs::read_to_string(file("timing.json")) {
+        summary.timing = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a skein run's timing", file("timing.json").display()))?;
+    }
+    if !file("scenario.toml").exists() {
+        anyhow::bail!(
+            "{} has no scenario.toml (runs of skein before 0.x did not write it): rerun with `skein run … --report`",
+            dir.display()
+        );
+    }
+    let spec = file("scenario.toml").display().to_string();
+    // Its warnings were printed when it ran.
+    let sc = load::check_sized(&spec, None, load::Overrides { no_trajectory: true, ..Default::default() })
+        .map_err(BadScenario::from)?
+        .scenario;
+    let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
+    if system.agents() != summary.agents || system.steps() != summary.steps {
+        anyhow::bail!(
+            "{} runs {} agents over {} steps, but {} says {} over {}: they are not from the same run",
+            spec,
+            system.agents(),
+            system.steps(),
+            file("summary.json").display(),
+            summary.agents,
+            summary.steps
+        );
+    }
+    let csv = file("trajectory.csv");
+    if !csv.exists() {
+        anyhow::bail!("{} has no trajectory.csv (run without --no-trajectory, or with --report)", dir.display());
+    }
+    let replay = html::csv::read(&csv, summary.agents, summary.steps, summary.dt_s)?;
+    let (figures, stale) = html::figures_in(dir, &file("summary.json"))?;
+    for f in &stale {
+        errln!("note: {f} is older than summary.json (an earlier run's): left out of the report");
+    }
+    let analysis = analyze::run_analysis(&system, &skein::analysis::AnalysisSettings::default());
+    let page = html::Report {
+        summary: &summary,
+        system: &system,
+        summary_text: report::summary_text(&summary, &sc, Some(dir), None),
+        analysis: Some(analysis),
+        samples: replay.finish(),
+        figures,
+    };
+    html::write(dir, &page)
 }

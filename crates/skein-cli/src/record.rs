@@ -312,6 +312,8 @@ pub struct Recorder {
     /// What the figures draw.
     pub plot: PlotData,
     bar: Option<ProgressBar>,
+    /// The 3-D replay's samples, when a report is asked for.
+    pub replay: Option<crate::html::replay::Replay>,
 }
 
 impl Recorder {
@@ -339,6 +341,7 @@ impl Recorder {
             keep_agents: agents <= PLOT_MAX_AGENTS,
             plot: PlotData { agents, ..PlotData::default() },
             bar,
+            replay: None,
         })
     }
 
@@ -356,6 +359,9 @@ impl Observer for Recorder {
     fn frame(&mut self, f: &Frame<'_>) {
         if let Some(csv) = &mut self.csv {
             csv.push(f);
+        }
+        if let Some(r) = &mut self.replay {
+            r.push(f.step, f.t, f.mode, |i| [f.p[i], f.r[i].p, f.u[i], f.u_hat[i]]);
         }
         if self.plot_on {
             let interval = f.step / self.plot_every;

@@ -213,7 +213,7 @@ fn summary_only_run_writes_the_same_summary() {
         v.sort();
         v
     };
-    assert_eq!(files("lean"), ["summary.json", "timing.json"]);
+    assert_eq!(files("lean"), ["scenario.toml", "summary.json", "timing.json"]);
     assert!(files("full").iter().any(|f| f.ends_with(".svg")) && files("full").contains(&"trajectory.csv".to_string()));
     assert_eq!(summary(&tmp.path().join("full")), summary(&tmp.path().join("lean")));
 }
@@ -283,7 +283,7 @@ fn skipped_figures_are_named() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     files.sort();
-    assert_eq!(files, ["fig2_topology.svg", "fig3_distances.svg", "summary.json", "timing.json"]);
+    assert_eq!(files, ["fig2_topology.svg", "fig3_distances.svg", "scenario.toml", "summary.json", "timing.json"]);
 
     let out = skein(tmp.path(), &[&args[..], &["q", "--quiet"]].concat());
     assert!(out.status.success());

@@ -134,8 +134,11 @@ fn no_clearance_figure_without_obstacles_floor_or_ceiling() {
     files.sort();
     let want =
         ["fig2_topology", "fig3_distances", "fig4_trajectories", "fig5_tracking_error", "fig6_actual_vs_reference"];
-    let want: Vec<String> =
-        want.iter().map(|n| format!("{n}.svg")).chain(["summary.json".into(), "timing.json".into()]).collect();
+    let want: Vec<String> = want
+        .iter()
+        .map(|n| format!("{n}.svg"))
+        .chain(["scenario.toml", "summary.json", "timing.json"].map(String::from))
+        .collect();
     assert_eq!(files, want);
 }
 

@@ -15,14 +15,18 @@ fn names(dir: &Path) -> Vec<String> {
     v
 }
 
-/// Every file in `dir` is whole: summary.json and timing.json parse, each figure is a closed
-/// SVG document, trajectory.csv has a row per step after its header; nothing else is there.
+/// Every file in `dir` is whole: summary.json and timing.json parse, scenario.toml is a whole
+/// TOML document, each figure is a closed SVG document, trajectory.csv has a row per step after
+/// its header; nothing else is there.
 fn assert_all_whole(dir: &Path, steps: usize) {
     for name in names(dir) {
         let text = std::fs::read_to_string(dir.join(&name)).unwrap();
         match name.as_str() {
             "summary.json" | "timing.json" => {
                 serde_json::from_str::<serde_json::Value>(&text).unwrap_or_else(|e| panic!("{name}: {e}"));
+            }
+            "scenario.toml" => {
+                text.parse::<toml::Table>().unwrap_or_else(|e| panic!("{name}: {e}"));
             }
             "trajectory.csv" => assert_eq!(text.lines().count(), 1 + steps + 1, "{name}: rows"),
             n if n.ends_with(".svg") => assert!(text.trim_end().ends_with("</svg>"), "{name} is cut short"),
@@ -64,7 +68,7 @@ fn a_write_failing_partway_leaves_only_whole_files() {
     assert_all_whole(&tmp.path().join("p"), steps);
     let out = limited("p");
     assert_eq!(out.status.code(), Some(1), "{}", String::from_utf8_lossy(&out.stderr));
-    assert_eq!(names(&tmp.path().join("p")).len(), 8);
+    assert_eq!(names(&tmp.path().join("p")).len(), 9);
     assert_all_whole(&tmp.path().join("p"), steps);
 }
 

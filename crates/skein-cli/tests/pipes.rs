@@ -88,7 +88,7 @@ fn run_and_compare_into_a_closed_pipe_are_quiet_and_complete() {
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();
         files.sort();
-        assert_eq!(files.len(), 8, "{files:?}");
+        assert_eq!(files.len(), 9, "{files:?}");
         assert!(files.iter().all(|f| !f.starts_with('.')), "no temporary file: {files:?}");
         let summary = std::fs::read_to_string(tmp.path().join(dir).join("summary.json")).unwrap();
         serde_json::from_str::<serde_json::Value>(&summary).expect("summary.json whole");
