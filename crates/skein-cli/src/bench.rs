@@ -164,12 +164,20 @@ pub fn run(opts: &Options) -> Result<()> {
 
 fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Result<Vec<Case>> {
     let mut cases = Vec::new();
-    let progress = |name: &str| {
-        if !opts.json {
-            errln!("bench: {name} …");
-        }
+    // A bar over the cases on a terminal; otherwise a line per part (none with --json).
+    let total = case_names().iter().filter(|n| wanted(n)).count() as u64;
+    let bar = skein_cli::progress::wanted(opts.json).then(|| skein_cli::progress::bar(total, "cases"));
+    let progress = |name: &str| match &bar {
+        Some(b) => b.set_message(name.to_string()),
+        None if !opts.json => errln!("bench: {name} …"),
+        None => {}
     };
-    let say = |c: Case, cases: &mut Vec<Case>| cases.push(c);
+    let say = |c: Case, cases: &mut Vec<Case>| {
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+        cases.push(c)
+    };
 
     // Per-QP time on the paper's recorded instances.
     if wanted("qp/paper/clarabel") || wanted("qp/paper/dual-active-set") {
@@ -327,6 +335,9 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
                 say(Case { name: "peer/python-paper".into(), median_s: wall, extra }, &mut cases);
             }
         }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
     }
     Ok(cases)
 }

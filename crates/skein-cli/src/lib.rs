@@ -13,4 +13,5 @@ pub mod diagnostics;
 pub mod init;
 pub mod load;
 pub mod out;
+pub mod progress;
 pub mod validate;

@@ -23,7 +23,6 @@ use load::BadScenario;
 use skein::scenario::Scenario;
 use skein::sim::RunSummary;
 use skein_cli::{errln, load, out, outln};
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -220,6 +219,9 @@ enum Command {
         /// Override the duration (s).
         #[arg(long, allow_negative_numbers = true)]
         duration: Option<f64>,
+        /// Print only errors (and no progress bar).
+        #[arg(long)]
+        quiet: bool,
     },
 }
 
@@ -257,7 +259,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             let (name, sc) = load::load_sized(&scenario, agents, overrides)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(&name));
             let outputs = Outputs { trajectory: !no_trajectory, figures: !no_figures, report };
-            let progress = !quiet && std::io::stderr().is_terminal();
+            let progress = skein_cli::progress::wanted(quiet).then_some("");
             let (summary, figures) = run_to(&sc, &dir, !no_cbf, progress, outputs)?;
             note_figures(figures.as_ref());
             if !quiet {
@@ -339,16 +341,7 @@ fn dispatch(cli: Cli) -> Result<()> {
                 .num_threads(threads.unwrap_or(0))
                 .build()
                 .context("cannot start the worker threads")?;
-            let bar = (!quiet && std::io::stderr().is_terminal()).then(|| {
-                let b = indicatif::ProgressBar::new(indices.len() as u64);
-                b.set_style(
-                    indicatif::ProgressStyle::with_template(
-                        "{spinner} {bar:40} {pos}/{len} runs  {per_sec}  {elapsed_precise} eta {eta}",
-                    )
-                    .expect("static template"),
-                );
-                b
-            });
+            let bar = skein_cli::progress::wanted(quiet).then(|| skein_cli::progress::bar(indices.len() as u64, "runs"));
             let t0 = std::time::Instant::now();
             let (rows, timing) = pool.install(|| plan.execute(&indices, bar.as_ref()))?;
             let wall = t0.elapsed().as_secs_f64();
@@ -389,14 +382,18 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Compare { scenario, out, duration } => {
+        Command::Compare { scenario, out, duration, quiet } => {
             let (name, sc) = load_with(&scenario, duration)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(format!("{name}-compare")));
-            let (with, figures) = run_to(&sc, &dir.join("cbf"), true, false, Outputs::ALL)?;
-            let (without, _) = run_to(&sc, &dir.join("no-cbf"), false, false, Outputs::ALL)?;
+            let bar = skein_cli::progress::wanted(quiet);
+            let (with, figures) = run_to(&sc, &dir.join("cbf"), true, bar.then_some("1/2 with the filter"), Outputs::ALL)?;
+            let (without, _) =
+                run_to(&sc, &dir.join("no-cbf"), false, bar.then_some("2/2 without the filter"), Outputs::ALL)?;
             // Both runs have the same agents, so the same figures: one note for the two.
             note_figures(figures.as_ref());
-            out!("{}", report::compare_text(&with, &without, &dir, figures.as_ref()))?;
+            if !quiet {
+                out!("{}", report::compare_text(&with, &without, &dir, figures.as_ref()))?;
+            }
             diverged(&with).and(diverged(&without))
         }
     }
@@ -441,14 +438,15 @@ fn note_figures(figures: Option<&plots::Drawn>) {
     }
 }
 
-/// Builds and runs one scenario, writing summary.json, timing.json and the chosen `outputs`
-/// into `dir`, each file whole or not at all (`skein_cli::atomic`). Returns the summary and, when figures were
+/// Builds and runs one scenario, writing summary.json, timing.json, scenario.toml and the
+/// chosen `outputs` into `dir`, each file whole or not at all (`skein_cli::atomic`), with a
+/// progress bar labelled `progress` when given. Returns the summary and, when figures were
 /// asked for, what was drawn.
 pub fn run_to(
     sc: &Scenario,
     dir: &Path,
     cbf: bool,
-    progress: bool,
+    progress: Option<&str>,
     outputs: Outputs,
 ) -> Result<(RunSummary, Option<plots::Drawn>)> {
     // Without the filter: the same scenario with `safety.enabled = false`, said in the summary.
@@ -463,7 +461,8 @@ pub fn run_to(
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
     let csv = outputs.trajectory.then(|| dir.join("trajectory.csv"));
     let columns = system.columns();
-    let mut rec = record::Recorder::new(system.agents(), system.steps(), csv.as_deref(), columns, progress)?;
+    let mut rec = record::Recorder::new(system.agents(), system.steps(), csv.as_deref(), columns, progress.is_some())?;
+    rec.label(progress.unwrap_or_default());
     rec.keep_plot_data(outputs.figures);
     if outputs.report {
         rec.replay = Some(html::replay::Replay::new(system.agents(), system.steps()));

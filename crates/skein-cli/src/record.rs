@@ -7,7 +7,7 @@
 //! appears as `trajectory.csv` only when its last row is written ([`skein_cli::atomic`]).
 
 use anyhow::{anyhow, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use skein::sim::{Frame, Observer, SampleMetrics};
 use skein::Vec3;
 use skein_cli::atomic::AtomicFile;
@@ -317,6 +317,13 @@ pub struct Recorder {
 }
 
 impl Recorder {
+    /// Names the run on its progress bar (`skein compare`'s two runs).
+    pub fn label(&self, name: &str) {
+        if let Some(b) = &self.bar {
+            b.set_message(name.to_string());
+        }
+    }
+
     /// Whether to keep the decimated samples the figures draw (default: yes).
     pub fn keep_plot_data(&mut self, keep: bool) {
         self.plot_on = keep;
@@ -325,14 +332,7 @@ impl Recorder {
     /// A recorder for `agents` agents over `steps` steps; writes `csv_path` when given.
     pub fn new(agents: usize, steps: u64, csv_path: Option<&Path>, columns: &[&str], progress: bool) -> Result<Self> {
         let csv = csv_path.map(|p| Csv::start(p, agents, columns)).transpose()?;
-        let bar = progress.then(|| {
-            let b = ProgressBar::new(steps);
-            b.set_style(
-                ProgressStyle::with_template("{spinner} {bar:40} {pos}/{len} steps  {elapsed_precise} eta {eta}")
-                    .expect("static template"),
-            );
-            b
-        });
+        let bar = progress.then(|| skein_cli::progress::bar(steps, "steps"));
         Ok(Self {
             csv,
             plot_every: (steps / PLOT_SAMPLES).max(1),

@@ -63,9 +63,14 @@ fn results_do_not_depend_on_threads_or_shards() {
     let sc = short_scenario(&dir);
     ok(&sweep(&dir, &sc, "one", &["--threads", "1"]));
     ok(&sweep(&dir, &sc, "two", &["--threads", "2"]));
-    for f in ["runs.csv", "summary.json"] {
+    // report.html holds the figures and the tables: no wall time, no folder name.
+    for f in ["runs.csv", "summary.json", "report.html"] {
         assert_eq!(read(&dir.join("one").join(f)), read(&dir.join("two").join(f)), "{f}");
     }
+    let page = read(&dir.join("one/report.html"));
+    assert_eq!(page.matches("<svg").count(), 4, "the four distributions inline");
+    assert!(!page.contains("<script"), "a sweep's page is static");
+    assert!(page.contains("The 9 runs closest to collision"));
     for f in [
         "timing.csv",
         "min_distance_hist.svg",
@@ -96,7 +101,7 @@ fn results_do_not_depend_on_threads_or_shards() {
         assert!(dir.join(format!("sharded/shard-{k}-of-4/shard.json")).is_file());
     }
     ok(&skein(&dir, &["sweep-merge", "sharded", "--quiet"]));
-    for f in ["runs.csv", "summary.json"] {
+    for f in ["runs.csv", "summary.json", "report.html"] {
         assert_eq!(read(&dir.join("one").join(f)), read(&dir.join("sharded").join(f)), "merged {f}");
     }
     assert_eq!(read(&dir.join("sharded/timing.csv")).lines().count(), 10);

@@ -5,6 +5,7 @@
 
 pub mod csv;
 pub mod replay;
+pub mod sweep;
 
 use crate::analyze;
 use anyhow::{Context, Result};
@@ -271,26 +272,54 @@ fn analysis_section(o: &mut String, a: Option<&AnalysisReport>) {
     );
 }
 
-/// The whole page.
-pub fn page(r: &Report<'_>) -> Result<String> {
-    let s = r.summary;
-    let mut o = String::with_capacity(THREE.len() + ORBIT.len() + 4 * r.samples.p.len() / 3 + (1 << 20));
-    let title = format!("skein — {}", s.scenario);
+/// The page's head and header, up to the opening of `<main>`: the content policy forbids
+/// every request (scripts run only from the page's own text and `blob:` URLs made of it).
+fn open_page(o: &mut String, title: &str, heading: &str, sub: &str) {
     let _ = write!(
         o,
         "<!doctype html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\
          <meta http-equiv=\"Content-Security-Policy\" content=\"default-src 'none'; script-src 'unsafe-inline' blob:; style-src 'unsafe-inline'; img-src data: blob:\">\
          <title>{}</title><style>{CSS}</style></head><body><header><h1>{}</h1><p class=\"sub\">{}</p></header><main>",
-        escape(&title),
-        escape(&s.scenario),
-        escape(&format!(
+        escape(title),
+        escape(heading),
+        escape(sub)
+    );
+}
+
+/// The figures as `<figure>` elements with their captions.
+fn figures_section(o: &mut String, figures: &[Figure]) {
+    o.push_str("<section id=\"figures\"><h2>Figures</h2>");
+    if figures.is_empty() {
+        o.push_str("<p class=\"note\">No figures were drawn.</p>");
+    }
+    for (name, svg) in figures {
+        let _ = write!(
+            o,
+            "<figure data-file=\"{}\">{}<figcaption>{}</figcaption></figure>",
+            escape(name),
+            inline_svg(svg),
+            escape(&caption(name))
+        );
+    }
+    o.push_str("</section>");
+}
+
+/// The whole page.
+pub fn page(r: &Report<'_>) -> Result<String> {
+    let s = r.summary;
+    let mut o = String::with_capacity(THREE.len() + ORBIT.len() + 4 * r.samples.p.len() / 3 + (1 << 20));
+    open_page(
+        &mut o,
+        &format!("skein — {}", s.scenario),
+        &s.scenario,
+        &format!(
             "{} agents · {} s at dt = {} s · {} · skein {}",
             s.agents,
             s.duration_s,
             s.dt_s,
             if s.cbf { "CBF filter on" } else { "CBF filter off" },
             env!("CARGO_PKG_VERSION")
-        ))
+        ),
     );
     o.push_str("<section id=\"summary\"><h2>Summary</h2><div class=\"cards\">");
     cards(&mut o, s);
@@ -312,22 +341,10 @@ pub fn page(r: &Report<'_>) -> Result<String> {
          <p id=\"status\" class=\"note\"></p><noscript>The replay needs JavaScript.</noscript></section>",
     );
     analysis_section(&mut o, r.analysis.as_ref());
-    o.push_str("<section id=\"figures\"><h2>Figures</h2>");
-    if r.figures.is_empty() {
-        o.push_str("<p class=\"note\">No figures were drawn for this run.</p>");
-    }
-    for (name, svg) in &r.figures {
-        let _ = write!(
-            o,
-            "<figure data-file=\"{}\">{}<figcaption>{}</figcaption></figure>",
-            escape(name),
-            inline_svg(svg),
-            escape(&caption(name))
-        );
-    }
+    figures_section(&mut o, &r.figures);
     let _ = write!(
         o,
-        "</section></main><footer>3-D replay: three.js r169 (MIT licence, embedded below). This page is self-contained: it loads nothing.</footer>"
+        "</main><footer>3-D replay: three.js r169 (MIT licence, embedded below). This page is self-contained: it loads nothing.</footer>"
     );
     let _ = write!(o, "<script type=\"application/json\" id=\"skein-data\">{}</script>", script_json(&scene(r))?);
     let _ = write!(o, "<script type=\"text/plain\" id=\"three-src\">{}</script>", script_text(THREE));

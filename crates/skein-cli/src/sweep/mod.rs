@@ -606,6 +606,12 @@ pub fn write_sweep(
     atomic::write(&dir.join("timing.csv"), table::timing_csv(timing))?;
     atomic::write(&dir.join("summary.json"), serde_json::to_string_pretty(&summary)? + "\n")?;
     plots::draw_all(dir, params, rows)?;
+    // The page holds nothing that depends on threads or shards (no wall time), so that it too
+    // is the same however the sweep was run.
+    let figures = plots::FILES.iter().map(|f| crate::html::read_figure(&dir.join(f))).collect::<Result<Vec<_>>>()?;
+    // Its folder is the page's own: named relatively, so that it moves with the page.
+    let text = summary_text(&summary, Path::new("."), None, 0.0);
+    atomic::write(&dir.join("report.html"), crate::html::sweep::page(&summary, rows, &figures, &text))?;
     Ok(summary)
 }
 
@@ -830,7 +836,7 @@ pub fn summary_text(s: &SweepSummary, dir: &Path, threads: Option<usize>, wall_s
             );
         }
     }
-    out += &format!("  outputs in {}/: runs.csv, summary.json, timing.csv, figures\n", dir.display());
+    out += &format!("  outputs in {}/: runs.csv, summary.json, timing.csv, figures, report.html\n", dir.display());
     out
 }
 
