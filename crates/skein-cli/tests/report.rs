@@ -61,7 +61,7 @@ fn paper_report_is_one_small_file_with_every_figure_and_the_replay() {
     assert!(m.contains("default-src 'none'"));
     // The summary and the analysis verdict.
     assert!(m.contains("2.0001 m between UAVs 1 and 2"), "the run's summary text");
-    assert!(m.contains("exponentially stable under any switching"), "the analysis verdict");
+    assert!(m.contains("Exponentially stable under any switching"), "the analysis verdict");
     // The data say what the run did: every sample inside the run, the last at its end.
     let data = &html[html.find("id=\"skein-data\">").unwrap() + 16..];
     let data: serde_json::Value = serde_json::from_str(&data[..data.find("</script>").unwrap()]).unwrap();

@@ -228,7 +228,10 @@ fn analysis_section(o: &mut String, a: Option<&AnalysisReport>) {
         o.push_str("<p class=\"note\">Not run for this report.</p></section>");
         return;
     };
-    let _ = write!(o, "<p class=\"verdict\">{}</p>", escape(&analyze::verdict(a)));
+    let verdict = analyze::verdict(a);
+    let mut chars = verdict.chars();
+    let verdict: String = chars.next().map(|c| c.to_uppercase().chain(chars).collect()).unwrap_or_default();
+    let _ = write!(o, "<p class=\"verdict\">{}</p>", escape(&verdict));
     o.push_str("<table><thead><tr><th>topology</th><th>spanning tree</th><th>Theorem 1(b)</th><th>min margin</th><th>decay rate (1/s)</th></tr></thead><tbody>");
     for t in &a.topologies {
         let (holds, margin, rate) = match &t.theorem1 {
