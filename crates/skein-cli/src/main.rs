@@ -64,6 +64,9 @@ enum Command {
         /// Number of agents of a generated built-in (sphere-swap; default 1000).
         #[arg(long)]
         agents: Option<usize>,
+        /// File format of the figures.
+        #[arg(long, value_enum, default_value = "svg")]
+        format: plots::Format,
     },
     /// Check scenario files without running them: every problem with FILE:LINE:COL, key path,
     /// expected and found. Exit status 2 when any is invalid.
@@ -206,6 +209,9 @@ enum Command {
         /// Override the duration (s).
         #[arg(long, allow_negative_numbers = true)]
         duration: Option<f64>,
+        /// File format of the figures.
+        #[arg(long, value_enum, default_value = "svg")]
+        format: plots::Format,
     },
 }
 
@@ -238,12 +244,12 @@ fn main() -> ExitCode {
 
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory, no_figures, agents } => {
+        Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory, no_figures, agents, format } => {
             let overrides = load::Overrides { duration_s: duration, no_trajectory };
             let (name, sc) = load::load_sized(&scenario, agents, overrides)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(&name));
-            let outputs = Outputs { trajectory: !no_trajectory, figures: !no_figures };
-            let (summary, figures) = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), outputs)?;
+            let outputs = Outputs { trajectory: !no_trajectory, figures: (!no_figures).then_some(format) };
+            let (summary, figures, _) = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), outputs)?;
             note_figures(figures.as_ref());
             if !quiet {
                 out!("{}", report::summary_text(&summary, &sc, Some(&dir), figures.as_ref()))?;
@@ -364,14 +370,17 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Compare { scenario, out, duration } => {
+        Command::Compare { scenario, out, duration, format } => {
             let (name, sc) = load_with(&scenario, duration)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(format!("{name}-compare")));
-            let (with, figures) = run_to(&sc, &dir.join("cbf"), true, false, Outputs::ALL)?;
-            let (without, _) = run_to(&sc, &dir.join("no-cbf"), false, false, Outputs::ALL)?;
+            let outputs = Outputs { trajectory: true, figures: Some(format) };
+            let (with, figures, plot_with) = run_to(&sc, &dir.join("cbf"), true, false, outputs)?;
+            let (without, _, plot_without) = run_to(&sc, &dir.join("no-cbf"), false, false, outputs)?;
+            // The paper's Fig. 3a vs 3b: both runs' closest pair on one plot.
+            let overlay = plots::draw_compare(&dir, (&plot_with, &with), (&plot_without, &without), format)?;
             // Both runs have the same agents, so the same figures: one note for the two.
             note_figures(figures.as_ref());
-            out!("{}", report::compare_text(&with, &without, &dir, figures.as_ref()))?;
+            out!("{}", report::compare_text(&with, &without, &dir, figures.as_ref(), Some(&overlay)))?;
             diverged(&with).and(diverged(&without))
         }
     }
@@ -397,13 +406,8 @@ fn load_with(spec: &str, duration: Option<f64>) -> Result<(String, Scenario)> {
 pub struct Outputs {
     /// trajectory.csv.
     pub trajectory: bool,
-    /// The SVG figures.
-    pub figures: bool,
-}
-
-impl Outputs {
-    /// Everything.
-    pub const ALL: Outputs = Outputs { trajectory: true, figures: true };
+    /// The figures, in this format.
+    pub figures: Option<plots::Format>,
 }
 
 /// Says on stderr which figures were not drawn and why (with --quiet too, like warnings).
@@ -414,15 +418,15 @@ fn note_figures(figures: Option<&plots::Drawn>) {
 }
 
 /// Builds and runs one scenario, writing summary.json, timing.json and the chosen `outputs`
-/// into `dir`, each file whole or not at all (`skein_cli::atomic`). Returns the summary and, when figures were
-/// asked for, what was drawn.
+/// into `dir`, each file whole or not at all (`skein_cli::atomic`). Returns the summary, when figures were
+/// asked for what was drawn, and the figures' data (empty without figures).
 pub fn run_to(
     sc: &Scenario,
     dir: &Path,
     cbf: bool,
     progress: bool,
     outputs: Outputs,
-) -> Result<(RunSummary, Option<plots::Drawn>)> {
+) -> Result<(RunSummary, Option<plots::Drawn>, record::PlotData)> {
     // Without the filter: the same scenario with `safety.enabled = false`, said in the summary.
     let off;
     let sc = if cbf {
@@ -436,7 +440,7 @@ pub fn run_to(
     let csv = outputs.trajectory.then(|| dir.join("trajectory.csv"));
     let columns = system.columns();
     let mut rec = record::Recorder::new(system.agents(), system.steps(), csv.as_deref(), columns, progress)?;
-    rec.keep_plot_data(outputs.figures);
+    rec.keep_plot_data(outputs.figures.is_some());
     let summary = system.run(&mut rec);
     // The figures and summary are made while the writer thread finishes trajectory.csv.
     let (plot, csv) = rec.finish();
@@ -446,11 +450,11 @@ pub fn run_to(
         .and_then(|()| skein_cli::atomic::write(&dir.join("timing.json"), timing + "\n"));
     let names: Vec<String> = system.topologies().iter().map(|t| t.name().to_string()).collect();
     let drawn = written.and_then(|()| match outputs.figures {
-        true => plots::draw_all(dir, &plot, &names, &summary).map(Some),
-        false => Ok(None),
+        Some(format) => plots::draw_all(dir, &plot, &names, &summary, &sc.safety, format).map(Some),
+        None => Ok(None),
     });
     if let Some(csv) = csv {
         csv.wait()?;
     }
-    Ok((summary, drawn?))
+    Ok((summary, drawn?, plot))
 }

@@ -8,6 +8,7 @@
 
 use anyhow::{anyhow, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
+use skein::safety::SpatialGrid;
 use skein::sim::{Frame, Observer, SampleMetrics};
 use skein::Vec3;
 use skein_cli::atomic::AtomicFile;
@@ -55,6 +56,108 @@ pub struct PlotData {
     /// Per sample, whether the filter was infeasible (relaxed) or failed at some frame of the
     /// interval.
     pub infeasible: Vec<bool>,
+    /// Per sample, the distribution over agents of each agent's distance to its nearest
+    /// neighbour at the sample's first frame (m) — [min, p5, median, p95, max], see
+    /// [`Spread`] — from the agents with finite positions; NaN with fewer than two. Kept at
+    /// any number of agents, at O(N) per sample (a spatial grid).
+    pub nearest: Vec<Spread>,
+    /// Per sample, the distribution over agents of the tracking error ‖p_i − r_ip‖ at the
+    /// sample's first frame (m), from the agents with finite errors. Kept at any number of
+    /// agents.
+    pub error: Vec<Spread>,
+    /// Per sample, the largest tracking error over agents, largest over the interval (m).
+    pub error_max: Vec<f64>,
+    /// Scratch for the nearest-neighbour search.
+    grid: SpatialGrid,
+    scratch: Vec<f64>,
+}
+
+/// A distribution over agents at one sample: [min, p5, median, p95, max], each percentile the
+/// value of rank round(q·(n − 1)) in increasing order (an agent's own value, no interpolation).
+pub type Spread = [f64; 5];
+
+/// The [`Spread`] of `values` (reordered); NaN everywhere when empty.
+pub fn spread(values: &mut [f64]) -> Spread {
+    let n = values.len();
+    if n == 0 {
+        return [f64::NAN; 5];
+    }
+    let mut out = [0.0; 5];
+    for (k, q) in [0.0, 0.05, 0.5, 0.95, 1.0].into_iter().enumerate() {
+        let rank = (q * (n - 1) as f64).round() as usize;
+        out[k] = *values.select_nth_unstable_by(rank, f64::total_cmp).1;
+    }
+    out
+}
+
+/// Agents up to which the nearest neighbours are found by scanning every pair.
+const NEAREST_SCAN_MAX_AGENTS: usize = 64;
+
+/// Each finite position's distance to its nearest other finite position, written into `out`
+/// (cleared first), in the order of `p` less the non-finite ones. Above
+/// [`NEAREST_SCAN_MAX_AGENTS`] agents the library's [`SpatialGrid`] is built with cells of side
+/// `cell`: an agent whose nearest candidate in the 27 cells around it is within one cell side
+/// has its exact nearest neighbour (every agent that close is a candidate); the others are
+/// searched again with the side doubled. Each round is O(N) at bounded density.
+fn nearest_distances(p: &[Vec3], mut cell: f64, grid: &mut SpatialGrid, out: &mut Vec<f64>) {
+    out.clear();
+    let finite: Vec<Vec3> = p.iter().copied().filter(|q| q.iter().all(|c| c.is_finite())).collect();
+    let n = finite.len();
+    if n < 2 {
+        return;
+    }
+    if n <= NEAREST_SCAN_MAX_AGENTS {
+        for i in 0..n {
+            let d2 = (0..n)
+                .filter(|&j| j != i)
+                .map(|j| (finite[i] - finite[j]).norm_squared())
+                .fold(f64::INFINITY, f64::min);
+            out.push(d2.sqrt());
+        }
+        return;
+    }
+    out.resize(n, f64::NAN);
+    let mut open: Vec<usize> = (0..n).collect();
+    while !open.is_empty() {
+        if !grid.build(&finite, cell) {
+            // Positions too spread for the grid's cell coordinates: scan every pair for the rest.
+            for &i in &open {
+                let d2 = (0..n)
+                    .filter(|&j| j != i)
+                    .map(|j| (finite[i] - finite[j]).norm_squared())
+                    .fold(f64::INFINITY, f64::min);
+                out[i] = d2.sqrt();
+            }
+            return;
+        }
+        let side = grid.cell_size();
+        let (g, pts) = (&*grid, &finite);
+        let best = |i: usize| {
+            let mut d2 = f64::INFINITY;
+            g.for_each_candidate(i, |j, q| {
+                if j != i {
+                    d2 = d2.min((pts[i] - q).norm_squared());
+                }
+            });
+            d2.sqrt()
+        };
+        let found: Vec<f64> = if open.len() >= 2048 {
+            use rayon::prelude::*;
+            open.par_iter().map(|&i| best(i)).collect()
+        } else {
+            open.iter().map(|&i| best(i)).collect()
+        };
+        let mut rest = Vec::new();
+        for (&i, d) in open.iter().zip(found) {
+            if d <= side {
+                out[i] = d;
+            } else {
+                rest.push(i);
+            }
+        }
+        open = rest;
+        cell = side * 2.0;
+    }
 }
 
 impl PlotData {
@@ -75,6 +178,20 @@ impl PlotData {
             series.push(m.clearance.get(k).map_or(f64::INFINITY, |c| c.0));
         }
         self.infeasible.push(m.filter.infeasible || m.filter.failed);
+        // The grid's cells start at 1.5× the last sample's median spacing (a few times the
+        // closest pair's distance at the first), so that most agents are settled in one round.
+        let cell = match self.nearest.last() {
+            Some(s) if s[2].is_finite() && s[2] > 0.0 => 1.5 * s[2],
+            _ => m.closest.map_or(1.0, |c| 4.0 * c.0).max(1e-3),
+        };
+        let mut values = std::mem::take(&mut self.scratch);
+        nearest_distances(f.p, cell, &mut self.grid, &mut values);
+        self.nearest.push(spread(&mut values));
+        values.clear();
+        values.extend(f.p.iter().zip(f.r).map(|(p, r)| (p - r.p).norm()).filter(|e| e.is_finite()));
+        self.error.push(spread(&mut values));
+        self.error_max.push(m.max_error_m);
+        self.scratch = values;
     }
 
     /// Folds the metrics `m` of a step into the last sample: its minima and flags.
@@ -90,6 +207,9 @@ impl PlotData {
         }
         if let Some(b) = self.infeasible.last_mut() {
             *b |= m.filter.infeasible || m.filter.failed;
+        }
+        if let Some(e) = self.error_max.last_mut() {
+            *e = e.max(m.max_error_m);
         }
     }
 }

@@ -181,8 +181,15 @@ fn perturbation_lines(o: &mut String, p: &skein::sim::PerturbationReport) {
     }
 }
 
-/// Two summaries side by side (paper Fig. 3a vs 3b); `figures` is what each run drew.
-pub fn compare_text(with: &RunSummary, without: &RunSummary, dir: &Path, figures: Option<&Drawn>) -> String {
+/// Two summaries side by side (paper Fig. 3a vs 3b); `figures` is what each run drew, `overlay`
+/// the figure of both runs' closest pair.
+pub fn compare_text(
+    with: &RunSummary,
+    without: &RunSummary,
+    dir: &Path,
+    figures: Option<&Drawn>,
+    overlay: Option<&Path>,
+) -> String {
     let mut o = String::new();
     let _ =
         writeln!(o, "skein compare {} — {}, D_s = {} m", with.scenario, agents(with.agents), with.safety_distance_m);
@@ -212,6 +219,9 @@ pub fn compare_text(with: &RunSummary, without: &RunSummary, dir: &Path, figures
     );
     row(&mut o, "infeasible QP steps", with.qp.infeasible_steps.to_string(), "-".into());
     figures_lines(&mut o, figures);
+    if let Some(p) = overlay {
+        let _ = writeln!(o, "  overlay: {} (closest pair with and without the filter, D_s marked)", p.display());
+    }
     let _ = writeln!(o, "  outputs: {}/cbf/ and {}/no-cbf/", dir.display(), dir.display());
     o
 }

@@ -259,9 +259,9 @@ duration_s = 1.0
     assert!(!stdout.contains(" inf ") && !stdout.contains("1–1"), "{stdout}");
 }
 
-/// Above 50 agents the per-agent figures are not drawn and fig. 3 shows the closest pair only:
-/// the summary and stderr say which figures were drawn, which were not, and why (stderr also
-/// under --quiet).
+/// Above 50 agents the per-agent figures are not drawn and figs. 3 and 5 show aggregates over
+/// agents: the summary and stderr say which figures were drawn, which were not, why, and which
+/// are aggregates (stderr also under --quiet).
 #[test]
 fn skipped_figures_are_named() {
     let tmp = tempfile::tempdir().unwrap();
@@ -269,10 +269,11 @@ fn skipped_figures_are_named() {
     let out = skein(tmp.path(), &[&args[..], &["o"]].concat());
     let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "{stderr}");
-    let drawn = "fig2_topology.svg, fig3_distances.svg";
-    let skipped = "fig4_trajectories.svg, fig5_tracking_error.svg, fig6_actual_vs_reference.svg";
-    let why = "per-agent figures are drawn for at most 50 agents; this run has 60; \
-               fig3_distances.svg shows the closest pair only";
+    let drawn = "fig2_topology.svg, fig3_distances.svg, fig5_tracking_error.svg";
+    let skipped = "fig4_trajectories.svg, fig6_actual_vs_reference.svg";
+    let why = "per-agent figures are drawn for at most 50 agents; this run has 60; aggregates over agents \
+               instead: fig3_distances.svg (the closest pair, and each agent's distance to its nearest \
+               neighbour: min, p5, median, p95, max), fig5_tracking_error.svg (tracking error: median, p95, max)";
     assert!(stdout.contains(&format!("  figures         drawn: {drawn}\n")), "{stdout}");
     assert!(stdout.contains(&format!("not drawn: {skipped}\n")), "{stdout}");
     assert!(stdout.contains(&format!("({why})")), "{stdout}");
@@ -283,7 +284,10 @@ fn skipped_figures_are_named() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     files.sort();
-    assert_eq!(files, ["fig2_topology.svg", "fig3_distances.svg", "summary.json", "timing.json"]);
+    assert_eq!(
+        files,
+        ["fig2_topology.svg", "fig3_distances.svg", "fig5_tracking_error.svg", "summary.json", "timing.json"]
+    );
 
     let out = skein(tmp.path(), &[&args[..], &["q", "--quiet"]].concat());
     assert!(out.status.success());

@@ -9,9 +9,17 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
+use skein::safety::SafetySettings;
 use skein::sim::{EnvironmentReport, RunSummary};
 use skein::Vec3;
 use std::path::{Path, PathBuf};
+
+mod compare;
+pub mod render;
+mod trajectories;
+pub use compare::draw_compare;
+pub use render::Format;
+pub use trajectories::Shape;
 
 type Area<'a> = DrawingArea<SVGBackend<'a>, Shift>;
 
@@ -76,7 +84,8 @@ fn distinct_pixels<C>(thin: bool, pixel: impl Fn(&C) -> (i32, i32), points: impl
 }
 
 /// What the run's summary says about its extremes, measured at every step whether recorded
-/// or not. The figures mark these, so that a figure never says less than the summary.
+/// or not, and the scene the run flew in. The figures mark these, so that a figure never says
+/// less than the summary.
 #[derive(Debug, Clone)]
 pub struct Extremes {
     /// D_s (m).
@@ -86,16 +95,19 @@ pub struct Extremes {
     pub closest: Option<(f64, [usize; 2], f64)>,
     /// Per obstacle, floor and ceiling (in the order of [`PlotData::clearance`]).
     pub environment: Vec<EnvironmentReport>,
+    /// The obstacles, floor and ceiling to draw in fig. 4.
+    pub shapes: Vec<Shape>,
 }
 
 impl Extremes {
-    /// The extremes a run's summary reports.
-    pub fn of(s: &RunSummary) -> Self {
+    /// The extremes a run's summary reports, in the scene of `safety`.
+    pub fn of(s: &RunSummary, safety: &SafetySettings) -> Self {
         let pairs = s.agents >= 2 && s.min_distance_m.is_finite();
         Self {
             safety_distance_m: s.safety_distance_m,
             closest: pairs.then_some((s.min_distance_m, s.min_distance_pair, s.min_distance_time_s)),
             environment: s.environment.clone(),
+            shapes: trajectories::shapes(safety),
         }
     }
 }
@@ -112,7 +124,7 @@ struct Inputs<'a> {
 /// Which runs a figure is drawn for.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Needs {
-    /// Any run with samples.
+    /// Any run with samples (above [`PLOT_MAX_AGENTS`] agents drawn from aggregates over agents).
     Samples,
     /// Per-agent data: at most [`PLOT_MAX_AGENTS`] agents.
     Agents,
@@ -120,21 +132,28 @@ enum Needs {
     Environment,
 }
 
-/// The figures, their file names and what they need; each draws one SVG document into the
-/// string.
+/// The figures, their file names (without the extension) and what they need; each draws one
+/// SVG document into the string.
 type Figure = fn(&mut String, &Inputs<'_>) -> Result<()>;
 const FIGURES: [(&str, Needs, Figure); 6] = [
-    ("fig2_topology.svg", Needs::Samples, |s, i| topology(s, i.data, i.topologies, i.thin)),
-    // Above PLOT_MAX_AGENTS agents, the closest pair alone.
-    ("fig3_distances.svg", Needs::Samples, |s, i| match i.data.p.is_empty() {
+    ("fig2_topology", Needs::Samples, |s, i| topology(s, i.data, i.topologies, i.thin)),
+    // Above PLOT_MAX_AGENTS agents, the closest pair and the nearest-neighbour distribution.
+    ("fig3_distances", Needs::Samples, |s, i| match i.data.p.is_empty() {
         true => closest_pair(s, i.data, i.marks, i.thin),
-        false => distances(s, i.data, i.marks.safety_distance_m, i.thin),
+        false => distances(s, i.data, i.marks, i.thin),
     }),
-    ("fig4_trajectories.svg", Needs::Agents, |s, i| trajectories(s, i.data, i.thin)),
-    ("fig5_tracking_error.svg", Needs::Agents, |s, i| tracking_error(s, i.data, i.thin)),
-    ("fig6_actual_vs_reference.svg", Needs::Agents, |s, i| axes(s, i.data, i.thin)),
-    ("fig7_clearance.svg", Needs::Environment, |s, i| clearance(s, i.data, i.marks, i.thin)),
+    ("fig4_trajectories", Needs::Agents, |s, i| trajectories::draw(s, i.data, &i.marks.shapes, i.thin).map(|_| ())),
+    // Above PLOT_MAX_AGENTS agents, percentiles over agents.
+    ("fig5_tracking_error", Needs::Samples, |s, i| match i.data.p.is_empty() {
+        true => error_percentiles(s, i.data, i.thin),
+        false => tracking_error(s, i.data, i.thin),
+    }),
+    ("fig6_actual_vs_reference", Needs::Agents, |s, i| axes(s, i.data, i.thin)),
+    ("fig7_clearance", Needs::Environment, |s, i| clearance(s, i.data, i.marks, i.thin)),
 ];
+
+/// The figures drawn from aggregates over agents above [`PLOT_MAX_AGENTS`] agents.
+const AGGREGATES: [&str; 2] = ["fig3_distances", "fig5_tracking_error"];
 
 /// What [`draw_all`] drew, and what it did not and why.
 #[derive(Debug, Default)]
@@ -142,8 +161,8 @@ pub struct Drawn {
     /// The files written.
     pub written: Vec<PathBuf>,
     /// The figures not drawn (file names).
-    pub skipped: Vec<&'static str>,
-    /// Why they were not drawn (and what a figure drawn in their place shows).
+    pub skipped: Vec<String>,
+    /// Why they were not drawn, and which figures drawn show aggregates over agents instead.
     pub why: String,
 }
 
@@ -166,32 +185,51 @@ impl Drawn {
     }
 }
 
-/// Draws every figure of the run summarised by `summary` into `dir`, in parallel, each file
-/// whole or not at all; returns the files written and the figures left out (per-agent figures
-/// above [`PLOT_MAX_AGENTS`] agents). `fig7_clearance.svg` is drawn only for a run with an
+/// Draws every figure of the run summarised by `summary`, flown in the scene of `safety`, into
+/// `dir` in `format`, in parallel, each file whole or not at all; returns the files written and
+/// the figures left out (per-agent figures above [`PLOT_MAX_AGENTS`] agents, where figs. 3 and
+/// 5 show aggregates over agents instead). `fig7_clearance` is drawn only for a run with an
 /// obstacle, a floor or a ceiling.
-pub fn draw_all(dir: &Path, data: &PlotData, topology_names: &[String], summary: &RunSummary) -> Result<Drawn> {
-    draw_all_with(dir, data, topology_names, &Extremes::of(summary), true)
+pub fn draw_all(
+    dir: &Path,
+    data: &PlotData,
+    topology_names: &[String],
+    summary: &RunSummary,
+    safety: &SafetySettings,
+    format: Format,
+) -> Result<Drawn> {
+    draw_all_with(dir, data, topology_names, &Extremes::of(summary, safety), true, format)
 }
 
 /// [`draw_all`] with the summary's extremes, with or without dropping repeated pixels (`thin`).
-fn draw_all_with(dir: &Path, data: &PlotData, names: &[String], marks: &Extremes, thin: bool) -> Result<Drawn> {
+fn draw_all_with(
+    dir: &Path,
+    data: &PlotData,
+    names: &[String],
+    marks: &Extremes,
+    thin: bool,
+    format: Format,
+) -> Result<Drawn> {
+    let file = |stem: &str| format!("{stem}.{}", format.extension());
     let applies = |need: Needs| need != Needs::Environment || !marks.environment.is_empty();
     let all = FIGURES.iter().filter(|f| applies(f.1));
     if data.t.is_empty() {
-        let skipped = all.map(|f| f.0).collect();
+        let skipped = all.map(|f| file(f.0)).collect();
         return Ok(Drawn { written: Vec::new(), skipped, why: "the run recorded no samples".into() });
     }
-    // Too many agents for per-agent figures: fig. 3 becomes the closest pair.
+    // Too many agents for per-agent figures: figs. 3 and 5 become aggregates over agents.
     let per_agent = !data.p.is_empty();
     let (figures, skipped): (Vec<_>, Vec<_>) = all.partition(|f| per_agent || f.1 != Needs::Agents);
-    let skipped: Vec<&'static str> = skipped.into_iter().map(|f: &(&str, Needs, Figure)| f.0).collect();
+    let skipped: Vec<String> = skipped.into_iter().map(|f: &(&str, Needs, Figure)| file(f.0)).collect();
     let why = match skipped.is_empty() {
         true => String::new(),
         false => format!(
             "per-agent figures are drawn for at most {PLOT_MAX_AGENTS} agents; this run has {}; \
-             fig3_distances.svg shows the closest pair only",
-            data.agents
+             aggregates over agents instead: {} (the closest pair, and each agent's distance to its \
+             nearest neighbour: min, p5, median, p95, max), {} (tracking error: median, p95, max)",
+            data.agents,
+            file(AGGREGATES[0]),
+            file(AGGREGATES[1]),
         ),
     };
     let inputs = Inputs { data, topologies: names, marks, thin };
@@ -199,12 +237,12 @@ fn draw_all_with(dir: &Path, data: &PlotData, names: &[String], marks: &Extremes
         let jobs: Vec<_> = figures
             .iter()
             .map(|&&(name, _, draw)| {
-                let path = dir.join(name);
+                let path = dir.join(file(name));
                 let inputs = &inputs;
                 s.spawn(move || {
                     let mut svg = String::new();
                     draw(&mut svg, inputs).with_context(|| format!("cannot draw {}", path.display()))?;
-                    skein_cli::atomic::write(&path, svg)?;
+                    write_figure(&path, svg, format)?;
                     Ok(path)
                 })
             })
@@ -217,6 +255,12 @@ fn draw_all_with(dir: &Path, data: &PlotData, names: &[String], marks: &Extremes
             .collect::<Result<Vec<PathBuf>>>()
     })?;
     Ok(Drawn { written, skipped, why })
+}
+
+/// Writes the SVG document `svg` to `path` in `format`, whole or not at all.
+fn write_figure(path: &Path, svg: String, format: Format) -> Result<()> {
+    let bytes = render::encode(svg, format).with_context(|| format!("cannot draw {}", path.display()))?;
+    skein_cli::atomic::write(path, bytes)
 }
 
 fn t_range(data: &PlotData) -> std::ops::Range<f64> {
@@ -232,13 +276,16 @@ fn topology(svg: &mut String, data: &PlotData, names: &[String], thin: bool) -> 
         .caption("Active communication topology σ(t)", ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(40)
-        .y_label_area_size(60)
+        .y_label_area_size(90)
         .build_cartesian_2d(t_range(data), 0i32..m + 1)
         .map_err(err)?;
     let labels = names.to_vec();
     chart
         .configure_mesh()
         .x_desc("t (s)")
+        .y_desc("topology σ(t)")
+        .axis_desc_style(("sans-serif", 16))
+        .label_style(("sans-serif", 14))
         .y_labels(m as usize + 2)
         .y_label_formatter(&|y| {
             if *y >= 1 && (*y as usize) <= labels.len() {
@@ -265,54 +312,118 @@ fn topology(svg: &mut String, data: &PlotData, names: &[String], thin: bool) -> 
     Ok(())
 }
 
-/// Fig. 3: every pairwise distance with the D_s line.
-fn distances(svg: &mut String, data: &PlotData, ds: f64, thin: bool) -> Result<()> {
+/// Pairs up to which fig. 3 gives every pair its own colour and legend entry (five agents);
+/// beyond, every pair is drawn in grey under the closest pair and the smallest over pairs.
+const PAIRS_IN_COLOUR: usize = 10;
+/// Light grey, for the many pairs of a larger swarm.
+const PAIR_GREY: RGBColor = RGBColor(185, 185, 185);
+/// The width (px) of a legend column to the right of a chart.
+const LEGEND_COLUMN_PX: u32 = 230;
+
+/// Fig. 3: every pairwise distance with the D_s line, the infeasible steps and the run's
+/// closest approach as the summary reports it; the legend in a column to the right. Up to
+/// [`PAIRS_IN_COLOUR`] pairs each has its colour; beyond, the pairs are grey, with the pair of
+/// the closest approach in colour and, in black, the smallest distance over pairs at each
+/// sample (the smallest over each sample's interval).
+fn distances(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool) -> Result<()> {
+    let ds = marks.safety_distance_m;
     let n = data.p[0].len();
+    let pairs: Vec<(usize, usize)> = (0..n).flat_map(|i| ((i + 1)..n).map(move |j| (i, j))).collect();
+    let coloured = pairs.len() <= PAIRS_IN_COLOUR;
     let dist = |k: usize, i: usize, j: usize| (data.p[k][i] - data.p[k][j]).norm();
     let mut hi: f64 = ds;
     for k in 0..data.t.len() {
-        for i in 0..n {
-            for j in (i + 1)..n {
-                hi = hi.max(dist(k, i, j));
+        for &(i, j) in &pairs {
+            let d = dist(k, i, j);
+            if d.is_finite() {
+                hi = hi.max(d);
             }
         }
     }
-    let root = SVGBackend::with_string(svg, (900, 500)).into_drawing_area();
+    let hi = hi * 1.05;
+    let closest = marks.closest.filter(|c| c.1[0] >= 1 && c.1[1] <= n);
+    let highlight = closest.map(|c| (c.1[0] - 1, c.1[1] - 1));
+    let mut legend: Vec<(String, Swatch)> = vec![(format!("D_s = {ds} m"), Swatch::Dashed(BLACK))];
+    let (w, h) = (900 + LEGEND_COLUMN_PX, 520);
+    let root = SVGBackend::with_string(svg, (w, h)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption("Pairwise distances ‖p_i − p_j‖", ("sans-serif", 20))
+    let (left, side) = root.split_horizontally(900);
+    let caption = match coloured {
+        true => "Pairwise distances ‖p_i − p_j‖".to_string(),
+        false => format!("Pairwise distances ‖p_i − p_j‖ of the {} pairs of {n} agents", pairs.len()),
+    };
+    let mut chart = ChartBuilder::on(&left)
+        .caption(caption, ("sans-serif", 20))
         .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(50)
-        .build_cartesian_2d(t_range(data), 0.0..hi * 1.05)
+        .x_label_area_size(45)
+        .y_label_area_size(65)
+        .build_cartesian_2d(t_range(data), 0.0..hi)
         .map_err(err)?;
-    chart.configure_mesh().x_desc("t (s)").y_desc("distance (m)").draw().map_err(err)?;
-    draw_infeasible(&mut chart, data, 0.0, hi * 1.05, true)?;
-    let mut c = 0;
-    for i in 0..n {
-        for j in (i + 1)..n {
+    mesh(&mut chart, "distance (m)")?;
+    draw_infeasible(&mut chart, data, 0.0, hi, false)?;
+    let series =
+        |i: usize, j: usize| (0..data.t.len()).map(move |k| (data.t[k], dist(k, i, j))).filter(|p| p.1.is_finite());
+    for (c, &(i, j)) in pairs.iter().enumerate() {
+        let spec = chart.as_coord_spec();
+        let pts = distinct_pixels(thin, |p| spec.translate(p), series(i, j));
+        if coloured {
             let col = colour(c);
-            c += 1;
-            let spec = chart.as_coord_spec();
-            let pts =
-                distinct_pixels(thin, |p| spec.translate(p), (0..data.t.len()).map(|k| (data.t[k], dist(k, i, j))));
-            let s = chart.draw_series(LineSeries::new(pts, col.stroke_width(1))).map_err(err)?;
-            if n <= 6 {
-                s.label(format!("{}–{}", i + 1, j + 1))
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col));
-            }
+            chart.draw_series(LineSeries::new(pts, col.stroke_width(2))).map_err(err)?;
+            legend.push((format!("UAVs {}–{}", i + 1, j + 1), Swatch::Line(col)));
+        } else if Some((i, j)) != highlight {
+            chart.draw_series(LineSeries::new(pts, PAIR_GREY.stroke_width(1))).map_err(err)?;
+        }
+    }
+    if !coloured {
+        legend.push((format!("each of the {} pairs", pairs.len()), Swatch::Line(PAIR_GREY)));
+        let spec = chart.as_coord_spec().clone();
+        let points = data.t.iter().zip(&data.closest).filter(|(_, d)| d.is_finite()).map(|(&t, &d)| (t, d));
+        let pts = distinct_pixels(thin, |p| spec.translate(p), points);
+        chart.draw_series(LineSeries::new(pts, BLACK.stroke_width(1))).map_err(err)?;
+        legend.push(("smallest over pairs".into(), Swatch::Line(BLACK)));
+        if let Some((i, j)) = highlight {
+            let pts = distinct_pixels(thin, |p| spec.translate(p), series(i, j));
+            chart.draw_series(LineSeries::new(pts, CLOSEST.stroke_width(2))).map_err(err)?;
+            legend.push((format!("UAVs {}–{} (closest approach)", i + 1, j + 1), Swatch::Line(CLOSEST)));
         }
     }
     let t = t_range(data);
     chart
         .draw_series(DashedLineSeries::new(vec![(t.start, ds), (t.end, ds)], 8, 5, BLACK.stroke_width(2)))
-        .map_err(err)?
-        .label(format!("D_s = {ds} m"))
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK.stroke_width(2)));
-    chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
+        .map_err(err)?;
+    if data.infeasible.contains(&true) {
+        legend.push((INFEASIBLE_LABEL.into(), Swatch::Band(INFEASIBLE)));
+    }
+    if let Some((d, [i, j], at)) = closest {
+        let recorded = data.closest.iter().copied().fold(f64::INFINITY, f64::min);
+        let text = format!("closest {d:.4} m: UAVs {i} and {j} at t = {at:.2} s{}", between_samples(recorded, d));
+        let col = if coloured { colour(pairs.iter().position(|&p| p == (i - 1, j - 1)).unwrap_or(0)) } else { CLOSEST };
+        annotate(&mut chart, data, vec![Note { at: (at, d), text, col }])?;
+    }
+    draw_legend_column(&side, &legend)?;
     root.present().map_err(err)?;
     Ok(())
 }
+
+/// The colour of the closest pair among grey pairs.
+const CLOSEST: RGBColor = RGBColor(214, 39, 40);
+
+/// The grid, ticks and axis names of a time chart, in the figures' sizes.
+fn mesh(chart: &mut Chart2d<'_, '_>, y: &str) -> Result<()> {
+    chart
+        .configure_mesh()
+        .x_desc("t (s)")
+        .y_desc(y)
+        .axis_desc_style(("sans-serif", 16))
+        .label_style(("sans-serif", 14))
+        .bold_line_style(GRID_LINE)
+        .light_line_style(TRANSPARENT)
+        .draw()
+        .map_err(err)
+}
+
+/// The grid of the time charts: light, under the data.
+const GRID_LINE: RGBColor = RGBColor(225, 225, 225);
 
 type Chart2d<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
@@ -371,6 +482,11 @@ enum Swatch {
     Line(RGBColor),
     Dashed(RGBColor),
     Band(RGBAColor),
+    /// A disc: fill and outline.
+    Disc(RGBAColor, RGBColor),
+    /// A start marker (a filled dot) and an end marker (an open square).
+    Start,
+    End,
 }
 
 /// Entries per legend row below a chart, and the height of a row (px).
@@ -382,24 +498,56 @@ fn legend_height(entries: usize) -> u32 {
     LEGEND_ROW_PX * entries.div_ceil(LEGEND_COLUMNS) as u32 + 16
 }
 
+/// Draws one legend entry with its swatch's left end at (x, y) (the row's middle).
+fn draw_entry(area: &Area<'_>, x: i32, y: i32, label: &str, swatch: &Swatch) -> Result<()> {
+    let font = TextStyle::from(("sans-serif", 14).into_font()).pos(Pos::new(HPos::Left, VPos::Center));
+    match swatch {
+        Swatch::Line(c) => area.draw(&PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(2))),
+        Swatch::Dashed(c) => {
+            area.draw(&PathElement::new(vec![(x, y), (x + 9, y)], c.stroke_width(2))).map_err(err)?;
+            area.draw(&PathElement::new(vec![(x + 15, y), (x + 24, y)], c.stroke_width(2)))
+        }
+        Swatch::Band(c) => area.draw(&Rectangle::new([(x, y - 7), (x + 24, y + 7)], c.filled())),
+        Swatch::Disc(fill, edge) => {
+            area.draw(&Circle::new((x + 12, y), 7, fill.filled())).map_err(err)?;
+            area.draw(&Circle::new((x + 12, y), 7, edge.stroke_width(1)))
+        }
+        Swatch::Start => {
+            area.draw(&Circle::new((x + 12, y), 5, RGBColor(90, 90, 90).filled())).map_err(err)?;
+            area.draw(&Circle::new((x + 12, y), 5, BLACK.stroke_width(1)))
+        }
+        Swatch::End => {
+            area.draw(&Rectangle::new([(x + 7, y - 5), (x + 17, y + 5)], RGBColor(90, 90, 90).stroke_width(2)))
+        }
+    }
+    .map_err(err)?;
+    area.draw(&Text::new(label.to_string(), (x + 32, y), font)).map_err(err)?;
+    Ok(())
+}
+
 /// Draws a legend into `area` (below the chart, so that it never covers data): two columns,
 /// row by row.
 fn draw_legend(area: &Area<'_>, entries: &[(String, Swatch)]) -> Result<()> {
     let column_px = (area.dim_in_pixel().0 as i32 - 80) / LEGEND_COLUMNS as i32;
-    let font = TextStyle::from(("sans-serif", 14).into_font()).pos(Pos::new(HPos::Left, VPos::Center));
     for (k, (label, swatch)) in entries.iter().enumerate() {
         let x = 70 + column_px * (k % LEGEND_COLUMNS) as i32;
         let y = 8 + (LEGEND_ROW_PX as i32) * (k / LEGEND_COLUMNS) as i32 + LEGEND_ROW_PX as i32 / 2;
-        match swatch {
-            Swatch::Line(c) => area.draw(&PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(2))),
-            Swatch::Dashed(c) => {
-                area.draw(&PathElement::new(vec![(x, y), (x + 9, y)], c.stroke_width(2))).map_err(err)?;
-                area.draw(&PathElement::new(vec![(x + 15, y), (x + 24, y)], c.stroke_width(2)))
-            }
-            Swatch::Band(c) => area.draw(&Rectangle::new([(x, y - 7), (x + 24, y + 7)], c.filled())),
-        }
-        .map_err(err)?;
-        area.draw(&Text::new(label.clone(), (x + 32, y), font.clone())).map_err(err)?;
+        draw_entry(area, x, y, label, swatch)?;
+    }
+    Ok(())
+}
+
+/// Draws a legend into `area` (a column right of the chart, so that it never covers data): one
+/// entry a row from the top, under a thin frame.
+fn draw_legend_column(area: &Area<'_>, entries: &[(String, Swatch)]) -> Result<()> {
+    let top = 48;
+    let rows = entries.len() as i32;
+    let (w, _) = area.dim_in_pixel();
+    let frame = [(4, top - 6), (w as i32 - 8, top + rows * LEGEND_ROW_PX as i32 + 6)];
+    area.draw(&Rectangle::new(frame, RGBColor(160, 160, 160).stroke_width(1))).map_err(err)?;
+    for (k, (label, swatch)) in entries.iter().enumerate() {
+        let y = top + (LEGEND_ROW_PX as i32) * k as i32 + LEGEND_ROW_PX as i32 / 2;
+        draw_entry(area, 14, y, label, swatch)?;
     }
     Ok(())
 }
@@ -457,45 +605,85 @@ fn between_samples(recorded: f64, exact: f64) -> &'static str {
     }
 }
 
-/// Fig. 3 above [`PLOT_MAX_AGENTS`] agents: the closest pair's distance at every sample (the
-/// smallest over each sample's interval), with the D_s line, the infeasible steps and the
-/// run's closest approach.
+/// Pale blue bands of a distribution over agents: min–max and p5–p95.
+const SPREAD_OUTER: RGBAColor = RGBAColor(31, 119, 180, 0.12);
+const SPREAD_INNER: RGBAColor = RGBAColor(31, 119, 180, 0.30);
+
+/// Draws the bands min–max and p5–p95 of `spread` over time (samples with a finite spread).
+fn draw_spread(
+    chart: &mut Chart2d<'_, '_>,
+    data: &PlotData,
+    spread: &[crate::record::Spread],
+    thin: bool,
+) -> Result<()> {
+    let spec = chart.as_coord_spec().clone();
+    let finite = || data.t.iter().zip(spread).filter(|(_, s)| s.iter().all(|v| v.is_finite()));
+    for (col, a, b) in [(SPREAD_OUTER, 0, 4), (SPREAD_INNER, 1, 3)] {
+        let upper = distinct_pixels(thin, |p| spec.translate(p), finite().map(|(&t, s)| (t, s[b])));
+        let lower = distinct_pixels(thin, |p| spec.translate(p), finite().map(|(&t, s)| (t, s[a])));
+        if upper.is_empty() {
+            continue;
+        }
+        let band: Vec<(f64, f64)> = upper.into_iter().chain(lower.into_iter().rev()).collect();
+        chart.draw_series(std::iter::once(Polygon::new(band, col.filled()))).map_err(err)?;
+    }
+    Ok(())
+}
+
+/// Fig. 3 above [`PLOT_MAX_AGENTS`] agents: the distribution over agents of each agent's
+/// distance to its nearest neighbour at every sample (min–max and p5–p95 bands, the median),
+/// the closest pair's distance at every sample (the smallest over each sample's interval), the
+/// D_s line, the infeasible steps and the run's closest approach.
 fn closest_pair(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool) -> Result<()> {
     let ds = marks.safety_distance_m;
     let finite = || data.closest.iter().copied().filter(|d| d.is_finite());
     let recorded = finite().fold(f64::INFINITY, f64::min);
-    let hi = finite().fold(ds, f64::max) * 1.05;
+    let spread_hi = data.nearest.iter().map(|s| s[3]).filter(|v| v.is_finite()).fold(0.0, f64::max);
+    // The top of the p5–p95 band sets the scale; the loneliest agents (max) may go off the top.
+    let hi = finite().fold(ds, f64::max).min(spread_hi.max(ds) * 1.6).max(spread_hi) * 1.05;
     let col = colour(0);
-    let mut legend = vec![(format!("D_s = {ds} m"), Swatch::Dashed(BLACK)), ("closest pair".into(), Swatch::Line(col))];
+    let median = RGBColor(23, 60, 120);
+    let mut legend = vec![
+        (format!("D_s = {ds} m"), Swatch::Dashed(BLACK)),
+        ("closest pair".into(), Swatch::Line(CLOSEST)),
+        ("nearest neighbour: median".into(), Swatch::Line(median)),
+        ("nearest neighbour: p5–p95".into(), Swatch::Band(SPREAD_INNER)),
+        ("nearest neighbour: min–max".into(), Swatch::Band(SPREAD_OUTER)),
+    ];
     if data.infeasible.contains(&true) {
         legend.push((INFEASIBLE_LABEL.into(), Swatch::Band(INFEASIBLE)));
     }
-    let root = SVGBackend::with_string(svg, (900, 500 + legend_height(legend.len()))).into_drawing_area();
+    let root = SVGBackend::with_string(svg, (900 + LEGEND_COLUMN_PX, 520)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
-    let (top, bottom) = root.split_vertically(500);
+    let (left, side) = root.split_horizontally(900);
     let caption = format!("Closest pair of {} agents: min over i < j of ‖p_i − p_j‖", data.agents);
-    let mut chart = ChartBuilder::on(&top)
+    let mut chart = ChartBuilder::on(&left)
         .caption(caption, ("sans-serif", 20))
         .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(50)
+        .x_label_area_size(45)
+        .y_label_area_size(65)
         .build_cartesian_2d(t_range(data), 0.0..hi)
         .map_err(err)?;
-    chart.configure_mesh().x_desc("t (s)").y_desc("distance (m)").draw().map_err(err)?;
+    mesh(&mut chart, "distance (m)")?;
     draw_infeasible(&mut chart, data, 0.0, hi, false)?;
+    draw_spread(&mut chart, data, &data.nearest, thin)?;
     let t = t_range(data);
     chart
         .draw_series(DashedLineSeries::new(vec![(t.start, ds), (t.end, ds)], 8, 5, BLACK.stroke_width(2)))
         .map_err(err)?;
-    let spec = chart.as_coord_spec();
+    let spec = chart.as_coord_spec().clone();
+    let mid = data.t.iter().zip(&data.nearest).filter(|(_, s)| s[2].is_finite()).map(|(&t, s)| (t, s[2]));
+    let pts = distinct_pixels(thin, |p| spec.translate(p), mid);
+    chart.draw_series(LineSeries::new(pts, median.stroke_width(2))).map_err(err)?;
     let points = data.t.iter().zip(&data.closest).filter(|(_, d)| d.is_finite()).map(|(&t, &d)| (t, d));
     let pts = distinct_pixels(thin, |p| spec.translate(p), points);
-    chart.draw_series(LineSeries::new(pts, col.stroke_width(2))).map_err(err)?;
+    chart.draw_series(LineSeries::new(pts, CLOSEST.stroke_width(2))).map_err(err)?;
     if let Some((d, [i, j], at)) = marks.closest {
         let text = format!("closest {d:.4} m: UAVs {i} and {j} at t = {at:.2} s{}", between_samples(recorded, d));
-        annotate(&mut chart, data, vec![Note { at: (at, d), text, col }])?;
+        annotate(&mut chart, data, vec![Note { at: (at, d), text, col: CLOSEST }])?;
     }
-    draw_legend(&bottom, &legend)?;
+    let _ = col;
+    draw_legend_column(&side, &legend)?;
     root.present().map_err(err)?;
     Ok(())
 }
@@ -618,112 +806,138 @@ fn clearance(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool) ->
     Ok(())
 }
 
-/// Fig. 4: 3-D trajectories (solid) and references (dashed grey).
-fn trajectories(svg: &mut String, data: &PlotData, thin: bool) -> Result<()> {
-    let n = data.p[0].len();
-    let all = || data.p.iter().chain(&data.r).flat_map(|v| v.iter());
-    let (x, y, z) = (range(all().map(|p| p.x)), range(all().map(|p| p.y)), range(all().map(|p| p.z)));
-    let root = SVGBackend::with_string(svg, (900, 700)).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption("Trajectories (x, y, altitude z)", ("sans-serif", 20))
-        .margin(12)
-        .build_cartesian_3d(x.0..x.1, z.0..z.1, y.0..y.1)
-        .map_err(err)?;
-    chart.with_projection(|mut pb| {
-        pb.yaw = 0.6;
-        pb.pitch = 0.35;
-        pb.scale = 0.85;
-        pb.into_matrix()
-    });
-    chart.configure_axes().draw().map_err(err)?;
-    for i in 0..n {
-        let col = colour(i);
-        let spec = chart.as_coord_spec();
-        let refs = distinct_pixels(thin, |p| spec.translate(p), data.r.iter().map(|r| (r[i].x, r[i].z, r[i].y)));
-        let path = distinct_pixels(thin, |p| spec.translate(p), data.p.iter().map(|p| (p[i].x, p[i].z, p[i].y)));
-        chart.draw_series(LineSeries::new(refs, RGBColor(170, 170, 170).stroke_width(1))).map_err(err)?;
-        chart
-            .draw_series(LineSeries::new(path, col.stroke_width(2)))
-            .map_err(err)?
-            .label(format!("UAV {}", i + 1))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col));
-        let (s, e) = (data.p[0][i], data.p[data.p.len() - 1][i]);
-        chart
-            .draw_series([Circle::new((s.x, s.z, s.y), 4, col.filled()), Circle::new((e.x, e.z, e.y), 4, col)])
-            .map_err(err)?;
-    }
-    if n <= 12 {
-        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
-    }
-    root.present().map_err(err)?;
-    Ok(())
-}
-
-/// Fig. 5: tracking error ‖p_i − r_ip‖ per agent.
+/// Fig. 5: tracking error ‖p_i − r_ip‖ per agent, the legend right of the chart.
 fn tracking_error(svg: &mut String, data: &PlotData, thin: bool) -> Result<()> {
     let n = data.p[0].len();
     let e = |k: usize, i: usize| (data.p[k][i] - data.r[k][i]).norm();
     let hi = (0..data.t.len()).flat_map(|k| (0..n).map(move |i| (k, i))).map(|(k, i)| e(k, i)).fold(0.0, f64::max);
-    let root = SVGBackend::with_string(svg, (900, 500)).into_drawing_area();
+    let root = SVGBackend::with_string(svg, (900 + LEGEND_COLUMN_PX, 520)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
-    let mut chart = ChartBuilder::on(&root)
+    let (left, side) = root.split_horizontally(900);
+    let mut chart = ChartBuilder::on(&left)
         .caption("Tracking error ‖p_i − r_ip‖", ("sans-serif", 20))
         .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(50)
+        .x_label_area_size(45)
+        .y_label_area_size(65)
         .build_cartesian_2d(t_range(data), 0.0..(hi * 1.05).max(1e-3))
         .map_err(err)?;
-    chart.configure_mesh().x_desc("t (s)").y_desc("error (m)").draw().map_err(err)?;
+    mesh(&mut chart, "error (m)")?;
     for i in 0..n {
         let col = colour(i);
         let spec = chart.as_coord_spec();
-        let pts = distinct_pixels(thin, |p| spec.translate(p), (0..data.t.len()).map(|k| (data.t[k], e(k, i))));
-        chart
-            .draw_series(LineSeries::new(pts, col.stroke_width(2)))
-            .map_err(err)?
-            .label(format!("UAV {}", i + 1))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col));
+        let pts = (0..data.t.len()).map(|k| (data.t[k], e(k, i))).filter(|p| p.1.is_finite());
+        let pts = distinct_pixels(thin, |p| spec.translate(p), pts);
+        chart.draw_series(LineSeries::new(pts, col.stroke_width(2))).map_err(err)?;
     }
-    if n <= 12 {
-        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(err)?;
-    }
+    draw_legend_column(&side, &agent_legend(n))?;
     root.present().map_err(err)?;
     Ok(())
 }
 
-/// Fig. 6: actual (solid) vs reference (dashed) per axis.
+/// One legend entry per agent up to 20, else one for all.
+fn agent_legend(n: usize) -> Vec<(String, Swatch)> {
+    match n {
+        0..=20 => (0..n).map(|i| (format!("UAV {}", i + 1), Swatch::Line(colour(i)))).collect(),
+        _ => vec![(format!("UAVs 1–{n}, a colour each"), Swatch::Line(colour(0)))],
+    }
+}
+
+/// Fig. 5 above [`PLOT_MAX_AGENTS`] agents: the tracking error over agents at every sample —
+/// its median and p95 at the sample and its largest over each sample's interval — with the
+/// min–max and p5–p95 bands.
+fn error_percentiles(svg: &mut String, data: &PlotData, thin: bool) -> Result<()> {
+    let hi = data.error_max.iter().copied().filter(|v| v.is_finite()).fold(0.0, f64::max);
+    let root = SVGBackend::with_string(svg, (900 + LEGEND_COLUMN_PX, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let (left, side) = root.split_horizontally(900);
+    let caption = format!("Tracking error ‖p_i − r_ip‖ over {} agents", data.agents);
+    let mut chart = ChartBuilder::on(&left)
+        .caption(caption, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(65)
+        .build_cartesian_2d(t_range(data), 0.0..(hi * 1.05).max(1e-3))
+        .map_err(err)?;
+    mesh(&mut chart, "error (m)")?;
+    draw_spread(&mut chart, data, &data.error, thin)?;
+    let (median, p95) = (RGBColor(23, 60, 120), colour(1));
+    let spec = chart.as_coord_spec().clone();
+    for (k, col) in [(2, median), (3, p95)] {
+        let pts = data.t.iter().zip(&data.error).filter(|(_, s)| s[k].is_finite()).map(|(&t, s)| (t, s[k]));
+        let pts = distinct_pixels(thin, |p| spec.translate(p), pts);
+        chart.draw_series(LineSeries::new(pts, col.stroke_width(2))).map_err(err)?;
+    }
+    let pts = data.t.iter().zip(&data.error_max).filter(|(_, v)| v.is_finite()).map(|(&t, &v)| (t, v));
+    let pts = distinct_pixels(thin, |p| spec.translate(p), pts);
+    chart.draw_series(LineSeries::new(pts, CLOSEST.stroke_width(1))).map_err(err)?;
+    let legend = vec![
+        ("max (over each interval)".to_string(), Swatch::Line(CLOSEST)),
+        ("p95".into(), Swatch::Line(p95)),
+        ("median".into(), Swatch::Line(median)),
+        ("p5–p95".into(), Swatch::Band(SPREAD_INNER)),
+        ("min–max".into(), Swatch::Band(SPREAD_OUTER)),
+    ];
+    draw_legend_column(&side, &legend)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// Fig. 6: actual (solid) vs reference (dashed) per axis, the agents' legend on the right.
 fn axes(svg: &mut String, data: &PlotData, thin: bool) -> Result<()> {
     let n = data.p[0].len();
-    let root = SVGBackend::with_string(svg, (900, 900)).into_drawing_area();
+    let root = SVGBackend::with_string(svg, (900 + LEGEND_COLUMN_PX, 960)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
-    let panels = root.split_evenly((3, 1));
+    let root = root.titled("Actual (solid) and reference (dashed) positions", ("sans-serif", 20)).map_err(err)?;
+    let (left, side) = root.split_horizontally(900);
+    let panels = left.split_evenly((3, 1));
     let pick: [fn(&Vec3) -> f64; 3] = [|v| v.x, |v| v.y, |v| v.z];
     for (ax, (area, get)) in panels.iter().zip(pick).enumerate() {
-        axis_panel(area, data, n, ["x", "y", "z"][ax], get, thin)?;
+        axis_panel(area, data, n, ["x", "y", "z"][ax], get, thin, ax == 2)?;
     }
+    let mut legend = agent_legend(n);
+    legend.push(("actual".into(), Swatch::Line(RGBColor(90, 90, 90))));
+    legend.push(("reference".into(), Swatch::Dashed(RGBColor(90, 90, 90))));
+    draw_legend_column(&side, &legend)?;
     root.present().map_err(err)?;
     Ok(())
 }
 
-fn axis_panel(area: &Area<'_>, data: &PlotData, n: usize, name: &str, get: fn(&Vec3) -> f64, thin: bool) -> Result<()> {
+fn axis_panel(
+    area: &Area<'_>,
+    data: &PlotData,
+    n: usize,
+    name: &str,
+    get: fn(&Vec3) -> f64,
+    thin: bool,
+    last: bool,
+) -> Result<()> {
     let (lo, hi) = range(data.p.iter().chain(&data.r).flat_map(|v| v.iter().map(get)));
     let mut chart = ChartBuilder::on(area)
-        .caption(format!("{name}: actual (solid) and reference (dashed)"), ("sans-serif", 16))
         .margin(8)
-        .x_label_area_size(30)
-        .y_label_area_size(50)
+        .margin_right(16)
+        .x_label_area_size(if last { 45 } else { 25 })
+        .y_label_area_size(75)
         .build_cartesian_2d(t_range(data), lo..hi)
         .map_err(err)?;
-    chart.configure_mesh().x_desc("t (s)").y_desc(format!("{name} (m)")).draw().map_err(err)?;
+    let mut mesh = chart.configure_mesh();
+    mesh.y_desc(format!("{name} (m)"))
+        .axis_desc_style(("sans-serif", 16))
+        .label_style(("sans-serif", 14))
+        .y_labels(6)
+        .bold_line_style(GRID_LINE)
+        .light_line_style(TRANSPARENT);
+    if last {
+        mesh.x_desc("t (s)");
+    }
+    mesh.draw().map_err(err)?;
     for i in 0..n {
         let col = colour(i);
         let spec = chart.as_coord_spec();
         // Dashes are laid out along the pixel path, which skips zero-length steps: unchanged.
-        let refs =
-            distinct_pixels(thin, |p| spec.translate(p), (0..data.t.len()).map(|k| (data.t[k], get(&data.r[k][i]))));
-        let path =
-            distinct_pixels(thin, |p| spec.translate(p), (0..data.t.len()).map(|k| (data.t[k], get(&data.p[k][i]))));
+        let refs = (0..data.t.len()).map(|k| (data.t[k], get(&data.r[k][i]))).filter(|p| p.1.is_finite());
+        let path = (0..data.t.len()).map(|k| (data.t[k], get(&data.p[k][i]))).filter(|p| p.1.is_finite());
+        let refs = distinct_pixels(thin, |p| spec.translate(p), refs);
+        let path = distinct_pixels(thin, |p| spec.translate(p), path);
         chart.draw_series(DashedLineSeries::new(refs, 6, 4, col.stroke_width(1))).map_err(err)?;
         chart.draw_series(LineSeries::new(path, col.stroke_width(2))).map_err(err)?;
     }
@@ -764,6 +978,13 @@ mod tests {
             d.clearance[0].push(obstacle);
             d.clearance[1].push(p.iter().map(|q| q.z).fold(f64::INFINITY, f64::min));
             d.infeasible.push((990..1010).contains(&k) || k == 2000);
+            let mut nn: Vec<f64> = (0..5)
+                .map(|i| (0..5).filter(|&j| j != i).map(|j| (p[i] - p[j]).norm()).fold(f64::INFINITY, f64::min))
+                .collect();
+            d.nearest.push(crate::record::spread(&mut nn));
+            let mut e: Vec<f64> = p.iter().zip(&r).map(|(a, b)| (a - b).norm()).collect();
+            d.error_max.push(e.iter().copied().fold(0.0, f64::max));
+            d.error.push(crate::record::spread(&mut e));
             d.p.push(p);
             d.r.push(r);
         }
@@ -792,6 +1013,7 @@ mod tests {
                 report(C::Obstacle { index: 0 }, min(&data.clearance[0]), 1000, 120),
                 report(C::Floor, min(&data.clearance[1]), 0, 0),
             ],
+            shapes: vec![Shape::Sphere(Vec3::new(8.0, 0.0, 3.0), 1.0), Shape::Floor(0.0)],
         }
     }
 
@@ -802,6 +1024,10 @@ mod tests {
     /// The text of every `<text>` element.
     fn texts(svg: &str) -> Vec<&str> {
         svg.split("<text").skip(1).map(|s| s[s.find('>').unwrap() + 1..s.find("</text>").unwrap()].trim()).collect()
+    }
+
+    fn texts_of(svg: &str) -> Vec<String> {
+        texts(svg).into_iter().map(String::from).collect()
     }
 
     /// Every `points="…"` list, as vertices.
@@ -829,8 +1055,8 @@ mod tests {
     fn thinning_only_drops_repeated_vertices() {
         let data = data();
         let (full, thin) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-        let a = draw_all_with(full.path(), &data, &names(), &marks(&data), false).unwrap().written;
-        let b = draw_all_with(thin.path(), &data, &names(), &marks(&data), true).unwrap().written;
+        let a = draw_all_with(full.path(), &data, &names(), &marks(&data), false, Format::Svg).unwrap().written;
+        let b = draw_all_with(thin.path(), &data, &names(), &marks(&data), true, Format::Svg).unwrap().written;
         assert_eq!(a.len(), 6);
         assert_eq!(b.len(), 6);
         let (mut before, mut after) = (0, 0);
@@ -856,7 +1082,7 @@ mod tests {
         let data = data();
         let draw = |thin: bool| {
             let mut svg = String::new();
-            distances(&mut svg, &data, 2.0, thin).unwrap();
+            distances(&mut svg, &data, &marks(&data), thin).unwrap();
             svg
         };
         let (full, thin) = (draw(false), draw(true));
@@ -872,8 +1098,9 @@ mod tests {
         assert_eq!(kept[at - 1..=at + 1], raw[1233..=1235], "the dip with its neighbours");
     }
 
-    /// Above PLOT_MAX_AGENTS agents fig. 3 is the closest pair and fig. 7 is drawn as always;
-    /// the per-agent figures are named, with why.
+    /// Above PLOT_MAX_AGENTS agents figs. 3 and 5 are aggregates over agents and fig. 7 is
+    /// drawn as always; the per-agent figures not drawn are named, with why and which figures
+    /// are aggregates.
     #[test]
     fn per_agent_figures_skipped_above_the_limit_are_named() {
         let mut data = data();
@@ -882,30 +1109,40 @@ mod tests {
         data.r.clear();
         data.agents = PLOT_MAX_AGENTS + 10;
         let dir = tempfile::tempdir().unwrap();
-        let drawn = draw_all_with(dir.path(), &data, &names(), &marks, true).unwrap();
-        assert_eq!(drawn.written_names(), ["fig2_topology.svg", "fig3_distances.svg", "fig7_clearance.svg"]);
-        assert_eq!(drawn.skipped, ["fig4_trajectories.svg", "fig5_tracking_error.svg", "fig6_actual_vs_reference.svg"]);
+        let drawn = draw_all_with(dir.path(), &data, &names(), &marks, true, Format::Svg).unwrap();
+        let written = ["fig2_topology.svg", "fig3_distances.svg", "fig5_tracking_error.svg", "fig7_clearance.svg"];
+        assert_eq!(drawn.written_names(), written);
+        assert_eq!(drawn.skipped, ["fig4_trajectories.svg", "fig6_actual_vs_reference.svg"]);
         let note = drawn.skipped_note().unwrap();
-        assert!(note.starts_with("drew fig2_topology.svg, fig3_distances.svg, fig7_clearance.svg; not drawn: "));
+        assert!(note.starts_with(&format!("drew {}; not drawn: ", written.join(", "))), "{note}");
         assert!(
-            note.ends_with("at most 50 agents; this run has 60; fig3_distances.svg shows the closest pair only"),
+            note.ends_with(
+                "at most 50 agents; this run has 60; aggregates over agents instead: fig3_distances.svg (the \
+                 closest pair, and each agent's distance to its nearest neighbour: min, p5, median, p95, max), \
+                 fig5_tracking_error.svg (tracking error: median, p95, max)"
+            ),
             "{note}"
         );
         let mut files: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         files.sort();
-        assert_eq!(files, ["fig2_topology.svg", "fig3_distances.svg", "fig7_clearance.svg"]);
+        assert_eq!(files, written);
         let fig3 = std::fs::read_to_string(dir.path().join("fig3_distances.svg")).unwrap();
         let texts = texts(&fig3);
         assert!(texts.contains(&"Closest pair of 60 agents: min over i &lt; j of ‖p_i − p_j‖"), "{texts:?}");
         assert!(texts.contains(&"closest 0.0500 m: UAVs 1 and 2 at t = 24.68 s"), "{texts:?}");
         assert!(texts.contains(&"infeasible QP (relaxed)"), "{texts:?}");
+        assert!(texts.contains(&"nearest neighbour: median"), "{texts:?}");
+        let fig5 = std::fs::read_to_string(dir.path().join("fig5_tracking_error.svg")).unwrap();
+        for want in ["Tracking error ‖p_i − r_ip‖ over 60 agents", "median", "p95", "max (over each interval)"] {
+            assert!(texts_of(&fig5).contains(&want.to_string()), "{want}");
+        }
         // All six: nothing to say. Without obstacle, floor or ceiling, no fig. 7 and still nothing.
         let data = self::data();
-        let drawn = draw_all_with(dir.path(), &data, &names(), &self::marks(&data), true).unwrap();
+        let drawn = draw_all_with(dir.path(), &data, &names(), &self::marks(&data), true, Format::Svg).unwrap();
         assert_eq!(drawn.written.len(), 6);
         assert!(drawn.skipped_note().is_none());
         let (bare, dir) = (Extremes { environment: Vec::new(), ..self::marks(&data) }, tempfile::tempdir().unwrap());
-        let drawn = draw_all_with(dir.path(), &data, &names(), &bare, true).unwrap();
+        let drawn = draw_all_with(dir.path(), &data, &names(), &bare, true, Format::Svg).unwrap();
         assert_eq!(drawn.written.len(), 5);
         assert!(!drawn.written_names().contains(&"fig7_clearance.svg".to_string()));
         assert!(drawn.skipped_note().is_none());
