@@ -49,7 +49,7 @@ fn overlay(svg: &mut String, with: (&PlotData, &RunSummary), without: (&PlotData
     root.fill(&WHITE).map_err(err)?;
     let (left, side) = root.split_horizontally(900);
     let caption =
-        format!("{}: closest pair min over i < j of ‖p_i − p_j‖, with and without the filter", with.1.scenario);
+        format!("{}: closest pair, min over i < j of ‖p_i − p_j‖, with and without the filter", with.1.scenario);
     let mut chart = ChartBuilder::on(&left)
         .caption(caption, ("sans-serif", 18))
         .margin(12)

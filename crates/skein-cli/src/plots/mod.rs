@@ -318,7 +318,7 @@ const PAIRS_IN_COLOUR: usize = 10;
 /// Light grey, for the many pairs of a larger swarm.
 const PAIR_GREY: RGBColor = RGBColor(185, 185, 185);
 /// The width (px) of a legend column to the right of a chart.
-const LEGEND_COLUMN_PX: u32 = 230;
+const LEGEND_COLUMN_PX: u32 = 270;
 
 /// Fig. 3: every pairwise distance with the D_s line, the infeasible steps and the run's
 /// closest approach as the summary reports it; the legend in a column to the right. Up to
@@ -575,9 +575,12 @@ fn annotate(chart: &mut Chart2d<'_, '_>, data: &PlotData, notes: Vec<Note>) -> R
         let width = NOTE_CHAR_PX * note.text.chars().count() as i32;
         let (dx, h) = if right { (8, HPos::Left) } else { (-8, HPos::Right) };
         let (left, right_px) = if right { (x + dx, x + dx + width) } else { (x + dx - width, x + dx) };
-        let mut dy = 7;
+        // Below the point, or above it when the point is too near the bottom (the ticks).
+        let bottom = chart.plotting_area().get_pixel_range().1.end;
+        let step = if y + 7 + 2 * NOTE_ROW_PX > bottom { -NOTE_ROW_PX } else { NOTE_ROW_PX };
+        let mut dy = if step < 0 { -7 - NOTE_ROW_PX } else { 7 };
         while placed.iter().any(|&(l, r, top)| left < r && l < right_px && (y + dy - top).abs() < NOTE_ROW_PX) {
-            dy += NOTE_ROW_PX;
+            dy += step;
         }
         placed.push((left, right_px, y + dy));
         let font = TextStyle::from(("sans-serif", 14).into_font()).pos(Pos::new(h, VPos::Top));
@@ -638,9 +641,9 @@ fn closest_pair(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool)
     let ds = marks.safety_distance_m;
     let finite = || data.closest.iter().copied().filter(|d| d.is_finite());
     let recorded = finite().fold(f64::INFINITY, f64::min);
-    let spread_hi = data.nearest.iter().map(|s| s[3]).filter(|v| v.is_finite()).fold(0.0, f64::max);
-    // The top of the p5–p95 band sets the scale; the loneliest agents (max) may go off the top.
-    let hi = finite().fold(ds, f64::max).min(spread_hi.max(ds) * 1.6).max(spread_hi) * 1.05;
+    // Everything drawn is in view, the loneliest agents (max) included.
+    let spread_hi = data.nearest.iter().map(|s| s[4]).filter(|v| v.is_finite()).fold(0.0, f64::max);
+    let hi = finite().fold(ds, f64::max).max(spread_hi) * 1.05;
     let col = colour(0);
     let median = RGBColor(23, 60, 120);
     let mut legend = vec![
