@@ -750,6 +750,51 @@ mod tests {
         assert!(e.starts_with("cannot write /dev/full"), "{e}");
     }
 
+    /// The nearest-neighbour distances through the grid are the brute-force ones, agent by
+    /// agent, clustered or spread thin on a shell, from any starting cell; the spread is
+    /// ordered and made of the agents' own values.
+    #[test]
+    fn nearest_distances_equal_brute_force() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut grid = SpatialGrid::new();
+        for case in 0..12 {
+            let n = [2, 30, 65, 300, 2500][case % 5];
+            let p: Vec<Vec3> = (0..n)
+                .map(|_| {
+                    let v = Vec3::new(
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                    );
+                    match case % 3 {
+                        0 => v * 50.0,
+                        1 => v.normalize() * 200.0, // a hollow shell
+                        _ => v * if rng.random_bool(0.5) { 0.5 } else { 500.0 }, // a dense core in a sparse cloud
+                    }
+                })
+                .collect();
+            let brute: Vec<f64> = (0..n)
+                .map(|i| (0..n).filter(|&j| j != i).map(|j| (p[i] - p[j]).norm()).fold(f64::INFINITY, f64::min))
+                .collect();
+            for cell in [1e-3, 1.0, 40.0] {
+                let mut got = Vec::new();
+                nearest_distances(&p, cell, &mut grid, &mut got);
+                assert_eq!(got.len(), n);
+                for i in 0..n {
+                    assert!((got[i] - brute[i]).abs() <= 1e-12 * brute[i], "case {case} cell {cell} agent {i}");
+                }
+                let s = spread(&mut got.clone());
+                assert!(s.windows(2).all(|w| w[0] <= w[1]), "{s:?}");
+                assert!(s.iter().all(|v| brute.contains(v)));
+            }
+        }
+        let mut got = vec![1.0];
+        nearest_distances(&[Vec3::zeros(), Vec3::repeat(f64::NAN)], 1.0, &mut grid, &mut got);
+        assert!(got.is_empty(), "one finite agent has no neighbour");
+        assert!(spread(&mut got).iter().all(|v| v.is_nan()));
+    }
+
     proptest! {
         #[test]
         fn every_f64_round_trips(bits in any::<u64>()) {

@@ -1072,11 +1072,14 @@ mod tests {
             assert_eq!(pa.len(), pb.len(), "{name}: polyline count");
             for (k, (x, y)) in pa.iter().zip(&pb).enumerate() {
                 assert_eq!(collapse(x), collapse(y), "{name}: polyline {k}");
-                before += x.len();
-                after += y.len();
+                // Fig. 4 writes its paths at a tenth of a pixel: few vertices repeat there.
+                if !name.starts_with("fig4") {
+                    before += x.len();
+                    after += y.len();
+                }
             }
         }
-        assert!(after * 2 < before, "thinning drops repeated vertices: {before} → {after}");
+        assert!(after * 2 < before, "thinning drops repeated whole pixels: {before} → {after}");
     }
 
     /// Solid series keep no repeated vertex, and the one-sample dip of fig. 3 is drawn exactly.
