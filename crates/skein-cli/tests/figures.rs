@@ -201,8 +201,9 @@ fn fit_affine(rows: &[([f64; 3], f64)]) -> [f64; 4] {
         for r in 0..4 {
             if r != c {
                 let f = m[r][c] / m[c][c];
-                for k in c..5 {
-                    m[r][k] -= f * m[c][k];
+                let pivot = m[c];
+                for (x, p) in m[r].iter_mut().zip(pivot).skip(c) {
+                    *x -= f * p;
                 }
             }
         }
@@ -287,10 +288,10 @@ fn trajectories_have_one_scale_and_the_scene() {
     }
     assert!(u[2].abs() < 0.01 * per_metre[2] && v[2] < 0.0, "z is straight up: {u:?} {v:?}");
     // The obstacles: radii 2 m and 1.5 m, drawn as the outline of the sphere, √(3/2)·r (left
-    // of the legend, 800 px in, which has a swatch of its own).
+    // of the legend, 770 px in, which has a swatch of its own).
     let outlines: Vec<f64> = lines
         .iter()
-        .filter(|l| l.starts_with("<circle") && l.contains("fill=\"none\" stroke=\"#D62728\"") && attr(l, "cx") < 800.0)
+        .filter(|l| l.starts_with("<circle") && l.contains("fill=\"none\" stroke=\"#D62728\"") && attr(l, "cx") < 770.0)
         .map(|l| attr(l, "r"))
         .collect();
     assert_eq!(outlines.len(), 2, "{outlines:?}");

@@ -286,6 +286,8 @@ fn topology(svg: &mut String, data: &PlotData, names: &[String], thin: bool) -> 
         .y_desc("topology σ(t)")
         .axis_desc_style(("sans-serif", 16))
         .label_style(("sans-serif", 14))
+        .bold_line_style(GRID_LINE)
+        .light_line_style(TRANSPARENT)
         .y_labels(m as usize + 2)
         .y_label_formatter(&|y| {
             if *y >= 1 && (*y as usize) <= labels.len() {

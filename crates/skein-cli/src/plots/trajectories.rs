@@ -106,7 +106,7 @@ fn tick_label(v: f64, step: f64) -> String {
 
 /// Room (px) around the box for tick labels and axis names, and the legend's width.
 const MARGIN_PX: f64 = 70.0;
-const LEGEND_PX: i32 = 200;
+const LEGEND_PX: i32 = 230;
 
 /// Obstacle fill and outline; the floor's and ceiling's planes.
 const OBSTACLE: RGBAColor = RGBAColor(214, 39, 40, 0.15);
