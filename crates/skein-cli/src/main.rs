@@ -64,6 +64,9 @@ enum Command {
         /// Number of agents of a generated built-in (sphere-swap; default 1000).
         #[arg(long)]
         agents: Option<usize>,
+        /// File format of the figures.
+        #[arg(long, value_enum, default_value = "svg")]
+        format: plots::Format,
         /// Also write report.html: the summary, the analysis, the figures and a 3-D replay, in
         /// one file that opens offline.
         #[arg(long)]
@@ -222,6 +225,9 @@ enum Command {
         /// Print only errors (and no progress bar).
         #[arg(long)]
         quiet: bool,
+        /// File format of the figures.
+        #[arg(long, value_enum, default_value = "svg")]
+        format: plots::Format,
     },
 }
 
@@ -254,13 +260,13 @@ fn main() -> ExitCode {
 
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory, no_figures, agents, report } => {
+        Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory, no_figures, agents, format, report } => {
             let overrides = load::Overrides { duration_s: duration, no_trajectory };
             let (name, sc) = load::load_sized(&scenario, agents, overrides)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(&name));
-            let outputs = Outputs { trajectory: !no_trajectory, figures: !no_figures, report };
+            let outputs = Outputs { trajectory: !no_trajectory, figures: (!no_figures).then_some(format), report };
             let progress = skein_cli::progress::wanted(quiet).then_some("");
-            let (summary, figures) = run_to(&sc, &dir, !no_cbf, progress, outputs)?;
+            let (summary, figures, _) = run_to(&sc, &dir, !no_cbf, progress, outputs)?;
             note_figures(figures.as_ref());
             if !quiet {
                 out!("{}", report::summary_text(&summary, &sc, Some(&dir), figures.as_ref()))?;
@@ -341,7 +347,8 @@ fn dispatch(cli: Cli) -> Result<()> {
                 .num_threads(threads.unwrap_or(0))
                 .build()
                 .context("cannot start the worker threads")?;
-            let bar = skein_cli::progress::wanted(quiet).then(|| skein_cli::progress::bar(indices.len() as u64, "runs"));
+            let bar =
+                skein_cli::progress::wanted(quiet).then(|| skein_cli::progress::bar(indices.len() as u64, "runs"));
             let t0 = std::time::Instant::now();
             let (rows, timing) = pool.install(|| plan.execute(&indices, bar.as_ref()))?;
             let wall = t0.elapsed().as_secs_f64();
@@ -382,17 +389,21 @@ fn dispatch(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Compare { scenario, out, duration, quiet } => {
+        Command::Compare { scenario, out, duration, quiet, format } => {
             let (name, sc) = load_with(&scenario, duration)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(format!("{name}-compare")));
+            let outputs = Outputs { trajectory: true, figures: Some(format), report: false };
             let bar = skein_cli::progress::wanted(quiet);
-            let (with, figures) = run_to(&sc, &dir.join("cbf"), true, bar.then_some("1/2 with the filter"), Outputs::ALL)?;
-            let (without, _) =
-                run_to(&sc, &dir.join("no-cbf"), false, bar.then_some("2/2 without the filter"), Outputs::ALL)?;
+            let (with, figures, plot_with) =
+                run_to(&sc, &dir.join("cbf"), true, bar.then_some("1/2 with the filter"), outputs)?;
+            let (without, _, plot_without) =
+                run_to(&sc, &dir.join("no-cbf"), false, bar.then_some("2/2 without the filter"), outputs)?;
+            // The paper's Fig. 3a vs 3b: both runs' closest pair on one plot.
+            let overlay = plots::draw_compare(&dir, (&plot_with, &with), (&plot_without, &without), format)?;
             // Both runs have the same agents, so the same figures: one note for the two.
             note_figures(figures.as_ref());
             if !quiet {
-                out!("{}", report::compare_text(&with, &without, &dir, figures.as_ref()))?;
+                out!("{}", report::compare_text(&with, &without, &dir, figures.as_ref(), Some(&overlay)))?;
             }
             diverged(&with).and(diverged(&without))
         }
@@ -420,15 +431,10 @@ fn load_with(spec: &str, duration: Option<f64>) -> Result<(String, Scenario)> {
 pub struct Outputs {
     /// trajectory.csv.
     pub trajectory: bool,
-    /// The SVG figures.
-    pub figures: bool,
+    /// The figures, in this format.
+    pub figures: Option<plots::Format>,
     /// report.html.
     pub report: bool,
-}
-
-impl Outputs {
-    /// trajectory.csv and the figures.
-    pub const ALL: Outputs = Outputs { trajectory: true, figures: true, report: false };
 }
 
 /// Says on stderr which figures were not drawn and why (with --quiet too, like warnings).
@@ -440,15 +446,15 @@ fn note_figures(figures: Option<&plots::Drawn>) {
 
 /// Builds and runs one scenario, writing summary.json, timing.json, scenario.toml and the
 /// chosen `outputs` into `dir`, each file whole or not at all (`skein_cli::atomic`), with a
-/// progress bar labelled `progress` when given. Returns the summary and, when figures were
-/// asked for, what was drawn.
+/// progress bar labelled `progress` when given. Returns the summary, when figures were asked
+/// for what was drawn, and the figures' data (empty without figures).
 pub fn run_to(
     sc: &Scenario,
     dir: &Path,
     cbf: bool,
     progress: Option<&str>,
     outputs: Outputs,
-) -> Result<(RunSummary, Option<plots::Drawn>)> {
+) -> Result<(RunSummary, Option<plots::Drawn>, record::PlotData)> {
     // Without the filter: the same scenario with `safety.enabled = false`, said in the summary.
     let off;
     let sc = if cbf {
@@ -463,7 +469,7 @@ pub fn run_to(
     let columns = system.columns();
     let mut rec = record::Recorder::new(system.agents(), system.steps(), csv.as_deref(), columns, progress.is_some())?;
     rec.label(progress.unwrap_or_default());
-    rec.keep_plot_data(outputs.figures);
+    rec.keep_plot_data(outputs.figures.is_some());
     if outputs.report {
         rec.replay = Some(html::replay::Replay::new(system.agents(), system.steps()));
     }
@@ -481,8 +487,8 @@ pub fn run_to(
         .and_then(|()| skein_cli::atomic::write(&dir.join("scenario.toml"), toml));
     let names: Vec<String> = system.topologies().iter().map(|t| t.name().to_string()).collect();
     let drawn = written.and_then(|()| match outputs.figures {
-        true => plots::draw_all(dir, &plot, &names, &summary).map(Some),
-        false => Ok(None),
+        Some(format) => plots::draw_all(dir, &plot, &names, &summary, &sc.safety, format).map(Some),
+        None => Ok(None),
     });
     if let Some(csv) = csv {
         csv.wait()?;
@@ -490,7 +496,7 @@ pub fn run_to(
     let drawn = drawn?;
     if let Some(replay) = replay {
         let figures = match &drawn {
-            Some(d) => d.written.iter().map(|p| html::read_figure(p)).collect::<Result<_>>()?,
+            Some(d) => d.written_names().into_iter().zip(d.svg.iter().cloned()).collect(),
             None => Vec::new(),
         };
         let text = report::summary_text(&summary, sc, Some(dir), drawn.as_ref());
@@ -505,7 +511,7 @@ pub fn run_to(
         };
         html::write(dir, &page)?;
     }
-    Ok((summary, drawn))
+    Ok((summary, drawn, plot))
 }
 
 /// `skein report DIR`: report.html from a finished run's outputs. Figures older than its

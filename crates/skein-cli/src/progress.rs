@@ -14,7 +14,8 @@ pub fn wanted(quiet: bool) -> bool {
 /// names the part under way.
 pub fn bar(len: u64, unit: &str) -> ProgressBar {
     let b = ProgressBar::new(len);
-    let template = format!("{{spinner}} {{bar:40}} {{pos}}/{{len}} {unit}  {{per_sec}}  {{elapsed_precise}} eta {{eta}}  {{msg}}");
+    let template =
+        format!("{{spinner}} {{bar:40}} {{pos}}/{{len}} {unit}  {{per_sec}}  {{elapsed_precise}} eta {{eta}}  {{msg}}");
     b.set_style(ProgressStyle::with_template(&template).expect("the template is valid for every unit"));
     b
 }

@@ -134,7 +134,7 @@ pub fn figures_in(dir: &Path, summary: &Path) -> Result<(Vec<Figure>, Vec<String
 
 /// The caption of a figure, from its file name.
 fn caption(name: &str) -> String {
-    let stem = name.trim_end_matches(".svg");
+    let stem = name.rsplit_once('.').map_or(name, |(stem, _)| stem);
     let (num, rest) = match stem.strip_prefix("fig").and_then(|s| s.split_once('_')) {
         Some((n, rest)) => (format!("Fig. {n}"), rest),
         None => (String::new(), stem),

@@ -33,18 +33,31 @@ pub fn page(s: &SweepSummary, rows: &[Row], figures: &[Figure], summary_text: &s
     o.push_str("<section id=\"summary\"><h2>Summary</h2><div class=\"cards\">");
     let mut card = |label: &str, value: String, bad: bool| {
         let class = if bad { "card bad" } else { "card" };
-        let _ = write!(o, "<div class=\"{class}\"><div class=\"label\">{}</div><div class=\"value\">{}</div></div>", escape(label), escape(&value));
+        let _ = write!(
+            o,
+            "<div class=\"{class}\"><div class=\"label\">{}</div><div class=\"value\">{}</div></div>",
+            escape(label),
+            escape(&value)
+        );
     };
     card("runs", format!("{} ({} completed)", c.runs, c.completed), false);
     card("diverged", c.diverged.to_string(), c.diverged > 0);
-    card(&format!("runs closer than D_s = {} m", p.safety_distance_m), c.with_violation.to_string(), c.with_violation > 0);
+    card(
+        &format!("runs closer than D_s = {} m", p.safety_distance_m),
+        c.with_violation.to_string(),
+        c.with_violation > 0,
+    );
     card("runs with infeasible QPs", c.with_infeasible_steps.to_string(), c.with_infeasible_steps > 0);
     card("runs with failed QPs", c.with_failed_steps.to_string(), c.with_failed_steps > 0);
     if let Some(m) = &s.missing {
         card("runs missing (partial merge)", format!("{} (shards {:?})", m.runs, m.shards), true);
     }
     o.push_str("</div>");
-    let _ = write!(o, "<details><summary>The sweep's summary</summary><pre>{}</pre></details></section>", escape(summary_text));
+    let _ = write!(
+        o,
+        "<details><summary>The sweep's summary</summary><pre>{}</pre></details></section>",
+        escape(summary_text)
+    );
 
     o.push_str("<section id=\"percentiles\"><h2>Every column over the runs</h2><table><thead><tr><th>column</th><th>runs with a value</th><th>min</th><th>p1</th><th>p50</th><th>p99</th><th>max</th></tr></thead><tbody>");
     for f in &s.figures {
