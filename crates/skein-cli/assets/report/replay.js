@@ -65,7 +65,8 @@ async function main() {
   const view = Math.min(size, Math.max(2.4 * spread, 4 * Ds));
 
   const stage = document.getElementById('stage');
-  const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+  // Above 2000 agents, no multisampling: it costs more than the spheres themselves.
+  const renderer = new THREE.WebGLRenderer({ antialias: N <= 2000, preserveDrawingBuffer: true });
   renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
   stage.appendChild(renderer.domElement);
   const scene = new THREE.Scene();
@@ -113,7 +114,7 @@ async function main() {
   // reference, as instanced meshes so that 10 000 agents draw in three calls.
   const tableau = [0x1f77b4, 0xff7f0e, 0x2ca02c, 0xd62728, 0x9467bd, 0x8c564b, 0xe377c2, 0x7f7f7f, 0xbcbd22, 0x17becf];
   const colour = (i) => N <= 10 ? new THREE.Color(tableau[i]) : new THREE.Color().setHSL((i * 0.618034) % 1, 0.65, 0.45);
-  const detail = N > 2000 ? [8, 6] : N > 200 ? [12, 8] : [20, 14];
+  const detail = N > 2000 ? [6, 4] : N > 200 ? [12, 8] : [20, 14];
   const bodyR = Math.max(Ds * 0.16, size * 0.004);
   const body = new THREE.InstancedMesh(new THREE.SphereGeometry(bodyR, ...detail), new THREE.MeshStandardMaterial({ roughness: 0.45 }), N);
   const shell = new THREE.InstancedMesh(new THREE.SphereGeometry(Ds / 2, ...detail),
