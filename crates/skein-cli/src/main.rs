@@ -11,6 +11,9 @@
 
 mod analyze;
 mod bench;
+mod mcap;
+#[cfg(feature = "parquet")]
+mod parquet;
 mod plots;
 mod record;
 mod report;
@@ -58,6 +61,13 @@ enum Command {
         /// Do not write trajectory.csv (large swarms).
         #[arg(long)]
         no_trajectory: bool,
+        /// Trajectory file format: csv (trajectory.csv) or parquet (trajectory.parquet, one row
+        /// per frame and agent; needs a build with `--features parquet`).
+        #[arg(long, value_enum, default_value = "csv")]
+        trajectory_format: record::TrajectoryFormat,
+        /// Also write the run as an MCAP file for Foxglove (README, "Foxglove").
+        #[arg(long, value_name = "FILE")]
+        mcap: Option<PathBuf>,
         /// Do not draw the figures (Monte Carlo campaigns: summary.json holds every metric).
         #[arg(long)]
         no_figures: bool,
@@ -238,11 +248,35 @@ fn main() -> ExitCode {
 
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory, no_figures, agents } => {
+        Command::Run {
+            scenario,
+            out,
+            no_cbf,
+            duration,
+            quiet,
+            no_trajectory,
+            trajectory_format,
+            mcap,
+            no_figures,
+            agents,
+        } => {
+            if trajectory_format == record::TrajectoryFormat::Parquet && !cfg!(feature = "parquet") {
+                return Err(BadScenario(
+                    "--trajectory-format parquet: this skein was built without Parquet support; build it with \
+                     `cargo build --release --features parquet` (or use --trajectory-format csv)"
+                        .into(),
+                )
+                .into());
+            }
             let overrides = load::Overrides { duration_s: duration, no_trajectory };
             let (name, sc) = load::load_sized(&scenario, agents, overrides)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(&name));
-            let outputs = Outputs { trajectory: !no_trajectory, figures: !no_figures };
+            let outputs = Outputs {
+                trajectory: !no_trajectory,
+                figures: !no_figures,
+                format: trajectory_format,
+                mcap: mcap.as_deref(),
+            };
             let (summary, figures) = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), outputs)?;
             note_figures(figures.as_ref());
             if !quiet {
@@ -394,16 +428,21 @@ fn load_with(spec: &str, duration: Option<f64>) -> Result<(String, Scenario)> {
 
 /// Which optional outputs a run writes (summary.json and timing.json are always written).
 #[derive(Debug, Clone, Copy)]
-pub struct Outputs {
-    /// trajectory.csv.
+pub struct Outputs<'a> {
+    /// trajectory.csv (or .parquet, by `format`).
     pub trajectory: bool,
     /// The SVG figures.
     pub figures: bool,
+    /// The trajectory's file format.
+    pub format: record::TrajectoryFormat,
+    /// `--mcap FILE`.
+    pub mcap: Option<&'a Path>,
 }
 
-impl Outputs {
-    /// Everything.
-    pub const ALL: Outputs = Outputs { trajectory: true, figures: true };
+impl Outputs<'static> {
+    /// Everything but an MCAP file, the trajectory as CSV.
+    pub const ALL: Outputs<'static> =
+        Outputs { trajectory: true, figures: true, format: record::TrajectoryFormat::Csv, mcap: None };
 }
 
 /// Says on stderr which figures were not drawn and why (with --quiet too, like warnings).
@@ -421,7 +460,7 @@ pub fn run_to(
     dir: &Path,
     cbf: bool,
     progress: bool,
-    outputs: Outputs,
+    outputs: Outputs<'_>,
 ) -> Result<(RunSummary, Option<plots::Drawn>)> {
     // Without the filter: the same scenario with `safety.enabled = false`, said in the summary.
     let off;
@@ -433,12 +472,21 @@ pub fn run_to(
     };
     let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
-    let csv = outputs.trajectory.then(|| dir.join("trajectory.csv"));
+    let csv = outputs.trajectory.then(|| dir.join(outputs.format.file_name()));
     let columns = system.columns();
-    let mut rec = record::Recorder::new(system.agents(), system.steps(), csv.as_deref(), columns, progress)?;
+    let trajectory = csv.as_deref().map(|p| (p, outputs.format));
+    let mut rec = record::Recorder::with_format(system.agents(), system.steps(), trajectory, columns, progress)?;
     rec.keep_plot_data(outputs.figures);
+    if let Some(path) = outputs.mcap {
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).with_context(|| format!("cannot create folder {}", parent.display()))?;
+        }
+        rec.write_mcap(mcap::McapStream::start(path, mcap::RunInfo::of(&system))?);
+    }
     let summary = system.run(&mut rec);
-    // The figures and summary are made while the writer thread finishes trajectory.csv.
+    // The figures and summary are made while the writer threads finish trajectory.csv and the
+    // MCAP file.
+    let mcap = rec.take_mcap();
     let (plot, csv) = rec.finish();
     let json = serde_json::to_string_pretty(&summary)?;
     let timing = serde_json::to_string_pretty(&summary.timing)?;
@@ -449,8 +497,8 @@ pub fn run_to(
         true => plots::draw_all(dir, &plot, &names, &summary).map(Some),
         false => Ok(None),
     });
-    if let Some(csv) = csv {
-        csv.wait()?;
-    }
+    let csv = csv.map_or(Ok(()), record::TrajectoryWriter::wait);
+    let mcap = mcap.map_or(Ok(()), |m| m.wait().map(drop));
+    csv.and(mcap)?;
     Ok((summary, drawn?))
 }

@@ -139,8 +139,56 @@ struct Csv {
     writer: TrajectoryWriter,
 }
 
+/// How trajectory rows are written: `trajectory.csv`, or `trajectory.parquet` (long form; cargo
+/// feature `parquet`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum TrajectoryFormat {
+    /// trajectory.csv (one row per frame, columns per agent).
+    #[default]
+    Csv,
+    /// trajectory.parquet (one row per frame and agent); needs a build with `--features parquet`.
+    Parquet,
+}
+
+impl TrajectoryFormat {
+    /// The file name written.
+    pub fn file_name(self) -> &'static str {
+        match self {
+            TrajectoryFormat::Csv => "trajectory.csv",
+            TrajectoryFormat::Parquet => "trajectory.parquet",
+        }
+    }
+}
+
+/// The writer thread of trajectory.parquet: each chunk's rows in long form.
+#[cfg(feature = "parquet")]
+fn write_parquet(
+    file: AtomicFile,
+    agents: usize,
+    columns: &[String],
+    rx: Receiver<Chunk>,
+    back: Sender<Chunk>,
+) -> Result<AtomicFile> {
+    let mut pq = crate::parquet::ParquetTrajectory::new(file, agents, columns)?;
+    while let Ok(mut chunk) = rx.recv() {
+        pq.push_rows(&chunk.values, &chunk.modes)?;
+        chunk.values.clear();
+        chunk.modes.clear();
+        let _ = back.send(chunk);
+    }
+    pq.finish()
+}
+
 impl Csv {
-    fn start(path: &Path, agents: usize, columns: &[&str]) -> Result<Self> {
+    fn start_as(path: &Path, agents: usize, columns: &[&str], format: TrajectoryFormat) -> Result<Self> {
+        #[cfg(not(feature = "parquet"))]
+        if format == TrajectoryFormat::Parquet {
+            anyhow::bail!(
+                "cannot write {}: this skein was built without Parquet support; build it with \
+                 `cargo build --release --features parquet` (or use --trajectory-format csv)",
+                path.display()
+            );
+        }
         let file = AtomicFile::create(path)?;
         let mut header = String::from("t_s,topology");
         for i in 1..=agents {
@@ -159,12 +207,22 @@ impl Csv {
         let (tx, rx) = sync_channel::<Chunk>(CHUNKS_IN_FLIGHT);
         let (back_tx, back_rx) = channel::<Chunk>();
         let name = path.display().to_string();
+        #[cfg(feature = "parquet")]
+        let owned: Vec<String> = columns.iter().map(|c| c.to_string()).collect();
         let handle = std::thread::Builder::new()
-            .name("trajectory.csv".into())
+            .name(format.file_name().into())
             .spawn(move || {
                 // On error the file is dropped, which removes it: nothing half-written remains.
-                let file = write_rows(file, header.as_bytes(), width, rx, back_tx)
-                    .with_context(|| format!("cannot write {name}"))?;
+                let file = match format {
+                    TrajectoryFormat::Csv => {
+                        write_rows(file, header.as_bytes(), width, rx, back_tx).map_err(anyhow::Error::from)
+                    }
+                    #[cfg(feature = "parquet")]
+                    TrajectoryFormat::Parquet => write_parquet(file, agents, &owned, rx, back_tx),
+                    #[cfg(not(feature = "parquet"))]
+                    TrajectoryFormat::Parquet => unreachable!("refused above"),
+                }
+                .with_context(|| format!("cannot write {name}"))?;
                 file.commit()
             })
             .context("cannot start the trajectory writer thread")?;
@@ -303,6 +361,8 @@ fn push_f64(out: &mut Vec<u8>, num: &mut ryu::Buffer, x: f64) {
 /// Records a run.
 pub struct Recorder {
     csv: Option<Csv>,
+    /// `--mcap`: the MCAP stream, when asked for.
+    mcap: Option<crate::mcap::McapStream>,
     /// Steps per plot interval.
     plot_every: u64,
     /// The interval of the last sample (step / plot_every).
@@ -321,8 +381,20 @@ impl Recorder {
     }
 
     /// A recorder for `agents` agents over `steps` steps; writes `csv_path` when given.
+    #[cfg_attr(not(test), allow(dead_code))] // the binary uses `with_format`
     pub fn new(agents: usize, steps: u64, csv_path: Option<&Path>, columns: &[&str], progress: bool) -> Result<Self> {
-        let csv = csv_path.map(|p| Csv::start(p, agents, columns)).transpose()?;
+        Self::with_format(agents, steps, csv_path.map(|p| (p, TrajectoryFormat::Csv)), columns, progress)
+    }
+
+    /// [`Recorder::new`], writing the trajectory at the path given in the format given.
+    pub fn with_format(
+        agents: usize,
+        steps: u64,
+        trajectory: Option<(&Path, TrajectoryFormat)>,
+        columns: &[&str],
+        progress: bool,
+    ) -> Result<Self> {
+        let csv = trajectory.map(|(p, format)| Csv::start_as(p, agents, columns, format)).transpose()?;
         let bar = progress.then(|| {
             let b = ProgressBar::new(steps);
             b.set_style(
@@ -333,6 +405,7 @@ impl Recorder {
         });
         Ok(Self {
             csv,
+            mcap: None,
             plot_every: (steps / PLOT_SAMPLES).max(1),
             interval: None,
             plot_on: true,
@@ -340,6 +413,17 @@ impl Recorder {
             plot: PlotData { agents, ..PlotData::default() },
             bar,
         })
+    }
+
+    /// Also writes every recorded frame to `stream` (`--mcap`).
+    pub fn write_mcap(&mut self, stream: crate::mcap::McapStream) {
+        self.mcap = Some(stream);
+    }
+
+    /// Closes the MCAP stream, if any: its writer still finishing the file (call
+    /// [`crate::mcap::McapWriter::wait`]).
+    pub fn take_mcap(&mut self) -> Option<crate::mcap::McapWriter> {
+        self.mcap.take().map(crate::mcap::McapStream::close)
     }
 
     /// Ends recording: the figure data, and the trajectory writer still finishing its rows
@@ -356,6 +440,9 @@ impl Observer for Recorder {
     fn frame(&mut self, f: &Frame<'_>) {
         if let Some(csv) = &mut self.csv {
             csv.push(f);
+        }
+        if let Some(m) = &mut self.mcap {
+            m.push(f);
         }
         if self.plot_on {
             let interval = f.step / self.plot_every;
