@@ -34,6 +34,64 @@ pub struct Overrides {
     pub duration_s: Option<f64>,
     /// `--no-trajectory`: trajectory.csv is not written, so its size is no concern.
     pub no_trajectory: bool,
+    /// Choose `simulation.record_every` when the file does not set it and the trajectory
+    /// would be larger than [`AUTO_RECORD_BYTES`] (`skein run`, `skein compare`).
+    pub auto_record_every: bool,
+}
+
+/// Estimated size of trajectory.csv (the validation's estimate,
+/// [`skein::scenario::ResourceEstimate::trajectory_bytes`]) above which a scenario file that
+/// does not set `simulation.record_every` is recorded at every k-th step, k the smallest that
+/// keeps the estimate at most this (bytes).
+pub const AUTO_RECORD_BYTES: f64 = 100e6;
+
+/// A `simulation.record_every` that skein chose, and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AutoRecord {
+    /// The value chosen.
+    pub record_every: usize,
+    /// Why, for summary.json and the printed summary (starts with "auto: ").
+    pub reason: String,
+}
+
+/// Whether the scenario `text` sets `simulation.record_every` itself.
+fn sets_record_every(text: &str) -> bool {
+    toml::from_str::<toml::Table>(text)
+        .ok()
+        .is_some_and(|t| t.get("simulation").and_then(|s| s.get("record_every")).is_some())
+}
+
+/// Chooses `record_every` for `sc` (which records every step) when its trajectory would be
+/// larger than [`AUTO_RECORD_BYTES`], and sets it.
+fn auto_record(sc: &mut Scenario) -> Option<AutoRecord> {
+    let est = sc.resources();
+    if sc.simulation.record_every != 1 || !(est.trajectory_bytes > AUTO_RECORD_BYTES) || est.samples < 2.0 {
+        return None;
+    }
+    // Bytes per recorded sample, and the samples the cap allows: steps / k + 1 of them.
+    let per_sample = est.trajectory_bytes / est.samples;
+    let allowed = (AUTO_RECORD_BYTES / per_sample).floor() - 1.0;
+    if !(allowed >= 1.0) {
+        return None; // not even two samples fit: decimating cannot help
+    }
+    let k = (est.steps / allowed).ceil().max(2.0);
+    if !(k.is_finite() && k < usize::MAX as f64) {
+        return None;
+    }
+    let k = k as usize;
+    sc.simulation.record_every = k;
+    let after = sc.resources().trajectory_bytes;
+    let reason = format!(
+        "auto: simulation.record_every is not set and trajectory.csv would be about {:.0} MB recording every step \
+         ({} agents, {} samples); recording one step in {k} keeps it to about {:.0} MB (at most {:.0} MB); \
+         set simulation.record_every to choose",
+        est.trajectory_bytes / 1e6,
+        est.agents,
+        est.samples,
+        after / 1e6,
+        AUTO_RECORD_BYTES / 1e6,
+    );
+    Some(AutoRecord { record_every: k, reason })
 }
 
 impl Overrides {
@@ -60,6 +118,8 @@ pub struct Checked {
     pub steps: u64,
     /// Dwell time τ_d of the realised switching signal (s), if it switches.
     pub dwell_s: Option<f64>,
+    /// `simulation.record_every` as skein chose it ([`Overrides::auto_record_every`]).
+    pub auto_record: Option<AutoRecord>,
 }
 
 /// A scenario that did not: every diagnostic (errors and warnings), placed in the file.
@@ -179,6 +239,7 @@ pub fn check_source_system(origin: &str, text: &str, overrides: Overrides) -> Re
         sc.simulation.duration_s = d;
         overridden.push((KeyPath::parse("simulation.duration_s"), "--duration"));
     }
+    let auto = if overrides.auto_record_every && !sets_record_every(text) { auto_record(&mut sc) } else { None };
     let map = SourceMap::new(text);
     let place = |d: &Diagnostic| match overridden.iter().find(|(p, _)| *p == d.path) {
         Some((_, flag)) => Located {
@@ -200,6 +261,7 @@ pub fn check_source_system(origin: &str, text: &str, overrides: Overrides) -> Re
                 dwell_s: system.schedule().dwell_time(),
                 scenario: sc,
                 warnings,
+                auto_record: auto,
             };
             Ok((checked, system))
         }
@@ -259,6 +321,8 @@ pub fn check_sized(spec: &str, agents: Option<usize>, overrides: Overrides) -> R
             dwell_s: system.schedule().dwell_time(),
             warnings: v.warnings().map(place).collect(),
             scenario: sc,
+            // A generated scenario sets its own record_every.
+            auto_record: None,
         }),
         Err(e) => {
             let mut diagnostics: Vec<Located> = e.0.errors().map(place).collect();
@@ -298,6 +362,18 @@ pub fn load_sized(spec: &str, agents: Option<usize>, overrides: Overrides) -> Re
     let checked = check_sized(spec, agents, overrides)?;
     print_warnings(&checked.warnings);
     Ok((checked.scenario.name.clone(), checked.scenario))
+}
+
+/// [`load_sized`] for a run: with [`Overrides::auto_record_every`], and the record_every
+/// chosen, if skein chose it.
+pub fn load_for_run(
+    spec: &str,
+    agents: Option<usize>,
+    overrides: Overrides,
+) -> Result<(String, Scenario, Option<AutoRecord>), BadScenario> {
+    let checked = check_sized(spec, agents, Overrides { auto_record_every: true, ..overrides })?;
+    print_warnings(&checked.warnings);
+    Ok((checked.scenario.name.clone(), checked.scenario, checked.auto_record))
 }
 
 /// Loads and validates `spec` (a built-in name or a file), printing any warnings to stderr.
@@ -345,6 +421,44 @@ mod tests {
         let text = base.replace("name = \"ring\"\n", "name = 1979-05-27\n");
         let l = line(&text, "[[topologies]]\nkind = \"ring\"");
         assert_eq!(first(&text), format!("t.toml:{l}:1: topologies[1]: wrong type: expected a string, found a table"));
+    }
+
+    /// record_every is chosen only for a file that does not set it and whose trajectory would
+    /// pass the cap: the smallest k that keeps the estimate under it, said with the numbers.
+    #[test]
+    fn record_every_is_chosen_only_when_unset_and_large() {
+        let text = FILES.iter().find(|f| f.0 == "paper").unwrap().1;
+        assert!(!sets_record_every(text) && text.contains("[simulation]\n"));
+        let run = |text: &str, duration_s: Option<f64>, auto: bool| {
+            let o = Overrides { duration_s, auto_record_every: auto, ..Default::default() };
+            check_source("paper.toml", text, o).unwrap()
+        };
+        // The paper as shipped: 7 MB, untouched.
+        assert_eq!(run(text, None, true).auto_record, None);
+        assert_eq!(run(text, None, true).scenario.simulation.record_every, 1);
+        // 2000 s at dt = 0.01: 200 001 samples of 5 agents, about 300 MB.
+        let long = run(text, Some(2000.0), true);
+        let a = long.auto_record.clone().expect("chosen");
+        let est = |k: usize| {
+            let mut sc = long.scenario.clone();
+            sc.simulation.record_every = k;
+            sc.resources().trajectory_bytes
+        };
+        assert!(est(1) > AUTO_RECORD_BYTES);
+        assert!(est(a.record_every) <= AUTO_RECORD_BYTES && est(a.record_every - 1) > AUTO_RECORD_BYTES, "{a:?}");
+        assert_eq!(a.record_every, 4);
+        assert_eq!(long.scenario.simulation.record_every, a.record_every);
+        assert!(a.reason.starts_with("auto: ") && a.reason.contains("one step in 4"), "{}", a.reason);
+        // Not asked for (validate, analyze), or set in the file, even to 1: never changed.
+        assert_eq!(run(text, Some(2000.0), false).scenario.simulation.record_every, 1);
+        let set = text.replace("[simulation]\n", "[simulation]\nrecord_every = 1\n");
+        assert!(sets_record_every(&set));
+        let explicit = run(&set, Some(2000.0), true);
+        assert_eq!((explicit.auto_record, explicit.scenario.simulation.record_every), (None, 1));
+        // A generated scenario sets its own (sphere-swap: 10).
+        let o = Overrides { auto_record_every: true, ..Default::default() };
+        let c = check_sized("sphere-swap", Some(2000), o).unwrap();
+        assert_eq!((c.auto_record, c.scenario.simulation.record_every), (None, 10));
     }
 
     /// The size warning of trajectory.csv is given unless the run does not write it.

@@ -268,19 +268,23 @@ fn dispatch(cli: Cli) -> Result<()> {
                 )
                 .into());
             }
-            let overrides = load::Overrides { duration_s: duration, no_trajectory };
-            let (name, sc) = load::load_sized(&scenario, agents, overrides)?;
+            let overrides = load::Overrides { duration_s: duration, no_trajectory, ..Default::default() };
+            let (name, sc, auto_record) = load::load_for_run(&scenario, agents, overrides)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(&name));
             let outputs = Outputs {
                 trajectory: !no_trajectory,
                 figures: !no_figures,
                 format: trajectory_format,
                 mcap: mcap.as_deref(),
+                auto_record: auto_record.as_ref(),
             };
             let (summary, figures) = run_to(&sc, &dir, !no_cbf, !quiet && std::io::stderr().is_terminal(), outputs)?;
             note_figures(figures.as_ref());
             if !quiet {
                 out!("{}", report::summary_text(&summary, &sc, Some(&dir), figures.as_ref()))?;
+                if let Some(a) = &auto_record {
+                    outln!("  recording       every {} steps ({})", a.record_every, a.reason)?;
+                }
             }
             diverged(&summary)
         }
@@ -437,12 +441,19 @@ pub struct Outputs<'a> {
     pub format: record::TrajectoryFormat,
     /// `--mcap FILE`.
     pub mcap: Option<&'a Path>,
+    /// `simulation.record_every` as skein chose it: said in summary.json.
+    pub auto_record: Option<&'a load::AutoRecord>,
 }
 
 impl Outputs<'static> {
     /// Everything but an MCAP file, the trajectory as CSV.
-    pub const ALL: Outputs<'static> =
-        Outputs { trajectory: true, figures: true, format: record::TrajectoryFormat::Csv, mcap: None };
+    pub const ALL: Outputs<'static> = Outputs {
+        trajectory: true,
+        figures: true,
+        format: record::TrajectoryFormat::Csv,
+        mcap: None,
+        auto_record: None,
+    };
 }
 
 /// Says on stderr which figures were not drawn and why (with --quiet too, like warnings).
@@ -488,7 +499,21 @@ pub fn run_to(
     // MCAP file.
     let mcap = rec.take_mcap();
     let (plot, csv) = rec.finish();
-    let json = serde_json::to_string_pretty(&summary)?;
+    let json = match outputs.auto_record {
+        None => serde_json::to_string_pretty(&summary)?,
+        // The summary's fields, then how record_every was chosen.
+        Some(a) => {
+            #[derive(serde::Serialize)]
+            struct WithRecord<'a> {
+                #[serde(flatten)]
+                summary: &'a RunSummary,
+                record_every: usize,
+                record_every_chosen: &'a str,
+            }
+            let with = WithRecord { summary: &summary, record_every: a.record_every, record_every_chosen: &a.reason };
+            serde_json::to_string_pretty(&with)?
+        }
+    };
     let timing = serde_json::to_string_pretty(&summary.timing)?;
     let written = skein_cli::atomic::write(&dir.join("summary.json"), json + "\n")
         .and_then(|()| skein_cli::atomic::write(&dir.join("timing.json"), timing + "\n"));

@@ -133,3 +133,68 @@ impl ParquetTrajectory {
         sink.into_inner().map_err(|e| e.into_error().into())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arrow_array::Array;
+    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+
+    /// More rows than a row group, fed in small chunks: several row groups, every value and
+    /// its place exact, and the file only under its name once finished.
+    #[test]
+    fn rows_span_row_groups_in_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("trajectory.parquet");
+        let (agents, columns) = (3usize, vec!["wind_x".to_string()]);
+        let per_agent = 16;
+        let width = 1 + per_agent * agents;
+        let frames = ROW_GROUP_ROWS / agents * 2 + 7;
+        let value = |f: usize, i: usize, c: usize| {
+            f64::from_bits(((f * 131 + i * 17 + c) as u64) << 20 | 0x3ff0_0000_0000_0000)
+        };
+        let mut pq = ParquetTrajectory::new(AtomicFile::create(&path).unwrap(), agents, &columns).unwrap();
+        for start in (0..frames).step_by(5) {
+            let (mut values, mut modes) = (Vec::new(), Vec::new());
+            for f in start..(start + 5).min(frames) {
+                values.push(f as f64 * 0.01);
+                for i in 0..agents {
+                    values.extend((0..per_agent).map(|c| value(f, i, c)));
+                }
+                modes.push(f % 3);
+            }
+            assert_eq!(values.len(), modes.len() * width);
+            pq.push_rows(&values, &modes).unwrap();
+        }
+        assert!(!path.exists(), "the file appears only when complete");
+        pq.finish().unwrap().commit().unwrap();
+
+        let builder = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(&path).unwrap()).unwrap();
+        assert_eq!(builder.metadata().num_row_groups(), 3);
+        let names: Vec<String> = builder.schema().fields().iter().map(|f| f.name().clone()).collect();
+        assert_eq!(names.len(), 3 + per_agent);
+        assert_eq!((names[3].as_str(), names[17].as_str(), names[18].as_str()), ("p_x", "r_z", "wind_x"));
+        let mut k = 0;
+        for batch in builder.build().unwrap() {
+            let batch = batch.unwrap();
+            let col = |c: usize| batch.column(c).clone();
+            for r in 0..batch.num_rows() {
+                let (f, i) = (k / agents, k % agents);
+                let t = col(0);
+                let t = t.as_any().downcast_ref::<Float64Array>().unwrap();
+                assert_eq!(t.value(r).to_bits(), (f as f64 * 0.01).to_bits());
+                let topo = col(1);
+                assert_eq!(topo.as_any().downcast_ref::<Int32Array>().unwrap().value(r), (f % 3 + 1) as i32);
+                let agent = col(2);
+                assert_eq!(agent.as_any().downcast_ref::<Int32Array>().unwrap().value(r), (i + 1) as i32);
+                for c in 0..per_agent {
+                    let a = col(3 + c);
+                    let got = a.as_any().downcast_ref::<Float64Array>().unwrap().value(r);
+                    assert_eq!(got.to_bits(), value(f, i, c).to_bits(), "frame {f} agent {i} column {c}");
+                }
+                k += 1;
+            }
+        }
+        assert_eq!(k, frames * agents);
+    }
+}

@@ -5,7 +5,7 @@ independent reader) and checks it against the run's other outputs.
     python3 check_mcap.py RUN.mcap OUT_DIR SCENARIO.toml
 
 OUT_DIR holds the same run's summary.json and trajectory.csv; SCENARIO.toml is its scenario
-(for simulation.record_every; 1 when absent). Checked:
+(for simulation.record_every; 1 when absent, or summary.json's when skein chose it). Checked:
 
 - every channel: topic, schema name, schema encoding `jsonschema`, message encoding `json`,
   and the set of channels expected for the run's agents and obstacles;
@@ -51,7 +51,8 @@ def main():
     summary = json.load(open(f"{out_dir}/summary.json"))
     with open(scenario_path, "rb") as fh:
         scenario = tomllib.load(fh)
-    record_every = scenario.get("simulation", {}).get("record_every", 1)
+    # summary.json names record_every when skein chose it (a large run whose file sets none).
+    record_every = summary.get("record_every", scenario.get("simulation", {}).get("record_every", 1))
     obstacles = scenario.get("safety", {}).get("obstacles", [])
     n = summary["agents"]
     steps = summary["steps"]
