@@ -14,7 +14,8 @@
 //! `df.pivot(index="t_s", columns="agent")` gives the CSV's shape back. Every value is the
 //! f64 the CSV prints, bit for bit.
 //!
-//! Compressed with Snappy (the pure-Rust `snap`, the lightest codec to build); row groups of
+//! Values are BYTE_STREAM_SPLIT-encoded and compressed with Snappy (the pure-Rust `snap`, the
+//! lightest codec to build): 97 MB for the 1000-agent sphere-swap, whose CSV is 292 MB. Row groups of
 //! [`ROW_GROUP_ROWS`] rows are written as the rows arrive on the writer thread, so the run is
 //! never held in memory. The file appears under its name only when complete.
 
@@ -22,8 +23,9 @@ use anyhow::{Context as _, Result};
 use arrow_array::{ArrayRef, Float64Array, Int32Array, RecordBatch};
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::ArrowWriter;
-use parquet::basic::Compression;
+use parquet::basic::{Compression, Encoding};
 use parquet::file::properties::WriterProperties;
+use parquet::schema::types::ColumnPath;
 use skein_cli::atomic::AtomicFile;
 use std::io::BufWriter;
 use std::sync::Arc;
@@ -66,12 +68,23 @@ impl ParquetTrajectory {
         for c in columns {
             fields.push(Field::new(c.clone(), DataType::Float64, false));
         }
-        let schema = Arc::new(Schema::new(fields));
-        let props = WriterProperties::builder()
+        // Measured values have all-different mantissas: dictionaries do not pay and Snappy finds
+        // little to take; BYTE_STREAM_SPLIT (each byte of the f64 in its own stream) lets it
+        // take the runs of equal signs and exponents. Time, topology and agent repeat: those
+        // keep the dictionary.
+        let mut props = WriterProperties::builder().set_dictionary_enabled(false);
+        for f in &fields[3..] {
+            props = props.set_column_encoding(ColumnPath::from(f.name().as_str()), Encoding::BYTE_STREAM_SPLIT);
+        }
+        for name in ["t_s", "topology", "agent"] {
+            props = props.set_column_dictionary_enabled(ColumnPath::from(name), true);
+        }
+        let props = props
             .set_compression(Compression::SNAPPY)
-            .set_max_row_group_size(ROW_GROUP_ROWS)
+            .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
             .set_created_by(format!("skein {}", env!("CARGO_PKG_VERSION")))
             .build();
+        let schema = Arc::new(Schema::new(fields));
         let sink = BufWriter::with_capacity(1 << 20, file);
         let writer =
             ArrowWriter::try_new(sink, schema.clone(), Some(props)).context("cannot start the Parquet writer")?;
