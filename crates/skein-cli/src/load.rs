@@ -65,13 +65,15 @@ fn sets_record_every(text: &str) -> bool {
 /// larger than [`AUTO_RECORD_BYTES`], and sets it.
 fn auto_record(sc: &mut Scenario) -> Option<AutoRecord> {
     let est = sc.resources();
-    if sc.simulation.record_every != 1 || !(est.trajectory_bytes > AUTO_RECORD_BYTES) || est.samples < 2.0 {
+    // (NaN estimates, from settings validation rejects, choose nothing.)
+    let large = est.trajectory_bytes.partial_cmp(&AUTO_RECORD_BYTES) == Some(std::cmp::Ordering::Greater);
+    if sc.simulation.record_every != 1 || !large || est.samples < 2.0 {
         return None;
     }
     // Bytes per recorded sample, and the samples the cap allows: steps / k + 1 of them.
     let per_sample = est.trajectory_bytes / est.samples;
     let allowed = (AUTO_RECORD_BYTES / per_sample).floor() - 1.0;
-    if !(allowed >= 1.0) {
+    if allowed.is_nan() || allowed < 1.0 {
         return None; // not even two samples fit: decimating cannot help
     }
     let k = (est.steps / allowed).ceil().max(2.0);

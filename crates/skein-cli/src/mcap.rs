@@ -62,7 +62,6 @@ const OBSTACLE: [f64; 4] = [0.9, 0.2, 0.2, 0.35];
 
 /// What the writer needs to know about the run besides its frames.
 pub struct RunInfo {
-    scenario: String,
     agents: usize,
     safety_distance_m: f64,
     cbf: bool,
@@ -104,7 +103,6 @@ impl RunInfo {
         metadata.insert("frame_id".into(), "world".into());
         metadata.insert("skein_version".into(), env!("CARGO_PKG_VERSION").into());
         Self {
-            scenario: system.name.clone(),
             agents: system.agents(),
             safety_distance_m: safety.safety_distance_m,
             cbf: safety.enabled,
@@ -214,7 +212,7 @@ impl McapStream {
             closest: m.closest,
             clearance: m.clearance.clone(),
             max_error_m: m.max_error_m,
-            filter: m.filter.clone(),
+            filter: m.filter,
         };
         if tx.send(msg).is_err() {
             self.tx = None; // the writer stopped on an error; wait() reports it
@@ -616,7 +614,6 @@ fn cbf_json(o: &mut String, ns: u64, info: &RunInfo, f: &FrameMsg) {
         num(o, c);
     }
     o.push_str("]}");
-    let _ = &info.scenario;
 }
 
 #[cfg(test)]
@@ -627,7 +624,6 @@ mod tests {
     #[test]
     fn messages_are_json_with_exact_numbers() {
         let info = RunInfo {
-            scenario: "t".into(),
             agents: 2,
             safety_distance_m: 2.0,
             cbf: true,
