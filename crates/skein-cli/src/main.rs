@@ -12,6 +12,9 @@
 mod analyze;
 mod bench;
 mod html;
+mod mcap;
+#[cfg(feature = "parquet")]
+mod parquet;
 mod plots;
 mod record;
 mod report;
@@ -58,6 +61,13 @@ enum Command {
         /// Do not write trajectory.csv (large swarms).
         #[arg(long)]
         no_trajectory: bool,
+        /// Trajectory file format: csv (trajectory.csv) or parquet (trajectory.parquet, one row
+        /// per frame and agent; needs a build with `--features parquet`).
+        #[arg(long, value_enum, default_value = "csv")]
+        trajectory_format: record::TrajectoryFormat,
+        /// Also write the run as an MCAP file for Foxglove (README, "Foxglove").
+        #[arg(long, value_name = "FILE")]
+        mcap: Option<PathBuf>,
         /// Do not draw the figures (Monte Carlo campaigns: summary.json holds every metric).
         #[arg(long)]
         no_figures: bool,
@@ -260,16 +270,47 @@ fn main() -> ExitCode {
 
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Run { scenario, out, no_cbf, duration, quiet, no_trajectory, no_figures, agents, format, report } => {
-            let overrides = load::Overrides { duration_s: duration, no_trajectory };
-            let (name, sc) = load::load_sized(&scenario, agents, overrides)?;
+        Command::Run {
+            scenario,
+            out,
+            no_cbf,
+            duration,
+            quiet,
+            no_trajectory,
+            trajectory_format,
+            mcap,
+            no_figures,
+            agents,
+            format,
+            report,
+        } => {
+            if trajectory_format == record::TrajectoryFormat::Parquet && !cfg!(feature = "parquet") {
+                return Err(BadScenario(
+                    "--trajectory-format parquet: this skein was built without Parquet support; build it with \
+                     `cargo build --release --features parquet` (or use --trajectory-format csv)"
+                        .into(),
+                )
+                .into());
+            }
+            let overrides = load::Overrides { duration_s: duration, no_trajectory, ..Default::default() };
+            let (name, sc, auto_record) = load::load_for_run(&scenario, agents, overrides)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(&name));
-            let outputs = Outputs { trajectory: !no_trajectory, figures: (!no_figures).then_some(format), report };
+            let outputs = Outputs {
+                trajectory: !no_trajectory,
+                figures: (!no_figures).then_some(format),
+                report,
+                format: trajectory_format,
+                mcap: mcap.as_deref(),
+                auto_record: auto_record.as_ref(),
+            };
             let progress = skein_cli::progress::wanted(quiet).then_some("");
             let (summary, figures, _) = run_to(&sc, &dir, !no_cbf, progress, outputs)?;
             note_figures(figures.as_ref());
             if !quiet {
                 out!("{}", report::summary_text(&summary, &sc, Some(&dir), figures.as_ref()))?;
+                if let Some(a) = &auto_record {
+                    outln!("  recording       every {} steps ({})", a.record_every, a.reason)?;
+                }
                 if report {
                     outln!("  report          {}", dir.join("report.html").display())?;
                 }
@@ -392,7 +433,7 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Compare { scenario, out, duration, quiet, format } => {
             let (name, sc) = load_with(&scenario, duration)?;
             let dir = out.unwrap_or_else(|| Path::new("out").join(format!("{name}-compare")));
-            let outputs = Outputs { trajectory: true, figures: Some(format), report: false };
+            let outputs = Outputs { figures: Some(format), ..Outputs::ALL };
             let bar = skein_cli::progress::wanted(quiet);
             let (with, figures, plot_with) =
                 run_to(&sc, &dir.join("cbf"), true, bar.then_some("1/2 with the filter"), outputs)?;
@@ -428,13 +469,31 @@ fn load_with(spec: &str, duration: Option<f64>) -> Result<(String, Scenario)> {
 /// Which optional outputs a run writes (summary.json, timing.json and scenario.toml are always
 /// written).
 #[derive(Debug, Clone, Copy)]
-pub struct Outputs {
-    /// trajectory.csv.
+pub struct Outputs<'a> {
+    /// trajectory.csv (or .parquet, by `format`).
     pub trajectory: bool,
     /// The figures, in this format.
     pub figures: Option<plots::Format>,
     /// report.html.
     pub report: bool,
+    /// The trajectory's file format.
+    pub format: record::TrajectoryFormat,
+    /// `--mcap FILE`.
+    pub mcap: Option<&'a Path>,
+    /// `simulation.record_every` as skein chose it: said in summary.json.
+    pub auto_record: Option<&'a load::AutoRecord>,
+}
+
+impl Outputs<'static> {
+    /// trajectory.csv and the figures as SVG.
+    pub const ALL: Outputs<'static> = Outputs {
+        trajectory: true,
+        figures: Some(plots::Format::Svg),
+        report: false,
+        format: record::TrajectoryFormat::Csv,
+        mcap: None,
+        auto_record: None,
+    };
 }
 
 /// Says on stderr which figures were not drawn and why (with --quiet too, like warnings).
@@ -453,7 +512,7 @@ pub fn run_to(
     dir: &Path,
     cbf: bool,
     progress: Option<&str>,
-    outputs: Outputs,
+    outputs: Outputs<'_>,
 ) -> Result<(RunSummary, Option<plots::Drawn>, record::PlotData)> {
     // Without the filter: the same scenario with `safety.enabled = false`, said in the summary.
     let off;
@@ -465,19 +524,43 @@ pub fn run_to(
     };
     let system = sc.build().map_err(|e| BadScenario(format!("scenario `{}`: {e}", sc.name)))?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
-    let csv = outputs.trajectory.then(|| dir.join("trajectory.csv"));
+    let csv = outputs.trajectory.then(|| dir.join(outputs.format.file_name()));
     let columns = system.columns();
-    let mut rec = record::Recorder::new(system.agents(), system.steps(), csv.as_deref(), columns, progress.is_some())?;
+    let trajectory = csv.as_deref().map(|p| (p, outputs.format));
+    let mut rec =
+        record::Recorder::with_format(system.agents(), system.steps(), trajectory, columns, progress.is_some())?;
     rec.label(progress.unwrap_or_default());
     rec.keep_plot_data(outputs.figures.is_some());
     if outputs.report {
         rec.replay = Some(html::replay::Replay::new(system.agents(), system.steps()));
     }
+    if let Some(path) = outputs.mcap {
+        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(parent).with_context(|| format!("cannot create folder {}", parent.display()))?;
+        }
+        rec.write_mcap(mcap::McapStream::start(path, mcap::RunInfo::of(&system))?);
+    }
     let summary = system.run(&mut rec);
-    // The figures and summary are made while the writer thread finishes trajectory.csv.
+    // The figures and summary are made while the writer threads finish trajectory.csv and the
+    // MCAP file.
     let replay = rec.replay.take();
+    let mcap = rec.take_mcap();
     let (plot, csv) = rec.finish();
-    let json = serde_json::to_string_pretty(&summary)?;
+    let json = match outputs.auto_record {
+        None => serde_json::to_string_pretty(&summary)?,
+        // The summary's fields, then how record_every was chosen.
+        Some(a) => {
+            #[derive(serde::Serialize)]
+            struct WithRecord<'a> {
+                #[serde(flatten)]
+                summary: &'a RunSummary,
+                record_every: usize,
+                record_every_chosen: &'a str,
+            }
+            let with = WithRecord { summary: &summary, record_every: a.record_every, record_every_chosen: &a.reason };
+            serde_json::to_string_pretty(&with)?
+        }
+    };
     let timing = serde_json::to_string_pretty(&summary.timing)?;
     // The scenario as run (with the filter off when it was), so that `skein report` and a
     // rerun start from exactly what ran.
@@ -490,9 +573,9 @@ pub fn run_to(
         Some(format) => plots::draw_all(dir, &plot, &names, &summary, &sc.safety, format).map(Some),
         None => Ok(None),
     });
-    if let Some(csv) = csv {
-        csv.wait()?;
-    }
+    let csv = csv.map_or(Ok(()), record::TrajectoryWriter::wait);
+    let mcap = mcap.map_or(Ok(()), |m| m.wait().map(drop));
+    csv.and(mcap)?;
     let drawn = drawn?;
     if let Some(replay) = replay {
         let figures = match &drawn {
