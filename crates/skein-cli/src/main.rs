@@ -616,7 +616,7 @@ fn report_from(dir: &Path) -> Result<PathBuf> {
     }
     if !file("scenario.toml").exists() {
         anyhow::bail!(
-            "{} has no scenario.toml (runs of skein before 0.x did not write it): rerun with `skein run … --report`",
+            "{} has no scenario.toml (an older skein wrote this folder): rerun with `skein run … --report`",
             dir.display()
         );
     }
