@@ -583,16 +583,7 @@ pub fn run_to(
             None => Vec::new(),
         };
         let text = report::summary_text(&summary, sc, Some(dir), drawn.as_ref());
-        let analysis = analyze::run_analysis(&system, &skein::analysis::AnalysisSettings::default());
-        let page = html::Report {
-            summary: &summary,
-            system: &system,
-            summary_text: text,
-            analysis: Some(analysis),
-            samples: replay.finish(),
-            figures,
-        };
-        html::write(dir, &page)?;
+        write_report(dir, &summary, &system, text, replay, figures)?;
     }
     Ok((summary, drawn, plot))
 }
@@ -646,14 +637,22 @@ fn report_from(dir: &Path) -> Result<PathBuf> {
     for f in &stale {
         errln!("note: {f} is older than summary.json (an earlier run's): left out of the report");
     }
-    let analysis = analyze::run_analysis(&system, &skein::analysis::AnalysisSettings::default());
-    let page = html::Report {
-        summary: &summary,
-        system: &system,
-        summary_text: report::summary_text(&summary, &sc, Some(dir), None),
-        analysis: Some(analysis),
-        samples: replay.finish(),
-        figures,
-    };
+    let text = report::summary_text(&summary, &sc, Some(dir), None);
+    write_report(dir, &summary, &system, text, replay, figures)
+}
+
+/// Analyses `system` and writes report.html into `dir`: what `run --report` and `skein report`
+/// share, so that both give the same page from the same run.
+fn write_report(
+    dir: &Path,
+    summary: &RunSummary,
+    system: &skein::sim::System,
+    summary_text: String,
+    replay: html::replay::Replay,
+    figures: Vec<html::Figure>,
+) -> Result<PathBuf> {
+    let analysis = analyze::run_analysis(system, &skein::analysis::AnalysisSettings::default());
+    let page =
+        html::Report { summary, system, summary_text, analysis: Some(analysis), samples: replay.finish(), figures };
     html::write(dir, &page)
 }

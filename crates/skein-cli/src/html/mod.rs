@@ -181,17 +181,20 @@ fn scene<'a>(r: &'a Report<'a>) -> Scene<'a> {
     }
 }
 
+/// One headline number, as a card (red when `bad`).
+fn card(o: &mut String, label: &str, value: &str, bad: bool) {
+    let class = if bad { "card bad" } else { "card" };
+    let _ = write!(
+        o,
+        "<div class=\"{class}\"><div class=\"label\">{}</div><div class=\"value\">{}</div></div>",
+        escape(label),
+        escape(value)
+    );
+}
+
 /// Headline numbers of the run, as cards.
 fn cards(o: &mut String, s: &RunSummary) {
-    let mut card = |label: &str, value: String, bad: bool| {
-        let class = if bad { "card bad" } else { "card" };
-        let _ = write!(
-            o,
-            "<div class=\"{class}\"><div class=\"label\">{}</div><div class=\"value\">{}</div></div>",
-            escape(label),
-            escape(&value)
-        );
-    };
+    let mut card = |label: &str, value: String, bad: bool| card(o, label, &value, bad);
     if s.agents >= 2 {
         let below = s.min_distance_m < s.safety_distance_m - 1e-6;
         card(

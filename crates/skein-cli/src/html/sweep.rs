@@ -2,7 +2,7 @@
 //! (histograms and CDFs) inline, and the runs closest to collision, with the seeds that
 //! reproduce them. Static: no script at all.
 
-use super::{escape, figures_section, open_page, Figure};
+use super::{card, escape, figures_section, open_page, Figure};
 use crate::sweep::table::{Cell, Row};
 use crate::sweep::SweepSummary;
 use std::fmt::Write as _;
@@ -31,15 +31,7 @@ pub fn page(s: &SweepSummary, rows: &[Row], figures: &[Figure], summary_text: &s
     }
     open_page(&mut o, &format!("skein sweep — {}", p.scenario), &format!("{} — sweep", p.scenario), &sub);
     o.push_str("<section id=\"summary\"><h2>Summary</h2><div class=\"cards\">");
-    let mut card = |label: &str, value: String, bad: bool| {
-        let class = if bad { "card bad" } else { "card" };
-        let _ = write!(
-            o,
-            "<div class=\"{class}\"><div class=\"label\">{}</div><div class=\"value\">{}</div></div>",
-            escape(label),
-            escape(&value)
-        );
-    };
+    let mut card = |label: &str, value: String, bad: bool| card(&mut o, label, &value, bad);
     card("runs", format!("{} ({} completed)", c.runs, c.completed), false);
     card("diverged", c.diverged.to_string(), c.diverged > 0);
     card(
