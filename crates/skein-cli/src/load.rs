@@ -54,6 +54,28 @@ pub struct AutoRecord {
     pub reason: String,
 }
 
+/// summary.json's text: the run's summary, then, when skein chose `simulation.record_every`,
+/// the value and why (`skein run` and the Python module write the same).
+pub fn summary_json(summary: &skein::sim::RunSummary, auto: Option<&AutoRecord>) -> serde_json::Result<String> {
+    match auto {
+        None => serde_json::to_string_pretty(summary),
+        Some(a) => {
+            #[derive(serde::Serialize)]
+            struct WithRecord<'a> {
+                #[serde(flatten)]
+                summary: &'a skein::sim::RunSummary,
+                record_every: usize,
+                record_every_chosen: &'a str,
+            }
+            serde_json::to_string_pretty(&WithRecord {
+                summary,
+                record_every: a.record_every,
+                record_every_chosen: &a.reason,
+            })
+        }
+    }
+}
+
 /// Whether the scenario `text` sets `simulation.record_every` itself.
 fn sets_record_every(text: &str) -> bool {
     toml::from_str::<toml::Table>(text)

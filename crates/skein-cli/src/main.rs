@@ -546,21 +546,7 @@ pub fn run_to(
     let replay = rec.replay.take();
     let mcap = rec.take_mcap();
     let (plot, csv) = rec.finish();
-    let json = match outputs.auto_record {
-        None => serde_json::to_string_pretty(&summary)?,
-        // The summary's fields, then how record_every was chosen.
-        Some(a) => {
-            #[derive(serde::Serialize)]
-            struct WithRecord<'a> {
-                #[serde(flatten)]
-                summary: &'a RunSummary,
-                record_every: usize,
-                record_every_chosen: &'a str,
-            }
-            let with = WithRecord { summary: &summary, record_every: a.record_every, record_every_chosen: &a.reason };
-            serde_json::to_string_pretty(&with)?
-        }
-    };
+    let json = load::summary_json(&summary, outputs.auto_record)?;
     let timing = serde_json::to_string_pretty(&summary.timing)?;
     // The scenario as run (with the filter off when it was), so that `skein report` and a
     // rerun start from exactly what ran.

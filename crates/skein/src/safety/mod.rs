@@ -206,6 +206,17 @@ impl FilterState {
         }
         all
     }
+
+    /// [`Self::take_captured`], each QP with the agent it is that agent's own (decentralized)
+    /// or `None` (the joint QP over all 3N inputs, centralized).
+    pub fn take_captured_by_agent(&mut self) -> Vec<(Option<usize>, FilterQp)> {
+        let mut all: Vec<(Option<usize>, FilterQp)> =
+            self.capture.as_mut().map(std::mem::take).unwrap_or_default().into_iter().map(|q| (None, q)).collect();
+        for (i, a) in self.agents.iter_mut().enumerate() {
+            all.extend(a.captured.drain(..).map(|q| (Some(i), q)));
+        }
+        all
+    }
 }
 
 /// The safety filter: settings plus the barrier they select. Immutable during a run.
