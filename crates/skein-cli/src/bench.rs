@@ -1,7 +1,7 @@
 //! `skein bench`: the speed of the safety filter and of whole runs, measured in one process
 //! (issue 5). Every case reports its median time in seconds and a few case-specific fields.
 //!
-//! Cases (select with `--cases NAME-OR-PREFIX,…`; all but the peer run by default):
+//! Cases (select with `--cases NAME-OR-PREFIX,…`; all but the `peer/` ones run by default):
 //! - `qp/paper/<solver>`: one filter QP of the paper's run, per solver. The instances are the
 //!   QPs the paper scenario actually hands its solver (recorded with
 //!   [`FilterState::set_capture`]); each solver replays them in run order (so warm starts see
@@ -25,6 +25,12 @@
 //! - `peer/python-paper` (with `--peers`): the Python reference of bench/peers/ (numpy + a
 //!   cvxopt QP each step), as a process, with its ratio to `skein run paper`. Skipped, with a
 //!   note, when python3 cannot import numpy and cvxopt.
+//! - `peer/python-filter` (with `--peers`): bench/python_filter.py — one call of the `skein`
+//!   Python module's `SafetyFilter.filter` on the paper's states where the filter acts,
+//!   including the Python call overhead, against the numpy + cvxopt peer's QP on the same states
+//!   (rows built and solved), with the ratio and the largest difference of the answers. The
+//!   interpreter is `$SKEIN_PYTHON`, else python3; skipped, with a note, when it cannot import
+//!   skein, numpy and cvxopt — an error instead when `SKEIN_REQUIRE_PYTHON_FILTER=1`.
 //!
 //! `--quick` cuts repetitions and runs only the first 5 s of sphere-swap (for smoke tests).
 
@@ -43,6 +49,8 @@ use std::time::Instant;
 
 /// The Python reference, embedded so `skein bench --peers` works from any folder.
 const PYTHON_PEER: &str = include_str!("../../../bench/peers/paper_robotarium.py");
+/// The Python-module filter against its numpy + cvxopt peer, embedded likewise.
+const PYTHON_FILTER: &str = include_str!("../../../bench/python_filter.py");
 
 /// One measured case.
 #[derive(Debug, Clone, Serialize)]
@@ -61,7 +69,7 @@ pub struct Case {
 pub struct Options {
     /// Print the cases as a JSON list instead of a table.
     pub json: bool,
-    /// Also run the Python peer.
+    /// Also run the Python peers (`peer/…` cases).
     pub peers: bool,
     /// Fewer repetitions and short sphere-swap runs.
     pub quick: bool,
@@ -86,6 +94,7 @@ pub fn case_names() -> Vec<String> {
     );
     v.push("sweep/paper-robust".into());
     v.push("peer/python-paper".into());
+    v.push("peer/python-filter".into());
     v
 }
 
@@ -147,7 +156,7 @@ pub fn run(opts: &Options) -> Result<()> {
     // A pattern that names a case exactly selects that case only; otherwise it is a prefix.
     let matches = |c: &str, name: &str| if all.iter().any(|n| n == c) { name == c } else { name.starts_with(c) };
     let wanted = |name: &str| {
-        let peer_ok = name != "peer/python-paper" || opts.peers;
+        let peer_ok = !name.starts_with("peer/") || opts.peers;
         peer_ok && (opts.cases.is_empty() || opts.cases.iter().any(|c| matches(c, name)))
     };
     let tmp = std::env::temp_dir().join(format!("skein-bench-{}", std::process::id()));
@@ -333,6 +342,21 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
                     }
                 }
                 say(Case { name: "peer/python-paper".into(), median_s: wall, extra }, &mut cases);
+            }
+        }
+    }
+
+    // The Python module's filter, per call, against the numpy + cvxopt peer.
+    if wanted("peer/python-filter") {
+        let python = std::env::var("SKEIN_PYTHON").ok().filter(|s| !s.is_empty()).unwrap_or_else(|| "python3".into());
+        match python_can_import(&python, &["skein", "numpy", "cvxopt"]) {
+            Err(why) if std::env::var("SKEIN_REQUIRE_PYTHON_FILTER").is_ok_and(|v| v == "1") => {
+                bail!("peer/python-filter: {why} (SKEIN_REQUIRE_PYTHON_FILTER=1 requires this case)")
+            }
+            Err(why) => note(opts, &format!("peer/python-filter skipped: {why}"))?,
+            Ok(()) => {
+                progress("peer/python-filter");
+                say(python_filter_case(&python, tmp, opts.quick)?, &mut cases);
             }
         }
     }
@@ -580,6 +604,48 @@ fn python_available() -> std::result::Result<(), String> {
     }
 }
 
+/// Whether `python` can import every module of `modules`; the reason why not otherwise.
+fn python_can_import(python: &str, modules: &[&str]) -> std::result::Result<(), String> {
+    let names = modules.join(", ");
+    match Command::new(python).args(["-c", &format!("import {names}")]).output() {
+        Err(e) => Err(format!("{python} not found ({e}); set SKEIN_PYTHON to an interpreter with {names}")),
+        Ok(o) if !o.status.success() => Err(format!(
+            "{python} cannot import {names} ({}); set SKEIN_PYTHON to an interpreter that can",
+            String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("").trim()
+        )),
+        Ok(_) => Ok(()),
+    }
+}
+
+/// `peer/python-filter`: bench/python_filter.py under `python`. Its median is skein's per call
+/// on the paper's active states; the peer's time, the ratio and the largest |Δu| come along,
+/// with the script's whole report under `python_filter`.
+fn python_filter_case(python: &str, tmp: &Path, quick: bool) -> Result<Case> {
+    let script = tmp.join("python_filter.py");
+    atomic::write(&script, PYTHON_FILTER)?;
+    let mut cmd = Command::new(python);
+    cmd.arg(&script);
+    if quick {
+        cmd.arg("--quick");
+    }
+    let out = cmd.output().with_context(|| format!("cannot run {python}"))?;
+    if !out.status.success() {
+        bail!("bench/python_filter.py failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr).trim());
+    }
+    let report: Value = serde_json::from_slice(&out.stdout)
+        .with_context(|| format!("bench/python_filter.py printed no JSON: {}", String::from_utf8_lossy(&out.stdout)))?;
+    let us = |k: &str| report[k].as_f64().with_context(|| format!("bench/python_filter.py: no `{k}` in its report"));
+    let (skein_us, peer_us) = (us("skein_us_per_call")?, us("peer_us_per_call")?);
+    let mut extra = Map::new();
+    extra.insert("peer_median_s".into(), json!(peer_us * 1e-6));
+    extra.insert("ratio".into(), json!(peer_us / skein_us));
+    extra.insert("max_abs_diff".into(), report["max_abs_diff"].clone());
+    extra.insert("states".into(), report["states"].clone());
+    extra.insert("python".into(), json!(python));
+    extra.insert("python_filter".into(), report);
+    Ok(Case { name: "peer/python-filter".into(), median_s: skein_us * 1e-6, extra })
+}
+
 /// Worker threads the filter's rayon pool uses (RAYON_NUM_THREADS, else the cores).
 fn threads() -> usize {
     std::env::var("RAYON_NUM_THREADS")
@@ -680,6 +746,13 @@ fn table(cases: &[Case]) -> String {
                 }
                 d
             }
+            "peer/python-filter" => format!(
+                "per call from Python ({} states); peer (numpy+cvxopt) {}, {:.0}× slower; max |Δu| {:.1e} m/s²",
+                c.extra["states"],
+                fmt_s(g("peer_median_s").unwrap_or(f64::NAN)),
+                g("ratio").unwrap_or(f64::NAN),
+                g("max_abs_diff").unwrap_or(f64::NAN)
+            ),
             _ => String::new(),
         };
         out += &format!("{:width$}  {:>12}  {detail}\n", c.name, fmt_s(c.median_s));

@@ -161,7 +161,10 @@ enum Command {
         /// Print a JSON list of cases (name, median_s, details) instead of a table.
         #[arg(long)]
         json: bool,
-        /// Also time the Python reference of bench/peers/ (needs python3 with numpy and cvxopt).
+        /// Also run the Python peers: the paper written the Robotarium way (bench/peers/, needs
+        /// python3 with numpy and cvxopt) and the Python module's SafetyFilter per call against a
+        /// numpy + cvxopt QP (bench/python_filter.py; the interpreter is $SKEIN_PYTHON, else
+        /// python3, with skein, numpy and cvxopt).
         #[arg(long)]
         peers: bool,
         /// Fewer repetitions and 5 s sphere-swap runs (a smoke test, not a measurement).

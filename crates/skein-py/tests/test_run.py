@@ -1,0 +1,149 @@
+"""skein.run against the `skein` command: the same summary, the same samples."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import skein
+from conftest import REPO, cli_run
+
+
+def test_summary_equals_cli_summary_json(paper_run, cli, tmp_path):
+    assert paper_run.summary == cli_run(cli, "paper", tmp_path / "paper")
+
+
+def test_no_cbf_and_duration_equal_cli(paper, cli, tmp_path):
+    r = skein.run(paper, cbf=False, duration=12.5)
+    assert r.summary == cli_run(cli, "paper", tmp_path / "off", "--no-cbf", "--duration", "12.5")
+    assert r.summary["cbf"] is False and r.summary["duration_s"] == 12.5
+    # Without the filter the paper's agents come closer than D_s (that is why it has one).
+    full_off = skein.run(paper, cbf=False)
+    assert full_off.summary["min_distance_m"] < full_off.summary["safety_distance_m"]
+
+
+def test_shapes(paper, paper_run):
+    n, steps = paper.agents, paper.steps
+    s = steps + 1  # the paper records every step, t = 0 included
+    assert paper_run.t.shape == (s,) and paper_run.step.shape == (s,) and paper_run.topology.shape == (s,)
+    for name in ("p", "v", "u", "u_nominal", "r"):
+        a = getattr(paper_run, name)
+        assert a.shape == (s, n, 3), name
+        assert a.dtype == np.float64
+    assert paper_run.t[0] == 0.0 and paper_run.t[-1] == pytest.approx(paper.duration)
+    assert np.array_equal(paper_run.step, np.arange(s))
+    assert set(np.unique(paper_run.topology)) <= set(range(len(paper_run.topology_names)))
+    assert paper_run.agents == n and paper_run.status == "completed"
+
+
+def read_csv(path):
+    header = path.read_text().split("\n", 1)[0].split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return header, data
+
+
+def check_against_csv(run: skein.Run, csv_path):
+    header, data = read_csv(csv_path)
+    assert data.shape[0] == run.t.shape[0]
+    col = {h: k for k, h in enumerate(header)}
+    assert np.array_equal(data[:, col["t_s"]], run.t)
+    # trajectory.csv numbers topologies from 1.
+    assert np.array_equal(data[:, col["topology"]].astype(int), run.topology + 1)
+    n = run.p.shape[1]
+    for q, arr in (("p", run.p), ("v", run.v), ("u", run.u), ("uhat", run.u_nominal), ("r", run.r)):
+        for i in range(n):
+            for a, ax in enumerate("xyz"):
+                # The CSV holds shortest round-trip decimals: equal to the bit.
+                assert np.array_equal(data[:, col[f"{q}{i + 1}_{ax}"]], arr[:, i, a]), f"{q}{i + 1}_{ax}"
+
+
+def test_arrays_match_trajectory_csv(paper_run, cli, tmp_path):
+    cli_run(cli, "paper", tmp_path / "paper")
+    check_against_csv(paper_run, tmp_path / "paper" / "trajectory.csv")
+
+
+def test_record_every_decimates_like_the_cli(paper, cli, tmp_path):
+    text = paper.to_toml().replace("record_every = 1", "record_every = 7")
+    assert "record_every = 7" in text
+    path = tmp_path / "every7.toml"
+    path.write_text(text)
+    sc = skein.Scenario.load(path)
+    r = skein.run(sc, duration=3.0)
+    summary = cli_run(cli, str(path), tmp_path / "out", "--duration", "3")
+    assert r.summary == summary
+    # Every 7th step and the last one.
+    steps = int(round(3.0 / sc.dt))
+    expected = list(range(0, steps + 1, 7))
+    if expected[-1] != steps:
+        expected.append(steps)
+    assert r.step.tolist() == expected
+    check_against_csv(r, tmp_path / "out" / "trajectory.csv")
+
+
+def test_timing_is_apart_from_the_summary(paper_run):
+    assert set(paper_run.timing) == {"wall_time_s", "mean_solve_us", "max_solve_us"}
+    assert paper_run.timing["wall_time_s"] > 0
+    assert "wall_time_s" not in json.dumps(paper_run.summary)
+
+
+def test_arrays_are_read_only(paper_run):
+    with pytest.raises(ValueError):
+        paper_run.p[0, 0, 0] = 1.0
+
+
+def test_run_takes_names_and_paths(tmp_path):
+    by_name = skein.run("paper", duration=1.0)
+    path = REPO / "scenarios" / "paper.toml"
+    by_path = skein.run(path, duration=1.0)
+    assert by_name.summary == by_path.summary
+    with pytest.raises(FileNotFoundError, match="built-ins"):
+        skein.run("no-such-scenario")
+
+
+def test_filter_keeps_the_paper_safe(paper_run):
+    p = paper_run.p
+    d = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1)
+    n = p.shape[1]
+    d[:, np.arange(n), np.arange(n)] = np.inf
+    # The summary's closest pair is the samples' own (measured independently here).
+    assert d.min() == pytest.approx(paper_run.summary["min_distance_m"], abs=1e-12)
+    assert d.min() >= paper_run.summary["safety_distance_m"] - 1e-6
+
+
+def test_divergence_raises_with_the_run(paper):
+    d = skein.scenario_dict(paper)
+    d["gains"]["k1"] = 1e6
+    sc = skein.Scenario.from_dict(d)
+    with pytest.raises(skein.DivergedError, match="diverged|not finite|NaN|inf") as e:
+        skein.run(sc, duration=5.0)
+    r = e.value.run
+    assert r.status == "diverged" and r.summary["status"] == "diverged"
+    assert r.summary["divergence"] is not None
+    # Everything before the divergence is there, and finite.
+    assert r.t.shape[0] >= 2 and np.isfinite(r.p[:-1]).all()
+    quiet = skein.run(sc, duration=5.0, check=False)
+    assert quiet.summary == r.summary
+
+
+def test_the_gil_is_released_during_a_run():
+    sc = skein.Scenario.builtin("sphere-swap", agents=2000)
+    counter = 0
+    done = threading.Event()
+
+    def work():
+        skein.run(sc, duration=2.0)
+        done.set()
+
+    t = threading.Thread(target=work)
+    t.start()
+    # While the run computes, this thread keeps running Python: it could not if the GIL were held.
+    t0 = time.perf_counter()
+    while not done.is_set():
+        counter += 1
+    t.join()
+    assert time.perf_counter() - t0 > 0.05, "the run was too short to tell"
+    assert counter > 1000
