@@ -93,7 +93,8 @@ def run_point(base: dict, params: dict[str, Any], duration: float | None) -> dic
         worker = f"pid {os.getpid()}"
     sc = skein.Scenario.from_dict(with_params(base, params))
     t0 = time.perf_counter()
-    run = skein.run(sc, duration=duration, check=False)  # a diverged run is a row too
+    # The summary alone (no samples kept); a diverged run is a row too.
+    run = skein.run(sc, duration=duration, check=False, record=False)
     wall = time.perf_counter() - t0
     s = run.summary
     row: dict[str, Any] = dict(params)

@@ -11,7 +11,7 @@ use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 use skein::qp::FilterQp;
-use skein::safety::{Blocker, FilterState, FilterStep, SafetySettings};
+use skein::safety::{Blocker, FilterState, FilterStep, SafetyError, SafetySettings};
 use skein::Vec3;
 use skein_cli::load::Rejected;
 use std::sync::{Mutex, PoisonError};
@@ -118,7 +118,7 @@ fn bad_setting(py: Python<'_>, path: &str, detail: String) -> PyErr {
 }
 
 impl SafetyFilter {
-    fn make(settings: SafetySettings, n: usize, dt: f64, capture: bool) -> Result<Self, skein::safety::SafetyError> {
+    fn make(settings: SafetySettings, n: usize, dt: f64, capture: bool) -> Result<Self, SafetyError> {
         let filter = skein::safety::SafetyFilter::new(settings)?;
         let mut state = FilterState::new(filter.settings(), n);
         state.set_capture(capture);
@@ -168,10 +168,13 @@ impl SafetyFilter {
             bad_setting(py, &path, e.into_inner().to_string())
         })?;
         Self::make(settings, n_agents, dt, capture).map_err(|e| {
-            let msg = e.to_string();
-            let path = msg.split([' ', ':']).next().unwrap_or("safety").to_string();
-            let detail = msg.strip_prefix(&path).unwrap_or(&msg).trim_start_matches([':', ' ']).to_string();
-            bad_setting(py, &path, detail)
+            let detail = match e {
+                // A missing value (NaN) has nothing to quote.
+                SafetyError::Bad { value, why, .. } if value.is_nan() => why.to_string(),
+                SafetyError::Bad { value, why, .. } => format!("{value} is invalid: {why}"),
+                SafetyError::Conflict { why, .. } => why.to_string(),
+            };
+            bad_setting(py, &e.key(), detail)
         })
     }
 

@@ -5,7 +5,7 @@ use crate::scenario::Scenario;
 use crate::{compute, to_py, DivergedError};
 use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
-use skein::sim::{Frame, Observer};
+use skein::sim::{Frame, NoObserver, Observer};
 use skein_cli::load::Overrides;
 
 /// The samples the engine reports (every `simulation.record_every`-th step, the last step and
@@ -135,16 +135,19 @@ fn array<'py, T: numpy::Element>(py: Python<'py>, data: Vec<T>, shape: &[usize])
 /// step in k recorded (the summary says so), exactly as `skein run` records it. The GIL is
 /// released while it runs.
 ///
-/// A run whose state stops being finite raises DivergedError (its `.run` holds the run up to
-/// then) unless `check=False`, which returns it with `status == "diverged"`.
+/// With `record=False` no sample is kept (the arrays have no rows): the summary alone, for
+/// Monte Carlo campaigns. A run whose state stops being finite raises DivergedError (its
+/// `.run` holds the run up to then) unless `check=False`, which returns it with
+/// `status == "diverged"`.
 #[pyfunction]
-#[pyo3(signature = (scenario, cbf = true, duration = None, check = true))]
+#[pyo3(signature = (scenario, cbf = true, duration = None, check = true, record = true))]
 pub fn run(
     py: Python<'_>,
     scenario: &Bound<'_, Scenario>,
     cbf: bool,
     duration: Option<f64>,
     check: bool,
+    record: bool,
 ) -> PyResult<Run> {
     let overrides = Overrides { duration_s: duration, auto_record_every: true, no_trajectory: false };
     let mut checked = scenario.get().checked(py, overrides)?;
@@ -155,10 +158,10 @@ pub fn run(
     let system = &checked.system;
     let n = system.agents();
     let every = system.sim().record_every as u64;
-    let samples = (system.steps() / every + 2) as usize;
+    let samples = if record { (system.steps() / every + 2) as usize } else { 0 };
     let (summary, rec) = compute(py, || {
         let mut rec = Samples::with_capacity(samples, n);
-        let summary = system.run(&mut rec);
+        let summary = if record { system.run(&mut rec) } else { system.run(&mut NoObserver) };
         (summary, rec)
     })?;
     let json = skein_cli::load::summary_json(&summary, checked.auto_record.as_ref())

@@ -200,9 +200,12 @@ def test_bad_inputs_are_named():
 
 
 def test_bad_settings_name_the_key():
-    with pytest.raises(skein.ScenarioError, match=r"safety\.gamma") as e:
+    with pytest.raises(skein.ScenarioError) as e:
         skein.SafetyFilter(3, gamma=-1.0)
+    assert str(e.value) == "SafetyFilter: safety.gamma: -1 is invalid: must be finite and > 0"
     assert e.value.key_path == "safety.gamma"
+    with pytest.raises(skein.ScenarioError, match=r"^SafetyFilter: safety\.accel_max: the braking-distance CBF needs"):
+        skein.SafetyFilter(3, cbf="braking")
     with pytest.raises(skein.ScenarioError, match=r"unknown field `gama`"):
         skein.SafetyFilter(3, gama=1.0)
     with pytest.raises(skein.ScenarioError, match=r"safety\.mode"):

@@ -84,6 +84,12 @@ def test_record_every_decimates_like_the_cli(paper, cli, tmp_path):
     check_against_csv(r, tmp_path / "out" / "trajectory.csv")
 
 
+def test_record_false_keeps_the_summary_alone(paper, paper_run):
+    r = skein.run(paper, record=False)
+    assert r.summary == paper_run.summary
+    assert r.t.shape == (0,) and r.p.shape == (0, paper.agents, 3)
+
+
 def test_timing_is_apart_from_the_summary(paper_run):
     assert set(paper_run.timing) == {"wall_time_s", "mean_solve_us", "max_solve_us"}
     assert paper_run.timing["wall_time_s"] > 0

@@ -69,8 +69,9 @@ def run(
     cbf: bool = True,
     duration: float | None = None,
     check: bool = True,
+    record: bool = True,
 ) -> Run:
-    return _run(_as_scenario(scenario), cbf=cbf, duration=duration, check=check)
+    return _run(_as_scenario(scenario), cbf=cbf, duration=duration, check=check, record=record)
 
 
 run.__doc__ = (_run.__doc__ or "") + "\n\n``scenario`` may also be a file path or a built-in name."

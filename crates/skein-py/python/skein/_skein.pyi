@@ -162,7 +162,9 @@ class SafetyFilter:
     @property
     def solver(self) -> str: ...
 
-def run(scenario: Scenario, cbf: bool = True, duration: float | None = None, check: bool = True) -> Run:
+def run(
+    scenario: Scenario, cbf: bool = True, duration: float | None = None, check: bool = True, record: bool = True
+) -> Run:
     """Runs `scenario` on the engine, as `skein run` does."""
 
 def analyze(scenario: Scenario) -> dict[str, Any]:
