@@ -303,7 +303,7 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
 
     // The Python peer.
     if wanted("peer/python-paper") {
-        match python_available() {
+        match python_can_import("python3", &["numpy", "cvxopt"]) {
             Err(why) => note(opts, &format!("peer/python-paper skipped: {why}"))?,
             Ok(()) => {
                 progress("peer/python-paper (tens of seconds)");
@@ -349,7 +349,9 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
     // The Python module's filter, per call, against the numpy + cvxopt peer.
     if wanted("peer/python-filter") {
         let python = std::env::var("SKEIN_PYTHON").ok().filter(|s| !s.is_empty()).unwrap_or_else(|| "python3".into());
-        match python_can_import(&python, &["skein", "numpy", "cvxopt"]) {
+        let found = python_can_import(&python, &["skein", "numpy", "cvxopt"])
+            .map_err(|why| format!("{why}; set SKEIN_PYTHON to an interpreter with skein, numpy and cvxopt"));
+        match found {
             Err(why) if std::env::var("SKEIN_REQUIRE_PYTHON_FILTER").is_ok_and(|v| v == "1") => {
                 bail!("peer/python-filter: {why} (SKEIN_REQUIRE_PYTHON_FILTER=1 requires this case)")
             }
@@ -593,24 +595,13 @@ fn time_process(cmd: &mut Command) -> Result<f64> {
     Ok(wall)
 }
 
-fn python_available() -> std::result::Result<(), String> {
-    match Command::new("python3").args(["-c", "import numpy, cvxopt"]).output() {
-        Err(e) => Err(format!("python3 not found ({e})")),
-        Ok(o) if !o.status.success() => Err(format!(
-            "python3 cannot import numpy and cvxopt ({})",
-            String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("").trim()
-        )),
-        Ok(_) => Ok(()),
-    }
-}
-
 /// Whether `python` can import every module of `modules`; the reason why not otherwise.
 fn python_can_import(python: &str, modules: &[&str]) -> std::result::Result<(), String> {
     let names = modules.join(", ");
     match Command::new(python).args(["-c", &format!("import {names}")]).output() {
-        Err(e) => Err(format!("{python} not found ({e}); set SKEIN_PYTHON to an interpreter with {names}")),
+        Err(e) => Err(format!("{python} not found ({e})")),
         Ok(o) if !o.status.success() => Err(format!(
-            "{python} cannot import {names} ({}); set SKEIN_PYTHON to an interpreter that can",
+            "{python} cannot import {names} ({})",
             String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("").trim()
         )),
         Ok(_) => Ok(()),

@@ -156,7 +156,8 @@ pub struct Rejected {
 }
 
 impl Rejected {
-    fn one(origin: &str, detail: impl Into<String>) -> Self {
+    /// One error at `origin`, with no place in a text and no key path.
+    pub fn one(origin: &str, detail: impl Into<String>) -> Self {
         Self {
             origin: origin.to_string(),
             diagnostics: vec![Located {
@@ -199,6 +200,16 @@ impl From<Rejected> for BadScenario {
     }
 }
 
+/// "not a built-in scenario (built-ins: …)", with the closest name to `spec` when there is one.
+pub fn not_builtin(spec: &str) -> String {
+    let names = Scenario::builtin_names();
+    let mut msg = format!("not a built-in scenario (built-ins: {})", names.join(", "));
+    if let Some(s) = skein::scenario::did_you_mean(spec, names.iter().copied()) {
+        msg += &format!("; did you mean `{s}`?");
+    }
+    msg
+}
+
 /// Reads `spec`: a built-in scenario name, or a path to a TOML file (at most
 /// [`MAX_FILE_BYTES`], UTF-8). Returns (origin, text).
 pub fn read_source(spec: &str) -> Result<(String, String), Rejected> {
@@ -207,12 +218,7 @@ pub fn read_source(spec: &str) -> Result<(String, String), Rejected> {
     }
     let path = Path::new(spec);
     if !path.exists() {
-        let names = Scenario::builtin_names();
-        let mut msg = format!("no such file, and not a built-in scenario (built-ins: {})", names.join(", "));
-        if let Some(s) = skein::scenario::did_you_mean(spec, names.iter().copied()) {
-            msg += &format!("; did you mean `{s}`?");
-        }
-        return Err(Rejected::one(spec, msg));
+        return Err(Rejected::one(spec, format!("no such file, and {}", not_builtin(spec))));
     }
     if path.is_dir() {
         return Err(Rejected::one(spec, "is a folder, not a scenario file"));

@@ -3,7 +3,7 @@
 //! messages.
 //!
 //! The interpreter is `$SKEIN_PYTHON`, else the repository's `.venv/bin/python` when there is
-//! one (README, "Python"), else `python3`. Skipped, with a line saying why, when it cannot import
+//! one (README, "Use it from Python"), else `python3`. Skipped, with a line saying why, when it cannot import
 //! skein and pytest — unless SKEIN_REQUIRE_PYTHON_MODULE=1 (CI), when that fails the test.
 
 use std::path::{Path, PathBuf};

@@ -106,23 +106,23 @@ fn finite(x: &[Vec3], name: &str) -> PyResult<()> {
 }
 
 fn bad_setting(py: Python<'_>, path: &str, detail: String) -> PyErr {
-    let located = skein_cli::diagnostics::Located {
-        severity: skein::scenario::Severity::Error,
-        origin: "SafetyFilter".to_string(),
-        line_col: None,
-        path: path.to_string(),
-        detail,
-        snippet: None,
-    };
-    scenario_error(py, Rejected { origin: "SafetyFilter".into(), diagnostics: vec![located] }, true)
+    let mut r = Rejected::one("SafetyFilter", detail);
+    r.diagnostics[0].path = path.to_string();
+    scenario_error(py, r, true)
+}
+
+/// A workspace for `n` agents with no warm start, recording QPs when `capture`.
+fn fresh_state(filter: &skein::safety::SafetyFilter, n: usize, capture: bool) -> FilterState {
+    let mut state = FilterState::new(filter.settings(), n);
+    state.set_capture(capture);
+    state
 }
 
 impl SafetyFilter {
     fn make(settings: SafetySettings, n: usize, dt: f64, capture: bool) -> Result<Self, SafetyError> {
         let filter = skein::safety::SafetyFilter::new(settings)?;
-        let mut state = FilterState::new(filter.settings(), n);
-        state.set_capture(capture);
-        Ok(Self { filter, state: Mutex::new(state), n, dt, capture })
+        let state = Mutex::new(fresh_state(&filter, n, capture));
+        Ok(Self { filter, state, n, dt, capture })
     }
 }
 
@@ -244,9 +244,7 @@ impl SafetyFilter {
 
     /// Forgets the solvers' warm starts and the last blockers (a new simulation).
     fn reset(&mut self) {
-        let mut state = FilterState::new(self.filter.settings(), self.n);
-        state.set_capture(self.capture);
-        self.state = Mutex::new(state);
+        self.state = Mutex::new(fresh_state(&self.filter, self.n, self.capture));
     }
 
     /// Number of agents N.

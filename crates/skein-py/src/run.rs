@@ -93,7 +93,6 @@ pub struct Run {
     /// The scenario as it ran (with the filter off when `cbf=False`), as TOML.
     #[pyo3(get)]
     scenario_toml: String,
-    status: String,
 }
 
 #[pymethods]
@@ -103,10 +102,10 @@ impl Run {
     fn agents(&self, py: Python<'_>) -> PyResult<usize> {
         self.summary.bind(py).get_item("agents")?.extract()
     }
-    /// "completed" or "diverged".
+    /// "completed" or "diverged" (the summary's `status`).
     #[getter]
-    fn status(&self) -> &str {
-        &self.status
+    fn status(&self, py: Python<'_>) -> PyResult<String> {
+        self.summary.bind(py).get_item("status")?.extract()
     }
 
     fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
@@ -115,7 +114,7 @@ impl Run {
         Ok(format!(
             "Run({}, status={}, samples={}, agents={}, min_distance={} m)",
             s.get_item("scenario")?.repr()?,
-            self.status,
+            s.get_item("status")?,
             shape[0],
             shape[1],
             s.get_item("min_distance_m")?
@@ -167,7 +166,6 @@ pub fn run(
     let json = skein_cli::load::summary_json(&summary, checked.auto_record.as_ref())
         .map_err(|e| crate::InternalError::new_err(e.to_string()))?;
     let s = rec.t.len();
-    let status = if summary.divergence.is_some() { "diverged" } else { "completed" };
     let out = Run {
         t: array(py, rec.t, &[s])?,
         step: array(py, rec.step, &[s])?,
@@ -181,7 +179,6 @@ pub fn run(
         summary: crate::json_to_py(py, &json)?.unbind(),
         timing: to_py(py, &summary.timing)?.unbind(),
         scenario_toml: toml::to_string(&checked.scenario).map_err(|e| crate::InternalError::new_err(e.to_string()))?,
-        status: status.to_string(),
     };
     // Arrays are the run's own: read-only, so that a slip cannot change what the run recorded.
     for a in [&out.t, &out.step, &out.p, &out.v, &out.u, &out.u_nominal, &out.r, &out.topology] {

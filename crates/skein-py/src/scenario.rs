@@ -70,25 +70,11 @@ fn check(py: Python<'_>, source: &Source, overrides: Overrides) -> PyResult<(loa
     let result = compute(py, || match source {
         Source::Text { origin, text } => load::check_source_system(origin, text, overrides),
         Source::Generated { name, agents } => load::check_sized(name, *agents, overrides).and_then(|c| {
-            let system = c.scenario.build().map_err(|e| Rejected {
-                origin: c.origin.clone(),
-                diagnostics: vec![error_at(&c.origin, &e.to_string())],
-            })?;
+            let system = c.scenario.build().map_err(|e| Rejected::one(&c.origin, e.to_string()))?;
             Ok((c, system))
         }),
     })?;
     result.map_err(|r| scenario_error(py, r, matches!(source, Source::Text { origin, .. } if origin == DICT_ORIGIN)))
-}
-
-fn error_at(origin: &str, detail: &str) -> Located {
-    Located {
-        severity: skein::scenario::Severity::Error,
-        origin: origin.to_string(),
-        line_col: None,
-        path: String::new(),
-        detail: detail.to_string(),
-        snippet: None,
-    }
 }
 
 /// A [`ScenarioError`] carrying the rejection: its message, the first key path, every error.
@@ -186,17 +172,11 @@ fn builtin_source(name: &str, agents: Option<usize>) -> Result<Source, Rejected>
         return Ok(Source::Generated { name: name.to_string(), agents });
     }
     let Some((n, text)) = FILES.iter().find(|(n, _)| *n == name) else {
-        let names = skein::scenario::Scenario::builtin_names();
-        let mut msg = format!("not a built-in scenario (built-ins: {})", names.join(", "));
-        if let Some(s) = skein::scenario::did_you_mean(name, names.iter().copied()) {
-            msg += &format!("; did you mean `{s}`?");
-        }
-        return Err(Rejected { origin: name.to_string(), diagnostics: vec![error_at(name, &msg)] });
+        return Err(Rejected::one(name, load::not_builtin(name)));
     };
     if agents.is_some() {
         let names: Vec<&str> = GENERATED.iter().map(|g| g.0).collect();
-        let msg = format!("agents= applies only to {}", names.join(", "));
-        return Err(Rejected { origin: name.to_string(), diagnostics: vec![error_at(name, &msg)] });
+        return Err(Rejected::one(name, format!("agents= applies only to {}", names.join(", "))));
     }
     Ok(Source::Text { origin: format!("<built-in {n}>"), text: text.to_string() })
 }
@@ -233,21 +213,9 @@ impl Scenario {
         if !d.is_instance_of::<PyDict>() {
             return Err(PyTypeError::new_err("Scenario.from_dict expects a dict of the scenario's tables"));
         }
-        let value = to_toml(d, "").map_err(|m| {
-            scenario_error(
-                py,
-                Rejected { origin: DICT_ORIGIN.into(), diagnostics: vec![error_at(DICT_ORIGIN, &m)] },
-                true,
-            )
-        })?;
-        let text = toml::to_string(&value).map_err(|e| {
-            let m = format!("cannot be written as TOML: {e}");
-            scenario_error(
-                py,
-                Rejected { origin: DICT_ORIGIN.into(), diagnostics: vec![error_at(DICT_ORIGIN, &m)] },
-                true,
-            )
-        })?;
+        let bad = |m: String| scenario_error(py, Rejected::one(DICT_ORIGIN, m), true);
+        let value = to_toml(d, "").map_err(bad)?;
+        let text = toml::to_string(&value).map_err(|e| bad(format!("cannot be written as TOML: {e}")))?;
         Self::from_source(py, Source::Text { origin: DICT_ORIGIN.to_string(), text })
     }
 

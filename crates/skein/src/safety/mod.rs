@@ -200,11 +200,7 @@ impl FilterState {
 
     /// The QPs recorded since capture started (capture stays on).
     pub fn take_captured(&mut self) -> Vec<FilterQp> {
-        let mut all = self.capture.as_mut().map(std::mem::take).unwrap_or_default();
-        for a in &mut self.agents {
-            all.append(&mut a.captured);
-        }
-        all
+        self.take_captured_by_agent().into_iter().map(|(_, q)| q).collect()
     }
 
     /// [`Self::take_captured`], each QP with the agent it is that agent's own (decentralized)
