@@ -808,7 +808,7 @@ impl super::Barrier for BackupBarrier {
     /// The agent's own braking path against the half-space, with the hold term of nᵀp ≥ c:
     /// ½dt²·nᵀu over one hold. An agent whose state is not finite gets the second-order rows
     /// (the simulator reports it).
-    fn halfspace_rows(&self, cx: &RowContext<'_>, me: AgentAt, n: Vec3, c: f64, out: &mut Vec<CbfRow>) {
+    fn halfspace_rows(&self, cx: &RowContext<'_>, me: AgentAt, n: Vec3, c: f64, out: &mut Vec<CbfRow>) -> usize {
         match BackupAgent::new(me.p, me.v, cx.settings.accel_bound(me.index)) {
             Ok(a) => {
                 let mut r = self.halfspace_row(&a, n, c + hold_offset(&a, n, cx.dt)).1;
@@ -817,6 +817,7 @@ impl super::Barrier for BackupBarrier {
             }
             Err(_) => super::cbf::halfspace_rows(cx.settings.gamma, n, c, me.p, me.v, cx.dt, out),
         }
+        1
     }
 
     fn backup_input(&self, cx: &RowContext<'_>, me: AgentAt) -> Option<Vec3> {

@@ -4,15 +4,17 @@
 //! (or to a fixed obstacle, for which v_j = u_j = 0) and produces linear rows on the relative
 //! input Δa = u_i − u_j of the form `coeffᵀ Δa ≤ bound`.
 //!
-//! ## Sample-and-hold robustness
+//! ## Sample-and-hold
 //! The paper's conditions hold in continuous time; skein applies u at sample instants and holds
-//! it for dt. Each kind therefore strengthens its condition so that the *sampled* trajectory
-//! never goes below D_s:
-//! - [`SecondOrderCbf`] enforces ψ₂ = ḧ + 2γḣ + γ²h ≥ 0 at *both ends* of the hold interval.
-//!   Under a held Δa, ψ₂(τ) is a polynomial in τ whose ‖Δa‖² terms all have non-negative
-//!   coefficients (3τ², 2γτ³, γ²τ⁴/4); dropping them leaves a lower bound ℓ(τ) that is linear in
-//!   Δa, so `ℓ(0) ≥ 0` (the paper's row exactly) and `ℓ(dt) ≥ 0` are two linear rows. ψ₂ then
-//!   stays ≥ 0 across the step up to the O(dt²) curvature of ℓ, hence ψ₁ = ḣ + γh and h stay ≥ 0.
+//! it for dt. Each kind therefore strengthens its condition so that the pair stays apart over
+//! the whole hold, not only at the samples:
+//! - [`SecondOrderCbf`] keeps each pair in the safe set C = {h ≥ 0, ψ₁ = ḣ + γ_h·h ≥ 0} over
+//!   every hold (γ_h the hold rate, [`super::hold_rate`]): besides the paper's row at the sample
+//!   (ψ₂ = ḧ + 2γḣ + γ²h ≥ 0, the method's condition), three *hold rows* ask that the Bernstein
+//!   coefficients of a lower bound of ψ₁(τ) on [0, dt] be ≥ 0, which makes ψ₁(τ) ≥ 0, hence
+//!   h(τ) ≥ 0, for every τ of the hold (model §7.1; [`SecondOrderTerms::hold`]). The braking
+//!   fallback −2γ_h·v of both agents meets every one of these rows from every state of C, which
+//!   is what keeps the filter's QPs feasible (model §7.3).
 //! - [`BrakingCbf`] is evaluated with the distance inflated by the most the pair can close in one
 //!   step, ‖Δv‖·dt + ½·a·dt² (a = a_i + a_j the braking authority), so h ≥ 0 at a sample implies
 //!   d ≥ D_s throughout the next hold interval.
@@ -97,7 +99,7 @@ pub trait Barrier: Send + Sync {
         out: &mut AgentRows<'_>,
     ) -> f64 {
         let s = cx.settings;
-        let brake = -2.0 * s.gamma;
+        let brake = -s.fallback_rate(cx.dt);
         let mut worst: f64 = 0.0;
         for sj in sensed {
             let (j, dp, dv) = (sj.index, me.p - sj.p, me.v - sj.v);
@@ -132,9 +134,10 @@ pub trait Barrier: Send + Sync {
     }
 
     /// Appends agent `me`'s rows for the obstacle of keep-out radius `radius` (m) centred at
-    /// `centre` (m); returns how many of them are rows at the sample (the rest, end-of-hold
-    /// rows, which the brake split may relax). The default: [`Self::rows`] on the agent's state
-    /// relative to the centre with its own bound as the braking authority, one sample row.
+    /// `centre` (m); returns how many of them, the first, the brake split relaxes only by the
+    /// drift tolerance (the rest it relaxes to what the fallback achieves; model §7.3). The
+    /// default: [`Self::rows`] on the agent's state relative to the centre with its own bound as
+    /// the braking authority, one strict row.
     fn obstacle_rows(
         &self,
         cx: &RowContext<'_>,
@@ -149,9 +152,12 @@ pub trait Barrier: Send + Sync {
     }
 
     /// Appends agent `me`'s rows of the half-space nᵀp ≥ c (a floor or a ceiling; `n` a unit
-    /// vector, `c` in m).
-    fn halfspace_rows(&self, cx: &RowContext<'_>, me: AgentAt, n: Vec3, c: f64, out: &mut Vec<CbfRow>) {
+    /// vector, `c` in m); returns how many of them, the first, the brake split relaxes only by
+    /// the drift tolerance, as [`Self::obstacle_rows`]. The default: [`halfspace_rows`], ψ₂ ≥ 0
+    /// over the whole hold, one strict row.
+    fn halfspace_rows(&self, cx: &RowContext<'_>, me: AgentAt, n: Vec3, c: f64, out: &mut Vec<CbfRow>) -> usize {
         halfspace_rows(cx.settings.gamma, n, c, me.p, me.v, cx.dt, out);
+        1
     }
 
     /// An input (m/s²) that meets every one of the agent's own rows while it is outside their
@@ -205,9 +211,9 @@ fn joint_delta_rows(out: &mut JointRows<'_>, before: usize, ui: Vec3, uj: Vec3) 
     worst
 }
 
-/// Second-order (exponential) CBF: h = ‖Δp‖² − D², enforce (d/dt + γ)² h ≥ 0 (model §7):
-/// −2Δpᵀ(u_i − u_j) ≤ 2‖Δv‖² + 4γΔpᵀΔv + γ²h at the sample, plus the end-of-hold row
-/// described in the module docs.
+/// Second-order (exponential) CBF: h = ‖Δp‖² − D², enforce (d/dt + γ)² h ≥ 0 (model §7.1):
+/// −2Δpᵀ(u_i − u_j) ≤ 2‖Δv‖² + 4γΔpᵀΔv + γ²h at the sample, plus the hold rows described in
+/// the module docs, which keep the pair in C = {h ≥ 0, ḣ + γ_h·h ≥ 0} over the whole hold.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SecondOrderCbf {
     /// Decay rate γ (1/s), > 0.
@@ -215,43 +221,90 @@ pub struct SecondOrderCbf {
 }
 
 impl SecondOrderCbf {
-    /// ℓ(τ) ≥ 0 as a row: −c(τ)ᵀΔa ≤ k(τ), where ψ₂(τ) ≥ ℓ(τ) = k(τ) + c(τ)ᵀΔa.
+    /// The row ℓ(τ) ≥ 0 of the ψ₂ bound at `tau` (s) into the hold ([`SecondOrderTerms::new`]):
+    /// −c(τ)ᵀΔa ≤ k(τ), where ψ₂(τ) ≥ ℓ(τ) = k(τ) + c(τ)ᵀΔa. At τ = 0 it is the paper's row.
     pub fn row_at(&self, rel: &Relative, dist: f64, tau: f64) -> CbfRow {
         let (dp, dv) = (rel.dp, rel.dv);
         let terms = SecondOrderTerms::new(self.gamma, tau);
         let h = dp.norm_squared() - dist * dist;
         terms.row(dp, dv, dp.dot(&dv), dv.norm_squared(), h)
     }
+
+    /// The hold rate γ_h at step `dt` (s) ([`super::hold_rate`]).
+    pub fn hold_rate(&self, dt: f64) -> f64 {
+        super::hold_rate(self.gamma, dt)
+    }
 }
 
-/// The parts of the second-order row ℓ(τ) ≥ 0 that depend on γ and τ only, so that a filter
-/// computes them once per step rather than once per pair. Collecting the powers of τ,
+/// The parts of a second-order row that depend on γ, τ or dt only, so that a filter computes
+/// them once per step rather than once per pair. Every row of the barrier has the form
 ///
 /// ```text
-///   c(τ) = α Δp + β Δv,         α = 2 + 4γτ + γ²τ²,  β = 6τ + 6γτ² + γ²τ³,
-///   k(τ) = α ‖Δv‖² + ε ΔpᵀΔv + γ² h,                 ε = 4γ + 2γ²τ,
+///   −(α Δp + β Δv)ᵀ Δa ≤ α ‖Δv‖² + ε ΔpᵀΔv + η h.
 /// ```
 ///
-/// and the row is −c(τ)ᵀΔa ≤ k(τ). At τ = 0 it is the paper's row, −2Δpᵀ(u_i − u_j) ≤
-/// 2‖Δv‖² + 4γΔpᵀΔv + γ²h (β = 0, whose Δv term is then left out).
+/// [`Self::new`] gives ℓ(τ) ≥ 0, the linear lower bound of ψ₂ at τ into the hold (the paper's
+/// row at τ = 0); [`Self::hold`] the hold rows on ψ₁ (model §7.1).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SecondOrderTerms {
     alpha: f64,
     beta: f64,
     eps: f64,
-    g2: f64,
+    eta: f64,
 }
 
 impl SecondOrderTerms {
-    /// The terms for decay rate `gamma` (1/s) at `tau` (s) into the hold.
+    /// The terms of ℓ(τ) for decay rate `gamma` (1/s) at `tau` (s) into the hold. Under a held
+    /// Δa, ψ₂(τ) is a polynomial in τ whose ‖Δa‖² terms (3τ² + 2γτ³ + ¼γ²τ⁴) are ≥ 0; dropping
+    /// them and collecting the powers of τ,
+    ///
+    /// ```text
+    ///   α = 2 + 4γτ + γ²τ²,  β = 6τ + 6γτ² + γ²τ³,  ε = 4γ + 2γ²τ,  η = γ².
+    /// ```
+    ///
+    /// At τ = 0 it is the paper's row, −2Δpᵀ(u_i − u_j) ≤ 2‖Δv‖² + 4γΔpᵀΔv + γ²h (β = 0,
+    /// whose Δv term is then left out).
     pub fn new(gamma: f64, tau: f64) -> Self {
         let (g, g2) = (gamma, gamma * gamma);
         Self {
             alpha: 2.0 + 4.0 * g * tau + g2 * tau * tau,
             beta: 6.0 * tau + 6.0 * g * tau * tau + g2 * tau * tau * tau,
             eps: 4.0 * g + 2.0 * g2 * tau,
-            g2,
+            eta: g2,
         }
+    }
+
+    /// Hold row `k` ∈ {1, 2, 3} for the hold rate `gh` = γ_h (1/s) and the hold `dt` = T (s).
+    /// Under a held Δa, ψ₁(τ) = ḣ + γ_h·h along Δp(τ) = Δp + Δvτ + ½Δaτ² is
+    ///
+    /// ```text
+    ///   ψ₁(τ) = m(τ) + (τ³ + ¼γ_hτ⁴)‖Δa‖²,
+    ///   m(τ)  = A(τ)‖Δv‖² + E(τ)ΔpᵀΔv + γ_h·h + (A(τ)Δp + B(τ)Δv)ᵀΔa,
+    ///   A(τ)  = 2τ + γ_hτ²,  B(τ) = 3τ² + γ_hτ³,  E(τ) = 2 + 2γ_hτ,
+    /// ```
+    ///
+    /// so ψ₁ ≥ m, a cubic in τ whose coefficients are affine in Δa. A cubic whose four
+    /// Bernstein coefficients on [0, T] are ≥ 0 is ≥ 0 on [0, T]; the first is ψ₁(0), which
+    /// the safe set gives, and row k asks that the k-th be ≥ 0. Its terms are the k-th Bernstein
+    /// coefficients of A, B and E (x = γ_hT):
+    ///
+    /// ```text
+    ///   k = 1:  α = 2T/3,            β = 0,           ε = 2 + 2x/3
+    ///   k = 2:  α = 4T/3 + γ_hT²/3,  β = T²,          ε = 2 + 4x/3
+    ///   k = 3:  α = 2T + γ_hT²,      β = 3T² + γ_hT³, ε = 2 + 2x     (m(T) itself)
+    /// ```
+    ///
+    /// with η = γ_h. (Bernstein coefficient k of τʲ on [0, T] is C(k, j)/C(3, j)·Tʲ.) Outside
+    /// the safe set, where ψ₁(0) < 0, the filter lifts each bound by −ψ₁(0): m(τ) ≥ ψ₁(0),
+    /// no worse rather than an immediate recovery ([`second_order_pair`]).
+    pub fn hold(gh: f64, dt: f64, k: u8) -> Self {
+        let (t, x) = (dt, gh * dt);
+        let (alpha, beta, eps) = match k {
+            1 => (2.0 * t / 3.0, 0.0, 2.0 + 2.0 * x / 3.0),
+            2 => (4.0 * t / 3.0 + gh * t * t / 3.0, t * t, 2.0 + 4.0 * x / 3.0),
+            _ => (2.0 * t + gh * t * t, 3.0 * t * t + gh * t * t * t, 2.0 + 2.0 * x),
+        };
+        Self { alpha, beta, eps, eta: gh }
     }
 
     /// The row for Δp (m), Δv (m/s), ΔpᵀΔv, ‖Δv‖² and h = ‖Δp‖² − D² (m²).
@@ -260,15 +313,120 @@ impl SecondOrderTerms {
         if self.beta == 0.0 {
             return self.row_without_dv(dp, pv, vv, h);
         }
-        CbfRow { coeff: -(dp * self.alpha + dv * self.beta), bound: self.alpha * vv + self.eps * pv + self.g2 * h }
+        CbfRow { coeff: -(dp * self.alpha + dv * self.beta), bound: self.alpha * vv + self.eps * pv + self.eta * h }
     }
 
-    /// [`Self::row`] for terms known to have β = 0 (those at τ = 0), without testing it.
+    /// [`Self::row`] for terms known to have β = 0 (the sample row, hold row 1), without
+    /// testing it.
     #[inline(always)]
     pub fn row_without_dv(&self, dp: Vec3, pv: f64, vv: f64, h: f64) -> CbfRow {
         debug_assert!(self.beta == 0.0);
-        CbfRow { coeff: -(dp * self.alpha), bound: self.alpha * vv + self.eps * pv + self.g2 * h }
+        CbfRow { coeff: -(dp * self.alpha), bound: self.alpha * vv + self.eps * pv + self.eta * h }
     }
+
+    /// Whether, in a pair's state, its row holds for every input with ‖Δa‖ ≤ `a` (m/s²) of
+    /// which the agent keeps share ≥ `rho` of the bound, at every pair at distance ≥ `d` (m)
+    /// closing at most at `w` (m/s): the bound is ≥ η(d² − D²) − ε·d·w (its ‖Δv‖² term is
+    /// ≥ 0) and the coefficient ‖αΔp + βΔv‖ ≤ αd + βw, so the row holds when
+    /// f(d) = ρ(η(d² − D²) − εdw) − a(αd + βw) > 0. f is a quadratic in d with f(0) < 0, so
+    /// f(d) > 0 at one d > 0 implies it at every larger d.
+    fn far_clear(&self, d: f64, dist2: f64, rho: f64, a: f64, w: f64) -> bool {
+        let f = rho * (self.eta * (d * d - dist2) - self.eps * d * w) - a * (self.alpha * d + self.beta * w);
+        f > 1e-9 * (1.0 + rho * self.eta * d * d)
+    }
+}
+
+/// The per-step constants of a pair's second-order rows: the paper's row at the sample, the
+/// three hold rows (when dt > 0), and D² (m²).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PairTerms {
+    sample: SecondOrderTerms,
+    hold: Option<[SecondOrderTerms; 3]>,
+    /// γ_h (1/s).
+    gh: f64,
+    dist2: f64,
+    /// How far outside the safe set a state may be and still count as in it: h ≥ −`h_tol`
+    /// (m²), ψ₁ ≥ −`psi_tol` (m²/s) — what the violation tolerance allows over one hold.
+    h_tol: f64,
+    psi_tol: f64,
+}
+
+impl PairTerms {
+    pub(crate) fn new(gamma: f64, dist: f64, dt: f64) -> Self {
+        let gh = super::hold_rate(gamma, dt);
+        let tol = crate::sim::metrics::VIOLATION_TOL_M;
+        let rate = if dt > 0.0 { gh + 1.0 / dt } else { gh };
+        Self {
+            sample: SecondOrderTerms::new(gamma, 0.0),
+            hold: (dt > 0.0).then(|| [1, 2, 3].map(|k| SecondOrderTerms::hold(gh, dt, k))),
+            gh,
+            dist2: dist * dist,
+            h_tol: 2.0 * dist * tol,
+            psi_tol: 2.0 * dist * tol * rate,
+        }
+    }
+
+    /// Every row's terms: the sample row's, then the hold rows'.
+    fn all(&self) -> impl Iterator<Item = &SecondOrderTerms> {
+        std::iter::once(&self.sample).chain(self.hold.iter().flatten())
+    }
+}
+
+/// A pair's second-order rows ([`second_order_pair`]): the paper's row at the sample first,
+/// then the hold rows that are not implied by it.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PairRows {
+    rows: [CbfRow; 4],
+    len: u8,
+    /// Whether the pair's state is in its safe set up to the violation tolerance (see
+    /// [`PairTerms`]); the brake split may then relax any row its fallback misses, a rounding
+    /// matter there (model §7.3).
+    pub(crate) in_safe_set: bool,
+}
+
+impl PairRows {
+    /// The rows, the sample row first.
+    #[inline(always)]
+    pub(crate) fn rows(&self) -> &[CbfRow] {
+        &self.rows[..self.len as usize]
+    }
+}
+
+/// Exactly the rows of [`SecondOrderCbf::rows`] for Δp, Δv (same operations in the same order,
+/// so the same bits — a unit test holds it to that), with the quantities every row shares
+/// computed once: the paper's row at the sample and, when dt > 0, the hold rows. Hold row 1 has
+/// the sample row's coefficient direction (−Δp) and is left out when the sample row implies it
+/// (its bound, scaled to the same coefficient, is no smaller), which both agents of a pair
+/// decide alike (every quantity is even in (Δp, Δv)).
+#[inline(always)]
+pub(crate) fn second_order_pair(t: &PairTerms, dp: Vec3, dv: Vec3) -> PairRows {
+    let (pv, vv) = (dp.dot(&dv), dv.norm_squared());
+    let h = dp.norm_squared() - t.dist2;
+    let r0 = t.sample.row_without_dv(dp, pv, vv, h);
+    let mut rows = [r0; 4];
+    let mut len = 1;
+    let psi1 = 2.0 * pv + t.gh * h;
+    if let Some([k1, k2, k3]) = &t.hold {
+        // Outside the safe set (ψ₁ < 0, which only a perturbed world or a start outside it
+        // gives) the hold rows ask that ψ₁ not fall below where it is, m(τ) ≥ ψ₁(0), rather
+        // than a recovery within one hold: the sample row's ψ₂ ≥ 0 brings it back at rate γ.
+        let lift = (-psi1).max(0.0);
+        let lifted = |mut r: CbfRow| {
+            r.bound += lift;
+            r
+        };
+        let r1 = lifted(k1.row_without_dv(dp, pv, vv, h));
+        // r1 = (A₁/2)·(coefficient of r0) ≤ its bound: implied by r0 when 2·b₁ ≥ A₁·b₀.
+        if 2.0 * r1.bound < k1.alpha * r0.bound {
+            rows[len] = r1;
+            len += 1;
+        }
+        rows[len] = lifted(k2.row(dp, dv, pv, vv, h));
+        rows[len + 1] = lifted(k3.row(dp, dv, pv, vv, h));
+        len += 2;
+    }
+    let in_safe_set = h >= -t.h_tol && psi1 >= -t.psi_tol;
+    PairRows { rows, len: len as u8, in_safe_set }
 }
 
 impl Barrier for SecondOrderCbf {
@@ -281,10 +439,8 @@ impl Barrier for SecondOrderCbf {
     }
 
     fn rows(&self, rel: &Relative, dist: f64, _accel: f64, dt: f64, out: &mut Vec<CbfRow>) {
-        out.push(self.row_at(rel, dist, 0.0));
-        if dt > 0.0 {
-            out.push(self.row_at(rel, dist, dt));
-        }
+        let terms = PairTerms::new(self.gamma, dist, dt);
+        out.extend_from_slice(second_order_pair(&terms, rel.dp, rel.dv).rows());
     }
 
     fn agent_pair_rows(
@@ -299,7 +455,7 @@ impl Barrier for SecondOrderCbf {
         // The same rows as `rows`, with the per-step terms computed once.
         let s = cx.settings;
         let terms = PairTerms::new(s.gamma, s.safety_distance_m, cx.dt);
-        let brake = -2.0 * s.gamma;
+        let brake = -s.fallback_rate(cx.dt);
         let (rows, row_j) = (&mut *out.rows, &mut *out.row_j);
         // One loop per share rule, so that the rule is not tested per row.
         match share.rule {
@@ -322,70 +478,60 @@ impl Barrier for SecondOrderCbf {
         (ui, uj): (Vec3, Vec3),
         out: &mut JointRows<'_>,
     ) -> f64 {
-        // The barrier's own rows, with the τ = 0 row's vanishing terms left out.
         let before = out.rows.len();
         let terms = PairTerms::new(self.gamma, cx.settings.safety_distance_m, cx.dt);
-        let (r0, r1) = second_order_pair(&terms, i.p - j.p, i.v - j.v);
-        out.rows.push(r0);
-        out.rows.extend(r1);
+        out.rows.extend_from_slice(second_order_pair(&terms, i.p - j.p, i.v - j.v).rows());
         joint_delta_rows(out, before, ui, uj)
+    }
+
+    /// The sample row and the hold rows, for a fixed point: the brake split relaxes them to
+    /// what the fallback achieves only while the agent is in the obstacle's safe set up to the
+    /// violation tolerance (model §7.3); else none of them but by the drift tolerance.
+    fn obstacle_rows(
+        &self,
+        cx: &RowContext<'_>,
+        me: AgentAt,
+        centre: Vec3,
+        radius: f64,
+        out: &mut Vec<CbfRow>,
+    ) -> usize {
+        let terms = PairTerms::new(self.gamma, radius, cx.dt);
+        let rows = second_order_pair(&terms, me.p - centre, me.v);
+        out.extend_from_slice(rows.rows());
+        if rows.in_safe_set {
+            0
+        } else {
+            rows.rows().len()
+        }
+    }
+
+    fn halfspace_rows(&self, cx: &RowContext<'_>, me: AgentAt, n: Vec3, c: f64, out: &mut Vec<CbfRow>) -> usize {
+        let (row, in_safe_set) = second_order_halfspace_row(self.gamma, n, c, me.p, me.v, cx.dt);
+        out.push(row);
+        usize::from(!in_safe_set)
     }
 
     fn has_far_field_bound(&self) -> bool {
         true
     }
 
-    /// Both rows (τ = 0 and τ = dt; the τ = dt bound is the weaker): the bound
-    /// k(τ) ≥ γ²(d² − D²) − (4γ + 2γ²τ)·d·w (the ‖Δv‖² terms are ≥ 0) and the coefficient
-    /// ‖c(τ)‖ ≤ d(2 + 4γτ + γ²τ²) + w(6τ + 6γτ² + γ²τ³), so the row holds when
-    /// f(d) = ρ·γ²(d² − D²) − ρ(4γ + 2γ²τ)dw − a·‖c‖ > 0. f is a quadratic in d whose smaller
-    /// root is ≤ 0, so f(d) > 0 for one d > 0 implies it for every larger d.
+    /// Every row: the sample row and the three hold rows ([`SecondOrderTerms`]'s bound).
     fn far_field_clear(&self, cx: &RowContext<'_>, d: f64, rho: f64, a: f64, w: f64) -> bool {
-        let (g, dd, t) = (cx.settings.gamma, cx.settings.safety_distance_m, cx.dt);
-        let lead = rho * g * g * (d * d - dd * dd);
-        let cross = rho * (4.0 * g + 2.0 * g * g * t) * d * w;
-        let coeff = d * (2.0 + 4.0 * g * t + g * g * t * t) + w * (6.0 * t + 6.0 * g * t * t + g * g * t * t * t);
-        lead - cross - a * coeff > 1e-9 * (1.0 + rho * g * g * d * d)
+        let terms = PairTerms::new(self.gamma, cx.settings.safety_distance_m, cx.dt);
+        let clear = terms.all().all(|k| k.far_clear(d, terms.dist2, rho, a, w));
+        clear
     }
 
-    fn sensing_speed_ok(&self, s: &SafetySettings, w: f64, re: f64, _dt: f64) -> bool {
-        let (d, g) = (s.safety_distance_m, s.gamma);
+    fn sensing_speed_ok(&self, s: &SafetySettings, w: f64, re: f64, dt: f64) -> bool {
+        let (d, g) = (s.safety_distance_m, self.hold_rate(dt));
         re > d && w <= g * (re * re - d * d) / (2.0 * re)
     }
 }
 
-/// The per-step constants of the second-order rows: the terms at the sample and at the end
-/// of the hold (when dt > 0), and D² (m²).
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct PairTerms {
-    sample: SecondOrderTerms,
-    hold: Option<SecondOrderTerms>,
-    dist2: f64,
-}
-
-impl PairTerms {
-    pub(crate) fn new(gamma: f64, dist: f64, dt: f64) -> Self {
-        Self {
-            sample: SecondOrderTerms::new(gamma, 0.0),
-            hold: (dt > 0.0).then(|| SecondOrderTerms::new(gamma, dt)),
-            dist2: dist * dist,
-        }
-    }
-}
-
-/// Exactly the rows of [`SecondOrderCbf::rows`] for Δp, Δv (same operations in the same order,
-/// so the same bits — a unit test holds it to that), with the quantities both rows share
-/// computed once: the row at the sample and, when dt > 0, the end-of-hold row.
-#[inline(always)]
-pub(crate) fn second_order_pair(t: &PairTerms, dp: Vec3, dv: Vec3) -> (CbfRow, Option<CbfRow>) {
-    let (pv, vv) = (dp.dot(&dv), dv.norm_squared());
-    let h = dp.norm_squared() - t.dist2;
-    (t.sample.row_without_dv(dp, pv, vv, h), t.hold.map(|k| k.row(dp, dv, pv, vv, h)))
-}
-
 /// Appends agent i's part, by `take` ([`AgentShare`]), of the second-order rows of every sensed
 /// agent to `rows` (with j in `row_j`); returns the largest violation at û_i = `ui`,
-/// at least 0. `brake` = −2γ.
+/// at least 0. `brake` = −κ, the fallback's rate; `take`'s last argument says whether the pair
+/// is in its safe set (see [`PairRows::in_safe_set`]).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn second_order_sensed(
@@ -402,21 +548,52 @@ fn second_order_sensed(
     let mut worst = 0.0;
     for sj in sensed {
         let (j, dp, dv) = (sj.index, pi - sj.p, vi - sj.v);
-        // u_i^f − u_j^f = −2γ·Δv.
+        // u_i^f − u_j^f = −κ·Δv.
         let dfall = dv * brake;
-        let (r0, r1) = second_order_pair(terms, dp, dv);
-        let r0 = take(r0, j, dfall, false);
-        raise(&mut worst, r0.coeff.dot(&ui) - r0.bound);
-        rows.push(r0);
-        row_j.push(j as u32);
-        if let Some(r1) = r1 {
-            let r1 = take(r1, j, dfall, true);
-            raise(&mut worst, r1.coeff.dot(&ui) - r1.bound);
-            rows.push(r1);
+        let pair = second_order_pair(terms, dp, dv);
+        for &r in pair.rows() {
+            let r = take(r, j, dfall, pair.in_safe_set);
+            raise(&mut worst, r.coeff.dot(&ui) - r.bound);
+            rows.push(r);
             row_j.push(j as u32);
         }
     }
     worst
+}
+
+/// The second-order row of a half-space nᵀp ≥ c (a floor or a ceiling; `n` a unit vector, `c`
+/// in m) for an agent at `p` (m) with velocity `v` (m/s), and whether the agent is in its safe
+/// set up to the violation tolerance. With h = nᵀp − c, both the paper's condition at the
+/// sample, ψ₂(0) = nᵀu + 2γnᵀv + γ²h ≥ 0, and ψ₁(τ) = ḣ + γ_h·h ≥ 0 over the hold bound nᵀu
+/// from below. ψ₁(τ) = ψ₁(0) + (nᵀu + γ_hnᵀv)τ + ½γ_hnᵀu·τ² is exactly linear in u, and
+/// quadratic in τ: it is ≥ 0 on [0, T] when its Bernstein coefficients are, ψ₁(0) (the safe
+/// set's) and
+///
+/// ```text
+///   b₁ = (T/2)·nᵀu + (1 + x/2)nᵀv + γ_h·h,   b₂ = T(1 + x/2)·nᵀu + (1 + x)nᵀv + γ_h·h,
+/// ```
+///
+/// x = γ_hT. All three conditions are lower bounds on nᵀu, so the row is the tightest:
+/// −nᵀu ≤ min(2γnᵀv + γ²h, b₁'s, b₂'s). Then h ≥ 0 over the whole hold (model §7.6). Outside
+/// the safe set (ψ₁(0) < 0) the hold conditions are ψ₁(τ) ≥ ψ₁(0) instead (b₁, b₂ ≥ ψ₁(0)).
+pub fn second_order_halfspace_row(gamma: f64, n: Vec3, c: f64, p: Vec3, v: Vec3, dt: f64) -> (CbfRow, bool) {
+    let (g, nv) = (gamma, n.dot(&v));
+    let h = n.dot(&p) - c;
+    let mut bound = 2.0 * g * nv + g * g * h;
+    let gh = super::hold_rate(g, dt);
+    let tol = crate::sim::metrics::VIOLATION_TOL_M;
+    let mut psi_tol = tol * gh;
+    let psi1 = nv + gh * h;
+    if dt > 0.0 {
+        let x = gh * dt;
+        // Outside the safe set, ψ₁ must only not fall below where it is (as for pairs).
+        let lift = (-psi1).max(0.0);
+        bound = bound.min(((1.0 + 0.5 * x) * nv + gh * h + lift) / (0.5 * dt));
+        bound = bound.min(((1.0 + x) * nv + gh * h + lift) / (dt * (1.0 + 0.5 * x)));
+        psi_tol += tol / dt;
+    }
+    let in_safe_set = h >= -tol && psi1 >= -psi_tol;
+    (CbfRow { coeff: -n, bound }, in_safe_set)
 }
 
 /// Braking-distance CBF (Wang, Ames & Egerstedt 2017; model §7): with a = a_i + a_j, d = ‖Δp‖,
@@ -596,6 +773,178 @@ mod tests {
             if da == Vec3::zeros() {
                 assert!((ell - psi2).abs() < 1e-5);
             }
+        }
+    }
+
+    use rand::{Rng, SeedableRng};
+
+    /// ψ₁(τ) = ḣ + γ_h·h along the exact held path Δp(τ) = Δp + Δvτ + ½Δaτ².
+    fn psi1_along(r: &Relative, da: Vec3, tau: f64, dist: f64, gh: f64) -> f64 {
+        let (p, v) = (r.dp + r.dv * tau + da * (0.5 * tau * tau), r.dv + da * tau);
+        2.0 * p.dot(&v) + gh * (p.norm_squared() - dist * dist)
+    }
+
+    /// A random pair state in the safe set C = {h ≥ 0, ψ₁ ≥ 0}, often on its boundary (h = 0
+    /// or ψ₁ = 0), where a slip would start.
+    fn state_in_safe_set(rng: &mut rand_chacha::ChaCha8Rng, dist: f64, gh: f64) -> Relative {
+        let mut r3 = |s: f64| Vec3::new(rng.random_range(-s..s), rng.random_range(-s..s), rng.random_range(-s..s));
+        let dir = r3(1.0).normalize();
+        let (gap, speed) = (r3(1.0).x.abs(), r3(1.0).y.abs() * 8.0);
+        let d = dist * (1.0 + [0.0, 1e-9, 1e-3, 0.3][(gap * 4.0) as usize % 4] * gap);
+        let dp = dir * d;
+        let mut dv = r3(1.0).normalize() * speed;
+        let psi = 2.0 * dp.dot(&dv) + gh * (d * d - dist * dist);
+        if psi < 0.0 || speed > 7.0 {
+            // Onto ψ₁ = 0: remove the excess closing speed along Δp.
+            dv += dir * (-psi / (2.0 * d));
+        }
+        Relative { dp, dv }
+    }
+
+    /// The hold rows are the Bernstein coefficients 1..3, on [0, dt], of the part of ψ₁(τ) that
+    /// is affine in Δa — computed here from the held path alone: m(τ) = ψ₁(τ; 0) +
+    /// ½(ψ₁(τ; Δa) − ψ₁(τ; −Δa)), sampled, interpolated by a cubic and converted.
+    #[test]
+    fn hold_rows_are_the_bernstein_coefficients_of_the_psi1_bound() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(41);
+        for case in 0..3000 {
+            let (g, dt, dist) = (rng.random_range(0.1..60.0), rng.random_range(0.001..0.2), rng.random_range(0.3..4.0));
+            let gh = super::super::hold_rate(g, dt);
+            let mut r3 = |s: f64| Vec3::new(rng.random_range(-s..s), rng.random_range(-s..s), rng.random_range(-s..s));
+            let (r, da) = (Relative { dp: r3(5.0), dv: r3(5.0) }, r3(50.0));
+            let m = |tau: f64| {
+                psi1_along(&r, Vec3::zeros(), tau, dist, gh)
+                    + 0.5 * (psi1_along(&r, da, tau, dist, gh) - psi1_along(&r, -da, tau, dist, gh))
+            };
+            // Bernstein basis of degree 3 on [0, dt] at four nodes; solve for the coefficients.
+            let nodes = [0.0, dt / 3.0, 2.0 * dt / 3.0, dt];
+            let basis = |t: f64, k: usize| {
+                let s = t / dt;
+                [1.0, 3.0, 3.0, 1.0][k] * s.powi(k as i32) * (1.0 - s).powi(3 - k as i32)
+            };
+            let a = nalgebra::Matrix4::from_fn(|i, k| basis(nodes[i], k));
+            let y = nalgebra::Vector4::from_fn(|i, _| m(nodes[i]));
+            let b = a.lu().solve(&y).expect("the Bernstein basis is a basis");
+            let scale = 1.0 + y.amax() + da.norm() * (r.dp.norm() + r.dv.norm()) * dt;
+            // m is a cubic: the interpolant reproduces it anywhere else.
+            let t = 0.77 * dt;
+            let at_t: f64 = (0..4).map(|k| b[k] * basis(t, k)).sum();
+            assert!((at_t - m(t)).abs() <= 1e-9 * scale, "case {case}: m is not a cubic");
+            assert!((b[0] - psi1_along(&r, Vec3::zeros(), 0.0, dist, gh)).abs() <= 1e-9 * scale);
+            for k in 1..=3u8 {
+                let row = SecondOrderTerms::hold(gh, dt, k).row(
+                    r.dp,
+                    r.dv,
+                    r.dp.dot(&r.dv),
+                    r.dv.norm_squared(),
+                    r.dp.norm_squared() - dist * dist,
+                );
+                let slack = row.bound - row.coeff.dot(&da);
+                assert!(
+                    (slack - b[k as usize]).abs() <= 1e-9 * scale,
+                    "case {case} row {k}: {slack} vs {}",
+                    b[k as usize]
+                );
+            }
+        }
+    }
+
+    /// From every state of the safe set, the braking fallbacks Δa = −2γ_h·Δv meet every row of
+    /// the pair — the paper's row at the sample (with the user's γ) and the hold rows — at any
+    /// γ and dt: what makes the brake split feasible (model §7.3).
+    #[test]
+    fn the_fallback_meets_every_row_from_the_safe_set() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(43);
+        for case in 0..20000 {
+            let (g, dt, dist) =
+                (rng.random_range(0.05..80.0), rng.random_range(0.0005..0.3), rng.random_range(0.3..4.0));
+            let gh = super::super::hold_rate(g, dt);
+            let r = state_in_safe_set(&mut rng, dist, gh);
+            let mut rows = Vec::new();
+            SecondOrderCbf { gamma: g }.rows(&r, dist, 0.0, dt, &mut rows);
+            let fallback = r.dv * (-2.0 * gh);
+            for (k, row) in rows.iter().enumerate() {
+                let slack = row.bound - row.coeff.dot(&fallback);
+                let scale = 1.0 + row.bound.abs() + row.coeff.norm() * fallback.norm();
+                assert!(slack >= -1e-12 * scale, "case {case} row {k}: γ {g} dt {dt} slack {slack}");
+            }
+        }
+    }
+
+    /// The theorem of model §7.1, tried adversarially: from a state of the safe set, every
+    /// input that meets every row — the fallback pushed along random directions to the
+    /// boundary of the rows' polyhedron, where the most aggressive inputs lie — keeps h ≥ 0 over
+    /// the whole hold (dense sampling and the exact minimum of the quartic) and ends the hold in
+    /// the safe set.
+    #[test]
+    fn inputs_that_meet_the_rows_keep_the_pair_apart_over_the_hold() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(47);
+        let mut worst: f64 = 0.0;
+        for case in 0..6000 {
+            let (g, dt, dist) =
+                (rng.random_range(0.05..60.0), rng.random_range(0.001..0.2), rng.random_range(0.3..4.0));
+            let gh = super::super::hold_rate(g, dt);
+            let r = state_in_safe_set(&mut rng, dist, gh);
+            let mut rows = Vec::new();
+            SecondOrderCbf { gamma: g }.rows(&r, dist, 0.0, dt, &mut rows);
+            let f = r.dv * (-2.0 * gh);
+            let dir = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0))
+                .normalize();
+            // The largest step along `dir` that keeps every row.
+            let mut step: f64 = 1e4;
+            for row in &rows {
+                let rate = row.coeff.dot(&dir);
+                if rate > 0.0 {
+                    step = f64::min(step, (row.bound - row.coeff.dot(&f)).max(0.0) / rate);
+                }
+            }
+            let da = f + dir * step;
+            let d2 = |t: f64| (r.dp + r.dv * t + da * (0.5 * t * t)).norm_squared();
+            let mut min2 = f64::INFINITY;
+            for k in 0..=2000 {
+                min2 = min2.min(d2(dt * k as f64 / 2000.0));
+            }
+            let slip = dist - min2.sqrt();
+            worst = worst.max(slip);
+            assert!(slip <= 1e-9 * (1.0 + dist), "case {case}: γ {g} dt {dt}: {slip:.3e} m below D_s");
+            let end = psi1_along(&r, da, dt, dist, gh);
+            let scale = 1.0 + gh * dist * dist + dist * r.dv.norm();
+            assert!(end >= -1e-9 * scale, "case {case}: leaves the safe set, ψ₁(dt) = {end}");
+        }
+        assert!(worst <= 1e-9, "worst slip {worst:.3e} m");
+    }
+
+    /// The half-space row keeps h ≥ 0 over the whole hold for every input it admits, and the
+    /// fallback −2γ_h·v meets it from every state of the half-space's safe set.
+    #[test]
+    fn halfspace_row_holds_over_the_hold_and_admits_the_fallback() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(53);
+        for case in 0..20000 {
+            let (g, dt) = (rng.random_range(0.05..80.0), rng.random_range(0.0005..0.3));
+            let gh = super::super::hold_rate(g, dt);
+            let n = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0))
+                .normalize();
+            let h0 = [0.0, 1e-6, 0.5, 3.0][case % 4] * rng.random_range(0.0..1.0);
+            let mut nv = rng.random_range(-6.0..6.0);
+            if nv + gh * h0 < 0.0 || case % 5 == 0 {
+                nv = -gh * h0; // on ψ₁ = 0
+            }
+            let lateral = n.cross(&Vec3::new(0.3, -0.2, 0.9)).normalize() * rng.random_range(-3.0..3.0);
+            let (p, v) = (n * h0, n * nv + lateral);
+            let (row, inside) = second_order_halfspace_row(g, n, 0.0, p, v, dt);
+            assert!(inside, "case {case}");
+            let fallback = v * (-2.0 * gh);
+            assert!(row.bound - row.coeff.dot(&fallback) >= -1e-12 * (1.0 + row.bound.abs() + g * g), "case {case}");
+            // The most aggressive admitted input towards the boundary, plus any lateral part.
+            let u = n * (-row.bound) + lateral * rng.random_range(-50.0..50.0);
+            assert!(row.coeff.dot(&u) - row.bound <= 1e-12 * (1.0 + row.bound.abs() + u.norm()), "case {case}");
+            for k in 0..=1000 {
+                let t = dt * k as f64 / 1000.0;
+                let h = n.dot(&(p + v * t + u * (0.5 * t * t)));
+                assert!(h >= -1e-9, "case {case}: h({t}) = {h}");
+            }
+            let end = n.dot(&(v + u * dt)) + gh * n.dot(&(p + v * dt + u * (0.5 * dt * dt)));
+            assert!(end >= -1e-9 * (1.0 + g), "case {case}: ψ₁(dt) = {end}");
         }
     }
 

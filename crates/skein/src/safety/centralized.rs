@@ -79,11 +79,15 @@ impl SafetyFilter {
             }
         }
         st.joint_relaxed = unmet > 0.0;
-        let unenforceable = FilterStep { infeasible: unmet > 0.0, max_slack: unmet, ..FilterStep::default() };
+        let mut unenforceable = FilterStep { infeasible: unmet > 0.0, max_slack: unmet, ..FilterStep::default() };
         if worst <= 0.0 {
             // û satisfies everything: nothing to solve, no multipliers, no blockers.
             out.copy_from_slice(u_hat);
             st.blockers.iter_mut().for_each(|b| *b = None);
+            if let Some(vmax) = speed_limit {
+                self.joint_hold_speed(p, v, u_hat, dt, vmax, st, pair_count, out, &mut unenforceable);
+                st.joint_relaxed = unenforceable.infeasible;
+            }
             return unenforceable;
         }
 
@@ -125,6 +129,10 @@ impl SafetyFilter {
         for (i, o) in out.iter_mut().enumerate() {
             *o = Vec3::new(st.sol.x[3 * i], st.sol.x[3 * i + 1], st.sol.x[3 * i + 2]);
         }
+        if let Some(vmax) = speed_limit {
+            self.joint_hold_speed(p, v, u_hat, dt, vmax, st, pair_count, out, &mut report);
+            st.joint_relaxed = report.infeasible || report.failed;
+        }
         report.active = out.iter().zip(u_hat).any(|(a, b)| (a - b).norm() > 1e-9);
         // Most binding constraint per agent, for deadlock resolution.
         let mut best = vec![0.0f64; n];
@@ -151,5 +159,64 @@ impl SafetyFilter {
             }
         }
         report
+    }
+
+    /// The speed step over the swarm (model §7.5, [`super::speed`]): every agent's input `out`
+    /// moved towards its fallback by one common λ, the largest any agent needs for its
+    /// end-of-hold speed to be within `vmax` (m/s). A common λ keeps every pair row (on
+    /// u_i − u_j) that the QP's answer and the joint fallback both meet; a row the step breaks
+    /// (where the fallback breaks it: best effort) makes the step infeasible.
+    #[allow(clippy::too_many_arguments)]
+    fn joint_hold_speed(
+        &self,
+        p: &[Vec3],
+        v: &[Vec3],
+        u_hat: &[Vec3],
+        dt: f64,
+        vmax: f64,
+        st: &mut FilterState,
+        pair_count: usize,
+        out: &mut [Vec3],
+        report: &mut FilterStep,
+    ) {
+        let s = &self.settings;
+        let cx = RowContext { settings: s, dt };
+        let fallback = |i: usize| {
+            let backup = self.barrier.backup_input(&cx, AgentAt { index: i, p: p[i], v: v[i] });
+            s.speed_fallback(v[i], backup, dt, s.qp_bound(i, u_hat[i]))
+        };
+        let lambda =
+            (0..out.len()).map(|i| super::speed::speed_pull(out[i], fallback(i), v[i], dt, vmax)).fold(0.0, f64::max);
+        if lambda == 0.0 {
+            return;
+        }
+        let before: Vec<Vec3> = out.to_vec();
+        for (i, o) in out.iter_mut().enumerate() {
+            let f = fallback(i);
+            *o += (f - *o) * lambda;
+            if st.blockers[i].is_none() {
+                let towards = v[i].try_normalize(1e-12).unwrap_or(Vec3::x());
+                st.blockers[i] = Some(Blocker { what: Constraint::SpeedLimit, towards });
+            }
+        }
+        let row_at = |k: usize, x: &[Vec3]| {
+            let (r, owner) = (st.rows[k], st.owners[k]);
+            let mut g = r.coeff.dot(&x[owner.i]);
+            if let (true, Constraint::Agent { index: j }) = (k < pair_count, owner.what) {
+                g += st.other[k].dot(&x[j]);
+            }
+            g
+        };
+        let mut broken = 0.0f64;
+        for k in 0..st.rows.len() {
+            let bound = st.rows[k].bound;
+            if super::speed::breaks(row_at(k, &before), bound) == 0.0 {
+                broken = broken.max(super::speed::breaks(row_at(k, out), bound));
+            }
+        }
+        if broken > 0.0 {
+            report.infeasible = true;
+            report.max_slack = report.max_slack.max(broken);
+        }
     }
 }

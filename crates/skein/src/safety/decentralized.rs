@@ -374,8 +374,57 @@ impl SafetyFilter {
     /// at `pi` (m) with velocity `vi` (m/s) and nominal input `ui` = û_i (m/s²), held for `dt`
     /// (s). When û_i already satisfies every row and the box, no QP is built at all. What the
     /// solve did is left in `a` (report, blocker, warm start).
+    ///
+    /// With a speed limit `speed_limit` (m/s), the answer then goes through the speed step
+    /// ([`super::speed`]): moved towards the agent's fallback just far enough that its velocity
+    /// at the end of the hold is within the limit.
     #[allow(clippy::too_many_arguments)]
     pub fn solve_agent(
+        &self,
+        i: usize,
+        pi: Vec3,
+        vi: Vec3,
+        ui: Vec3,
+        sensed: &[Sensed],
+        dt: f64,
+        a: &mut AgentFilter,
+        w: &mut AgentScratch,
+        speed_limit: Option<f64>,
+        passive: &[bool],
+    ) -> Vec3 {
+        let o = self.solve_agent_qp(i, pi, vi, ui, sensed, dt, a, w, speed_limit, passive);
+        let Some(vmax) = speed_limit else { return o };
+        let s = &self.settings;
+        let box_bound = s.qp_bound(i, ui);
+        let backup = self.barrier.backup_input(&RowContext { settings: s, dt }, AgentAt { index: i, p: pi, v: vi });
+        let fallback = s.speed_fallback(vi, backup, dt, box_bound);
+        let (held, lambda) = Self::hold_speed(o, fallback, vi, dt, vmax);
+        if lambda == 0.0 {
+            return o;
+        }
+        // Rows the QP's answer met and the step breaks (only where the fallback breaks them
+        // too: best-effort configurations) make the step infeasible; the limit is kept.
+        let mut broken = 0.0f64;
+        for r in &w.rows {
+            if super::speed::breaks(r.coeff.dot(&o), r.bound) == 0.0 {
+                broken = broken.max(super::speed::breaks(r.coeff.dot(&held), r.bound));
+            }
+        }
+        if broken > 0.0 {
+            a.report.infeasible = true;
+            a.report.max_slack = a.report.max_slack.max(broken);
+        }
+        a.report.active = (held - ui).norm() > 1e-9;
+        if a.blocker.is_none() {
+            let towards = vi.try_normalize(1e-12).unwrap_or(Vec3::x());
+            a.blocker = Some(Blocker { what: Constraint::SpeedLimit, towards });
+        }
+        held
+    }
+
+    /// [`Self::solve_agent`] up to the speed step: the agent's QP and its answer.
+    #[allow(clippy::too_many_arguments)]
+    fn solve_agent_qp(
         &self,
         i: usize,
         pi: Vec3,
@@ -395,7 +444,8 @@ impl SafetyFilter {
         a.report = FilterStep::default();
         a.blocker = None;
         let drift = 2.0 * s.gamma * s.gamma * s.safety_distance_m * crate::sim::metrics::VIOLATION_TOL_M;
-        let share = AgentShare { rule: s.share_rule, i, share: s.share, fi: vi * (-2.0 * s.gamma), drift, passive };
+        let fi = vi * -s.fallback_rate(dt);
+        let share = AgentShare { rule: s.share_rule, i, share: s.share, fi, drift, passive };
         // The largest deficit of a row no input of i enters (backup barrier only).
         let mut unmet = 0.0f64;
         // Largest violation of any row at û_i, as `FilterQp::max_violation` measures it.
@@ -503,18 +553,18 @@ impl SafetyFilter {
 
     /// Whether, in agent i's decentralized QP, every pair row of an agent j at distance ≥ `d`
     /// (m) with ‖v_i‖ + ‖v_j‖ ≤ `w` (m/s; so ‖Δv‖ ≤ w too) is satisfied by *any* input with
-    /// ‖u_i‖ ≤ `a` (m/s²). Agent i keeps at least min(ρ, 1 − ρ)·k of a pair row gᵀΔa ≤ k with fixed
-    /// shares (k > 0 here); with
-    /// brake-split shares it keeps gᵀu_i^f + ½(k − gᵀ(u_i^f − u_j^f)) ≥ ½k − γ‖g‖w (clipping the
-    /// end-of-hold rows only raises it), which is the fixed-share bound with ρ = ½ and a
-    /// raised by γw. With that
-    /// each barrier kind's [`Barrier::far_field_clear`] bounds its rows.
+    /// ‖u_i‖ ≤ `a` (m/s²). Agent i keeps at least min(ρ, 1 − ρ)·k of a pair row gᵀΔa ≤ k with
+    /// fixed shares (k > 0 here); with brake-split shares it keeps
+    /// gᵀu_i^f + ½(k − gᵀ(u_i^f − u_j^f)) = ½k + ½gᵀ(u_i^f + u_j^f) ≥ ½k − ½κ‖g‖w (relaxing a
+    /// row only raises it), which is the fixed-share bound with ρ = ½ and a raised by ½κw,
+    /// κ = [`SafetySettings::fallback_rate`]. With that each barrier kind's
+    /// [`Barrier::far_field_clear`] bounds its rows.
     pub fn far_field_clear(&self, d: f64, a: f64, w: f64, dt: f64) -> bool {
         let s = &self.settings;
         let (rho, a) = match s.share_rule {
             // The smaller of the pair's two shares.
             ShareRule::Fixed => (s.share.min(1.0 - s.share), a),
-            ShareRule::Brake => (0.5, a + s.gamma * w),
+            ShareRule::Brake => (0.5, a + 0.5 * s.fallback_rate(dt) * w),
         };
         if !(d.is_finite() && a.is_finite() && w.is_finite()) {
             return false;

@@ -1,4 +1,4 @@
-//! An agent's own rows: obstacles, floor, ceiling and the speed limit (model §7.4).
+//! An agent's own rows: obstacles, floor, ceiling and the speed limit (model §7.5, §7.6).
 
 use super::*;
 
@@ -25,12 +25,13 @@ impl SafetyFilter {
         let start = rows.len();
         // Rows before these may have no owners (decentralized pair rows): owners[k − offset].
         let offset = rows.len() - owners.len();
-        // The first `samples` rows of a constraint are rows at the sample, the rest end-of-hold.
-        let relax = |rows: &mut [CbfRow], samples: usize| {
+        // The first `strict` rows of a constraint are relaxed only by the drift, the rest to
+        // whatever the fallback achieves (the barrier says which: `obstacle_rows`).
+        let relax = |rows: &mut [CbfRow], strict: usize| {
             if let Some((fi, drift)) = fallback {
                 for (k, r) in rows.iter_mut().enumerate() {
                     let miss = r.coeff.dot(&fi) - r.bound;
-                    if miss > 0.0 && (k >= samples || miss <= drift) {
+                    if miss > 0.0 && (k >= strict || miss <= drift) {
                         r.bound += miss;
                     }
                 }
@@ -54,8 +55,8 @@ impl SafetyFilter {
                 continue;
             }
             let before = rows.len();
-            let samples = self.barrier.obstacle_rows(&cx, me, c, o.radius, rows);
-            relax(&mut rows[before..], samples);
+            let strict = self.barrier.obstacle_rows(&cx, me, c, o.radius, rows);
+            relax(&mut rows[before..], strict);
             backup_relax(&mut rows[before..], rel.dp.norm() >= o.radius);
             let towards = (c - p).try_normalize(1e-12).unwrap_or(Vec3::x());
             let what = Constraint::Obstacle { index: k };
@@ -64,22 +65,24 @@ impl SafetyFilter {
         let up = Vec3::z();
         if let Some(zmin) = s.altitude_min_m {
             let before = rows.len();
-            self.barrier.halfspace_rows(&cx, me, up, zmin, rows);
-            relax(&mut rows[before..], 1);
+            let strict = self.barrier.halfspace_rows(&cx, me, up, zmin, rows);
+            relax(&mut rows[before..], strict);
             backup_relax(&mut rows[before..], p.z >= zmin);
             owners.extend((before..rows.len()).map(|_| RowOwner { i, what: Constraint::Floor, towards: -up }));
         }
         if let Some(zmax) = s.altitude_max_m {
             let before = rows.len();
-            self.barrier.halfspace_rows(&cx, me, -up, -zmax, rows);
-            relax(&mut rows[before..], 1);
+            let strict = self.barrier.halfspace_rows(&cx, me, -up, -zmax, rows);
+            relax(&mut rows[before..], strict);
             backup_relax(&mut rows[before..], p.z <= zmax);
             owners.extend((before..rows.len()).map(|_| RowOwner { i, what: Constraint::Ceiling, towards: up }));
         }
         if let Some(vm) = speed_limit {
-            // h = v_max² − ‖v‖², ḣ + γh ≥ 0 at the sample: −2vᵀu + γ(v_max² − ‖v‖²) ≥ 0. The
-            // brake-split fallback −2γv meets it (−4γ‖v‖² ≤ γ(v_max² − ‖v‖²)), so it never
-            // costs feasibility there.
+            // h = v_max² − ‖v‖², ḣ + γh ≥ 0 at the sample: −2vᵀu + γ(v_max² − ‖v‖²) ≥ 0. It
+            // shapes how the speed approaches the limit; the limit itself is held at the end of
+            // the hold by the speed step (`SafetyFilter::hold_speed`). The brake-split fallback
+            // −κv meets it (−2κ‖v‖² ≤ γ(v_max² − ‖v‖²) within the limit), so it never costs
+            // feasibility there.
             rows.push(CbfRow { coeff: v * 2.0, bound: s.gamma * (vm * vm - v.norm_squared()) });
             let towards = v.try_normalize(1e-12).unwrap_or(Vec3::x());
             owners.push(RowOwner { i, what: Constraint::SpeedLimit, towards });

@@ -19,6 +19,7 @@ pub mod project3;
 mod relaxation;
 pub mod robust;
 mod settings;
+pub mod speed;
 pub mod verlet;
 
 use crate::qp::{FilterQp, QpSolution, QpSolver};
@@ -32,7 +33,8 @@ pub use pairs::{AgentAt, AgentRows, AgentShare, JointRows, RowContext};
 pub use robust::{RobustSecondOrderCbf, StateErrors};
 use serde::{Deserialize, Serialize};
 pub use settings::{
-    FilterMode, Obstacle, RobustMargin, SafetyError, SafetySettings, ShareRule, SolverChoice, ROBUST_NEEDS_SECOND_ORDER,
+    hold_rate, FilterMode, Obstacle, RobustMargin, SafetyError, SafetySettings, ShareRule, SolverChoice,
+    HOLD_RATE_DT_MAX, ROBUST_NEEDS_SECOND_ORDER,
 };
 
 /// What the filter did in one step.

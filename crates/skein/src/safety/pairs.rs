@@ -55,9 +55,9 @@ pub struct JointRows<'a> {
     pub unmet: &'a mut f64,
 }
 
-/// How agent i takes its part of a pair row (model §7): a fixed share of the bound — ρ when i
+/// How agent i takes its part of a pair row (model §7.3): a fixed share of the bound — ρ when i
 /// is the pair's lower index, 1 − ρ otherwise, so the two parts add up to the bound — or the
-/// brake split around the common fallback u^f = −2γv (`fi` = u_i^f, m/s²).
+/// brake split around the common fallback u^f = −κv, κ = 2γ_h (`fi` = u_i^f, m/s²).
 ///
 /// Against an agent that no longer cooperates (`passive`: it dropped out, model §9) agent i
 /// takes the whole row, with the other's acceleration taken as zero: it no longer takes any
@@ -70,10 +70,11 @@ pub struct AgentShare<'a> {
     pub i: usize,
     /// ρ, the lower index's share.
     pub share: f64,
-    /// Agent i's brake fallback u_i^f = −2γv_i (m/s²).
+    /// Agent i's brake fallback u_i^f = −κv_i (m/s²), κ = [`SafetySettings::fallback_rate`].
     pub fi: Vec3,
-    /// The brake split's largest miss of a sample row tolerated as sample-and-hold drift:
-    /// 2γ²D_s·[`crate::sim::metrics::VIOLATION_TOL_M`] (m²/s², the row's γ²h at that depth).
+    /// The brake split's largest miss of a strict row tolerated as drift:
+    /// 2γ²D_s·[`crate::sim::metrics::VIOLATION_TOL_M`] (m²/s², a sample row's γ²h at that
+    /// depth).
     pub drift: f64,
     /// Per agent, whether it no longer cooperates; empty when every agent does.
     pub passive: &'a [bool],
@@ -87,14 +88,14 @@ impl AgentShare<'_> {
     }
 
     /// Agent i's part of the row `r` of its pair with agent `j`, where `dfall` = u_i^f − u_j^f
-    /// and `end_of_hold` marks a row after the pair's first, which the brake split may relax
-    /// (see [`ShareRule::Brake`]).
+    /// and `relax` says that the brake split may relax the row to what the fallbacks achieve,
+    /// whatever their miss (see [`ShareRule::Brake`]); otherwise only a miss up to the drift.
     #[inline(always)]
-    pub fn take(&self, r: CbfRow, j: usize, dfall: Vec3, end_of_hold: bool) -> CbfRow {
+    pub fn take(&self, r: CbfRow, j: usize, dfall: Vec3, relax: bool) -> CbfRow {
         match self.rule {
             ShareRule::Fixed => self.take_fixed(r, j),
             _ if self.is_passive(j) => r,
-            ShareRule::Brake => self.take_brake(r, dfall, end_of_hold),
+            ShareRule::Brake => self.take_brake(r, dfall, relax),
         }
     }
 
@@ -116,13 +117,14 @@ impl AgentShare<'_> {
         CbfRow { coeff: r.coeff, bound: r.bound * self.fixed_share(j) }
     }
 
-    /// [`Self::take`] under [`ShareRule::Brake`].
+    /// [`Self::take`] under [`ShareRule::Brake`]: agent i keeps gᵀu_i ≤ gᵀu_i^f + ½m of the
+    /// row gᵀ(u_i − u_j) ≤ k, m = k − gᵀ(u_i^f − u_j^f) the fallbacks' slack (j keeps the
+    /// mirror image, so the two add up to k). A miss m < 0 is relaxed to 0 when `relax`, or
+    /// when it is within the drift.
     #[inline(always)]
-    pub fn take_brake(&self, r: CbfRow, dfall: Vec3, end_of_hold: bool) -> CbfRow {
+    pub fn take_brake(&self, r: CbfRow, dfall: Vec3, relax: bool) -> CbfRow {
         let slack = r.bound - r.coeff.dot(&dfall);
-        // End-of-hold rows the fallback itself misses are relaxed by that miss, sample rows
-        // only by a drift below the violation tolerance.
-        let slack = if end_of_hold || slack >= -self.drift { slack.max(0.0) } else { slack };
+        let slack = if relax || slack >= -self.drift { slack.max(0.0) } else { slack };
         CbfRow { coeff: r.coeff, bound: r.coeff.dot(&self.fi) + 0.5 * slack }
     }
 }
@@ -139,7 +141,6 @@ pub(crate) fn raise(worst: &mut f64, x: f64) {
 /// [`super::cbf::second_order_pair`] appended to a vector.
 #[cfg(test)]
 pub(super) fn second_order_rows(g: f64, dist: f64, rel: &Relative, dt: f64, out: &mut Vec<CbfRow>) {
-    let (r0, r1) = super::cbf::second_order_pair(&super::cbf::PairTerms::new(g, dist, dt), rel.dp, rel.dv);
-    out.push(r0);
-    out.extend(r1);
+    let rows = super::cbf::second_order_pair(&super::cbf::PairTerms::new(g, dist, dt), rel.dp, rel.dv);
+    out.extend_from_slice(rows.rows());
 }

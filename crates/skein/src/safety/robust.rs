@@ -210,7 +210,7 @@ impl Barrier for RobustSecondOrderCbf {
     ) -> f64 {
         let s = cx.settings;
         let e = self.margin.pair();
-        let brake = -2.0 * s.gamma;
+        let brake = -s.fallback_rate(cx.dt);
         let mut worst: f64 = 0.0;
         for sj in sensed {
             let rel = Relative { dp: me.p - sj.p, dv: me.v - sj.v };
@@ -242,7 +242,7 @@ impl Barrier for RobustSecondOrderCbf {
 
     /// The plain half-space rows on the state shifted by the errors along n, each bound lowered
     /// by d·q(τ) (module docs).
-    fn halfspace_rows(&self, cx: &RowContext<'_>, me: AgentAt, n: Vec3, c: f64, out: &mut Vec<CbfRow>) {
+    fn halfspace_rows(&self, cx: &RowContext<'_>, me: AgentAt, n: Vec3, c: f64, out: &mut Vec<CbfRow>) -> usize {
         let m = self.margin;
         let before = out.len();
         let (p, v) = (me.p - n * m.position_error_m, me.v - n * m.velocity_error_mps);
@@ -251,6 +251,7 @@ impl Barrier for RobustSecondOrderCbf {
         for r in &mut out[before..] {
             r.bound += m.disturbance_mps2 * r.coeff.dot(&n);
         }
+        1
     }
 
     /// The plain condition on the worst true state consistent with the measured one: closer

@@ -75,24 +75,20 @@ pub enum ShareRule {
     /// ρ = ½ splits each pair evenly).
     #[default]
     Fixed,
-    /// Split each pair's bound around a common braking fallback u_i^f = −2γ·v_i that both
-    /// agents can compute from sensed states: for a row gᵀ(u_i − u_j) ≤ k agent i keeps
-    /// gᵀu_i ≤ gᵀu_i^f + ½(k − gᵀ(u_i^f − u_j^f)), and j the mirror image, so the two bounds
-    /// add up to k exactly (ρ_ij + ρ_ji = 1 as in model §7.3, with state-dependent shares).
-    /// For the second-order CBF the fallback satisfies every pair's τ = 0 row whenever h ≥ 0
-    /// (under Δa = −2γΔv the row reads 0 ≤ 2‖Δv‖² + γ²h), so u_i^f is feasible for agent i's
-    /// own QP — no agent is ever counted on to move out of a neighbour's way when it cannot,
-    /// which is what makes fixed shares infeasible in dense crowds. The end-of-hold rows (every
-    /// row of a pair after its first; see [`super::cbf`]) are split the same way, but the fallback
-    /// meets them only up to terms of order γ²·dt; where it misses one by m, that row's pair
-    /// bound is relaxed by m (each agent's half is clipped at the fallback) so that u_i^f stays
-    /// feasible. An agent's own obstacle, floor and ceiling rows are relaxed the same way. The
-    /// sample-instant rows — the paper's condition — are relaxed only for a pair
-    /// that sample-and-hold has left inside D_s by less than the violation tolerance
-    /// ([`crate::sim::metrics::VIOLATION_TOL_M`]), to what the fallback achieves there: a long
-    /// jam at d = D_s drifts by ~1e-7 m, which would otherwise make the QP infeasible by a
-    /// rounding error. A pair inside by more is a violation the run reports, and its QP is
-    /// relaxed and counted as infeasible as usual.
+    /// Split each pair's bound around a common braking fallback u_i^f = −κ·v_i (κ = 2γ_h,
+    /// [`SafetySettings::fallback_rate`]) that both agents can compute from sensed states: for
+    /// a row gᵀ(u_i − u_j) ≤ k agent i keeps gᵀu_i ≤ gᵀu_i^f + ½(k − gᵀ(u_i^f − u_j^f)), and j
+    /// the mirror image, so the two bounds add up to k exactly (ρ_ij + ρ_ji = 1 as in model
+    /// §7.3, with state-dependent shares). For the second-order CBF the fallbacks meet every
+    /// row of a pair — the paper's row at the sample and the hold rows — from every state of the
+    /// pair's safe set {h ≥ 0, ḣ + γ_h·h ≥ 0} (model §7.1, §7.3), and so do an agent's own
+    /// fallback its obstacle, floor, ceiling and speed rows: u_i^f is feasible for agent i's own
+    /// QP, and no agent is ever counted on to move out of a neighbour's way when it cannot,
+    /// which is what makes fixed shares infeasible in dense crowds. Where a pair's state is in
+    /// its safe set only up to the violation tolerance
+    /// ([`crate::sim::metrics::VIOLATION_TOL_M`], rounding in a long jam at d = D_s), a row the
+    /// fallbacks miss is relaxed to what they achieve; a pair outside it by more keeps its rows,
+    /// and an infeasible QP is relaxed and counted as usual.
     Brake,
 }
 
@@ -251,6 +247,24 @@ impl Default for SafetySettings {
 pub const ROBUST_NEEDS_SECOND_ORDER: &str =
     "the robust margin applies to the second-order barrier (cbf = \"second-order\"); the braking and backup barriers have none";
 
+/// The largest γ_h·dt for which the braking fallback −2γ_h·v keeps every second-order hold row
+/// (model §7.1): the fallback meets them from every state of the safe set exactly when
+/// 2 − 5x − 2x² ≥ 0, x = γ_h·dt, i.e. x ≤ (√41 − 5)/4 ≈ 0.3508; 0.35 leaves rounding room.
+pub const HOLD_RATE_DT_MAX: f64 = 0.35;
+
+/// The hold rate γ_h = min(γ, [`HOLD_RATE_DT_MAX`]/dt) (1/s) for decay rate `gamma` (1/s) at
+/// step `dt` (s); γ for dt ≤ 0. The second-order barrier keeps every pair in the safe set
+/// {h ≥ 0, ḣ + γ_h·h ≥ 0} over every hold (model §7.1): the set of the decay rate γ itself
+/// while γ·dt ≤ 0.35, a smaller one at coarser steps, where braking within one hold cannot
+/// keep the larger set.
+pub fn hold_rate(gamma: f64, dt: f64) -> f64 {
+    if dt > 0.0 {
+        gamma.min(HOLD_RATE_DT_MAX / dt)
+    } else {
+        gamma
+    }
+}
+
 /// Errors in safety settings.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SafetyError {
@@ -356,32 +370,35 @@ impl SafetySettings {
     }
 
     /// The sensing-speed cap (m/s) for a finite sensing range R at step `dt` (s); `None` for
-    /// an unlimited range, or a range too short for any speed.
+    /// an unlimited range, or a range too short for any speed (model §7.5).
     ///
     /// A barrier keeps a pair safe only from a state inside its safe set, and a pair enters the
-    /// filter only once sensed — at a sample at distance d ∈ (R − 2w·dt, R], w its closing speed
-    /// (the factor 2 leaves room for the acceleration term of one step). The cap is the largest
-    /// closing speed w for which every such first-sensed state is safe for the barrier in use,
-    /// halved (two agents each no faster than w/2 close at most at w) and taken at 95 %: the
-    /// speed row is itself a first-order barrier under sample-and-hold, whose speed can exceed
-    /// its limit by O(dt²·‖u‖²/v), which the 5 % absorbs for accelerations up to about
-    /// √(0.1)·v/dt. With R' = R − 2w·dt:
-    /// - second-order: ψ₁ = ḣ + γh ≥ −2R'w + γ(R'² − D_s²) ≥ 0, i.e. w ≤ γ(R'² − D_s²)/(2R');
+    /// filter only once sensed, at a sample. The filter holds every agent's speed to the cap at
+    /// every sample, and so over every hold (the velocity is affine in τ under a held input and
+    /// the norm is convex, [`crate::safety::SafetyFilter`]'s speed step). Two agents each no
+    /// faster than w/2 then close at most at w, by at most w·dt over a hold: a pair not sensed at
+    /// one sample (d > R) is at least R − w·dt apart throughout the hold and at the next sample,
+    /// where it is first sensed. The cap is half the largest closing speed w for which every
+    /// such state is safe for the barrier in use. With R' = R − w·dt:
+    /// - second-order: ψ₁ = ḣ + γ_h·h ≥ −2R'w + γ_h(R'² − D_s²) ≥ 0 (ψ₁ is increasing in the
+    ///   distance beyond R' ≥ 2w/γ_h), i.e. w ≤ γ_h(R'² − D_s²)/(2R'), with γ_h the hold rate
+    ///   ([`hold_rate`]);
     /// - braking (a = 2·a_max, D' its inflated distance D_s + w·dt + ½a·dt²):
     ///   h ≥ √(2a(R' − D')) − w ≥ 0;
     /// - backup (a the smallest bound of any agent, D' = D_s + w·dt + √3·a·dt²): the two braking
     ///   paths, each at most (w/2)²/(2a) long, keep D' apart: R' − (w/2)²/a ≥ D'.
     ///
     /// Obstacles need less: an agent first sensing one at clearance R closes on it at most at
-    /// w/2, below what its barrier allows.
+    /// w/2, below what its barrier allows (model §7.5).
     pub fn sensing_speed_cap(&self, dt: f64) -> Option<f64> {
         let r = self.sensing_range_m?;
         let barrier = self.barrier();
-        let ok = |w: f64| barrier.sensing_speed_ok(self, w, r - 2.0 * w * dt, dt);
+        let ok = |w: f64| barrier.sensing_speed_ok(self, w, r - w * dt, dt);
         if !ok(0.0) {
             return None;
         }
-        // The condition holds on an interval [0, w*]: bracket, then bisect for w*.
+        // The condition holds on an interval [0, w*]: bracket, then bisect for w* (from below,
+        // so that the cap itself satisfies it).
         let (mut lo, mut hi) = (0.0, 1.0);
         while ok(hi) && hi < 1e9 {
             lo = hi;
@@ -395,7 +412,20 @@ impl SafetySettings {
                 hi = mid;
             }
         }
-        Some(0.95 * 0.5 * lo)
+        Some(0.5 * lo)
+    }
+
+    /// The hold rate γ_h (1/s) of the second-order barrier at step `dt` (s): [`hold_rate`] of
+    /// `gamma`.
+    pub fn hold_rate(&self, dt: f64) -> f64 {
+        hold_rate(self.gamma, dt)
+    }
+
+    /// The braking fallback's rate κ = 2γ_h (1/s): agent i's fallback input is −κ·v_i (model
+    /// §7.3), which the brake split shares each pair's bound around and the speed step falls
+    /// back on.
+    pub fn fallback_rate(&self, dt: f64) -> f64 {
+        2.0 * self.hold_rate(dt)
     }
 
     /// The speed limit the filter enforces at step `dt` (s): the smaller of `speed_max_mps`

@@ -417,20 +417,137 @@ mod decentralized {
         }
     }
 
-    /// The brake split: the two agents' bounds add up to the pair's bound, and the common
-    /// braking fallback is feasible, so a dense crowd closing in from every side needs no
-    /// relaxation (equal shares do).
+    /// The pair's second-order rows written out here from model §7.1, independently of the
+    /// filter's code: the paper's row at the sample, then the hold rows 1..3 (each lifted by
+    /// max(0, −ψ₁) outside the safe set).
+    fn model_rows(g: f64, ds: f64, dt: f64, dp: Vec3, dv: Vec3) -> Vec<CbfRow> {
+        let gh = g.min(0.35 / dt);
+        let (pv, vv, h) = (dp.dot(&dv), dv.norm_squared(), dp.norm_squared() - ds * ds);
+        let mut rows = vec![CbfRow { coeff: dp * -2.0, bound: 2.0 * vv + 4.0 * g * pv + g * g * h }];
+        let (t, x) = (dt, gh * dt);
+        let lift = f64::max(0.0, -(2.0 * pv + gh * h));
+        for (a, b, e) in [
+            (2.0 * t / 3.0, 0.0, 2.0 + 2.0 * x / 3.0),
+            (4.0 * t / 3.0 + gh * t * t / 3.0, t * t, 2.0 + 4.0 * x / 3.0),
+            (2.0 * t + gh * t * t, 3.0 * t * t + gh * t * t * t, 2.0 + 2.0 * x),
+        ] {
+            rows.push(CbfRow { coeff: -(dp * a + dv * b), bound: a * vv + e * pv + gh * h + lift });
+        }
+        rows
+    }
+
+    /// The brake split, as each agent's own QP builds it (the production `agent_pair_rows`),
+    /// against the pair's rows of [`model_rows`]: the two agents' parts add up to every row of
+    /// the pair (hold row 1 left out only where the sample row implies it), and each agent's
+    /// fallback −2γ_h·v meets its own parts, from random states of the pair's safe set at any γ
+    /// and dt. Then a dense crowd closing in from every side, inside the safe set, needs no
+    /// relaxation with the brake split (equal shares do).
     #[test]
     fn brake_split_sums_to_the_pair_bound_and_stays_feasible() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(29);
+        for case in 0..4000 {
+            let (g, dt, ds): (f64, f64, f64) =
+                (rng.random_range(0.1..40.0), rng.random_range(0.001..0.15), rng.random_range(0.5..3.0));
+            let gh = g.min(0.35 / dt);
+            let settings = SafetySettings {
+                mode: FilterMode::Decentralized,
+                share_rule: ShareRule::Brake,
+                gamma: g,
+                safety_distance_m: ds,
+                ..SafetySettings::default()
+            };
+            let f = SafetyFilter::new(settings.clone()).unwrap();
+            let mut r3 = |s: f64| Vec3::new(rng.random_range(-s..s), rng.random_range(-s..s), rng.random_range(-s..s));
+            let (pi, vi, mut vj) = (r3(3.0), r3(4.0), r3(4.0));
+            let dir = r3(1.0).normalize();
+            let pj = pi + dir * ds * (1.0 + [0.0, 1e-7, 0.05, 1.0][case % 4]);
+            // Into the safe set: no closing faster than ψ₁ = 0 allows.
+            let (dp, dv) = (pi - pj, vi - vj);
+            let psi = 2.0 * dp.dot(&dv) + gh * (dp.norm_squared() - ds * ds);
+            if psi < 0.0 {
+                vj += dp * (psi / (2.0 * dp.norm_squared()));
+            }
+            let (p, v) = ([pi, pj], [vi, vj]);
+            let part = |me: usize| {
+                let other = 1 - me;
+                let share = AgentShare {
+                    rule: ShareRule::Brake,
+                    i: me,
+                    share: 0.5,
+                    drift: 0.0,
+                    fi: v[me] * (-2.0 * gh),
+                    passive: &[],
+                };
+                let (mut rows, mut row_j) = (Vec::new(), Vec::new());
+                let sensed = [Sensed { index: other, p: p[other], v: v[other] }];
+                let mut unmet = 0.0;
+                let cx = RowContext { settings: &settings, dt };
+                let mut out = AgentRows { rows: &mut rows, row_j: &mut row_j, unmet: &mut unmet };
+                f.barrier().agent_pair_rows(
+                    &cx,
+                    AgentAt { index: me, p: p[me], v: v[me] },
+                    Vec3::zeros(),
+                    &sensed,
+                    &share,
+                    &mut out,
+                );
+                rows
+            };
+            let (mine, theirs) = (part(0), part(1));
+            let mut whole = model_rows(g, ds, dt, p[0] - p[1], v[0] - v[1]);
+            if mine.len() == 3 {
+                // Hold row 1 left out: the sample row must imply it (same direction −Δp).
+                let (r0, r1) = (whole[0], whole[1]);
+                let (lhs, rhs) = (2.0 * r1.bound, (2.0 * dt / 3.0) * r0.bound);
+                assert!(lhs - rhs >= -1e-12 * (1.0 + lhs.abs() + rhs.abs()), "case {case}: {lhs} < {rhs}");
+                whole.remove(1);
+            }
+            assert_eq!((mine.len(), theirs.len()), (whole.len(), whole.len()), "case {case}");
+            for (k, w) in whole.iter().enumerate() {
+                let scale = 1e-9 * (1.0 + w.bound.abs() + w.coeff.norm() * (v[0].norm() + v[1].norm()) * gh);
+                assert!((mine[k].coeff - w.coeff).norm() <= 1e-12 * (1.0 + w.coeff.norm()), "case {case} row {k}");
+                assert!((theirs[k].coeff + w.coeff).norm() <= 1e-12 * (1.0 + w.coeff.norm()), "case {case} row {k}");
+                let sum = mine[k].bound + theirs[k].bound;
+                assert!((sum - w.bound).abs() <= scale, "case {case} row {k}: {sum} vs {}", w.bound);
+                for (half, me) in [(&mine[k], 0), (&theirs[k], 1)] {
+                    let fallback = v[me] * (-2.0 * gh);
+                    assert!(
+                        half.coeff.dot(&fallback) <= half.bound + scale,
+                        "case {case} row {k}: agent {me}'s fallback"
+                    );
+                }
+            }
+        }
         let n = 343;
-        let (p, v0, _) = jittered_swarm(n, 2.4, 21);
-        // Everyone rushes towards the middle.
+        // A 7×7×7 lattice 2.1 m apart (every pair outside D_s = 2 m), with jittered speeds.
+        let (_, v0, _) = jittered_swarm(n, 2.1, 21);
+        let p: Vec<Vec3> =
+            (0..n).map(|k| Vec3::new((k % 7) as f64, ((k / 7) % 7) as f64, (k / 49) as f64) * 2.1).collect();
+        // Everyone rushes towards the middle, as fast as the safe set allows every pair.
         let mid = p.iter().sum::<Vec3>() / n as f64;
-        let v: Vec<Vec3> = p.iter().zip(&v0).map(|(q, w)| (mid - q).normalize() * 3.0 + w).collect();
-        let u_hat: Vec<Vec3> = p.iter().map(|q| (mid - q) * 2.0).collect();
+        let settings = SphereSwap::new(n).safety;
+        let gh = settings.hold_rate(0.01);
+        let mut v: Vec<Vec3> = p.iter().zip(&v0).map(|(q, w)| (mid - q).normalize() * 3.0 + w).collect();
+        let outside = |v: &[Vec3]| {
+            (0..n).any(|i| {
+                (i + 1..n).any(|j| {
+                    let (dp, dv) = (p[i] - p[j], v[i] - v[j]);
+                    dp.norm() < 2.0 || 2.0 * dp.dot(&dv) + gh * (dp.norm_squared() - 4.0) < 0.0
+                })
+            })
+        };
+        for _ in 0..200 {
+            if !outside(&v) {
+                break;
+            }
+            v.iter_mut().for_each(|x| *x *= 0.9);
+        }
+        assert!(!outside(&v), "the crowd starts in every pair's safe set");
+        assert!(v.iter().map(|x| x.norm()).fold(0.0, f64::max) > 0.3, "the crowd still closes in");
+        let u_hat: Vec<Vec3> = p.iter().map(|q| (mid - q) * 20.0).collect();
         let mut infeasible = Vec::new();
         for rule in [ShareRule::Brake, ShareRule::Fixed] {
-            let settings = SafetySettings { share_rule: rule, ..SphereSwap::new(n).safety };
+            let settings = SafetySettings { share_rule: rule, ..settings.clone() };
             let f = SafetyFilter::new(settings.clone()).unwrap();
             let mut st = FilterState::new(&settings, n);
             let mut out = vec![Vec3::zeros(); n];
@@ -438,17 +555,5 @@ mod decentralized {
             infeasible.push(r.infeasible);
         }
         assert_eq!(infeasible, vec![false, true], "brake split feasible, equal shares not");
-        // Bounds add up (τ = 0 rows exactly; end-of-hold rows unless relaxed).
-        let (g, dt) = (8.0, 0.01);
-        let (vi, vj) = (Vec3::new(1.0, -2.0, 0.5), Vec3::new(-0.5, 0.3, 2.0));
-        let dp = Vec3::new(2.2, 0.4, -0.3);
-        let mut rows_i = Vec::new();
-        let mut rows_j = Vec::new();
-        second_order_rows(g, 2.0, &Relative { dp, dv: vi - vj }, dt, &mut rows_i);
-        second_order_rows(g, 2.0, &Relative { dp: -dp, dv: vj - vi }, dt, &mut rows_j);
-        let (fi, fj) = (vi * (-2.0 * g), vj * (-2.0 * g));
-        let split = |r: &CbfRow, a: Vec3, b: Vec3| r.coeff.dot(&a) + 0.5 * (r.bound - r.coeff.dot(&(a - b)));
-        let sum = split(&rows_i[0], fi, fj) + split(&rows_j[0], fj, fi);
-        assert!((sum - rows_i[0].bound).abs() <= 1e-12 * (1.0 + sum.abs()));
     }
 }

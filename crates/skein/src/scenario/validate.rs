@@ -1655,13 +1655,20 @@ impl Checker<'_> {
             }
         }
         if s.enabled && s.cbf == CbfKind::SecondOrder && close.is_empty() && s.gamma.is_finite() && s.gamma > 0.0 {
-            // ḣ + γh ≥ 0 at t = 0 keeps h ≥ 0 for ever (model §7); check pairs within 2 D_s.
+            // ḣ + γ_h·h ≥ 0 at t = 0 puts every pair in the safe set the filter keeps over
+            // every hold (model §7.1). A pair at distance d closing at w has ψ₁ ≥ γ_h(d² − D²)
+            // − 2dw, ≥ 0 beyond w/γ_h + √(w²/γ_h² + D²): only pairs within that can fail.
+            let gh = self.dt.map_or(s.gamma, |dt| s.hold_rate(dt));
             let vel: Vec<Vec3> = self.sc.agents.iter().map(|a| Vec3::from(a.v)).collect();
-            for (i, j, _) in close_pairs(&pos, 2.0 * ds, 64) {
+            let w = 2.0 * vel.iter().map(|x| x.norm()).fold(0.0, f64::max);
+            let reach = (w / gh + ((w / gh).powi(2) + ds * ds).sqrt()).max(2.0 * ds);
+            // At rest every pair outside D_s has ψ₁ = γ_h·h ≥ 0: nothing to check.
+            let limit = if w > 0.0 { 1_000_000 } else { 0 };
+            for (i, j, _) in close_pairs(&pos, reach, limit) {
                 let (dp, dv) = (pos[i] - pos[j], vel[i] - vel[j]);
                 let h = dp.norm_squared() - ds * ds;
                 let hdot = 2.0 * dp.dot(&dv);
-                if hdot + s.gamma * h < -1e-9 {
+                if hdot + gh * h < -1e-9 {
                     self.push(
                         Diagnostic::warning(
                             p.index(j).key("v"),
@@ -1671,7 +1678,10 @@ impl Checker<'_> {
                                 j + 1
                             ),
                         )
-                        .expected_found("ḣ + γ·h ≥ 0 at t = 0", format!("{:.4}", hdot + s.gamma * h)),
+                        .expected_found(
+                            format!("ḣ + γ_h·h ≥ 0 at t = 0 (γ_h = {gh} /s)"),
+                            format!("{:.4}", hdot + gh * h),
+                        ),
                     );
                     break;
                 }

@@ -6,7 +6,7 @@
 use super::*;
 use crate::plant::DoubleIntegrator;
 use crate::safety::project3::{Outcome, Projector};
-use crate::safety::{CbfKind, FilterMode, FilterState, SafetyFilter, SecondOrderCbf, ShareRule};
+use crate::safety::{CbfKind, FilterMode, FilterState, SafetyFilter, SecondOrderCbf};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -274,63 +274,37 @@ fn bits(rows: &[CbfRow]) -> Vec<[u64; 4]> {
     rows.iter().map(|r| [r.coeff.x.to_bits(), r.coeff.y.to_bits(), r.coeff.z.to_bits(), r.bound.to_bits()]).collect()
 }
 
-/// With every margin 0 the robust rows are the plain second-order rows, bit for bit — pairs,
-/// obstacles, floor — and a filter with `robust` set to zeros gives the plain filter's inputs
-/// bit for bit along a crowded trajectory, in both modes and for both share rules.
+/// With every margin 0 the robust rows are the ψ₂ rows of the plain second-order barrier at
+/// both ends of the hold ([`SecondOrderCbf::row_at`] at τ = 0 and τ = dt), bit for bit — pairs
+/// and obstacles — and the floor's rows are the ψ₂-over-the-hold half-space rows
+/// ([`crate::safety::cbf::halfspace_rows`]): the construction the robust margin tightens.
 #[test]
-fn zero_margins_give_the_plain_rows_bit_for_bit() {
+fn zero_margins_give_the_psi2_rows_bit_for_bit() {
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     for k in 0..2000 {
         let c = case(&mut rng, k);
         let settings = SafetySettings { gamma: c.g, ..SafetySettings::default() };
         let robust = RobustSecondOrderCbf { gamma: c.g, margin: RobustMargin::default() };
         let plain = SecondOrderCbf { gamma: c.g };
-        let (mut a, mut b) = (Vec::new(), Vec::new());
+        let psi2_rows = |rel: &Relative| {
+            let mut rows = vec![plain.row_at(rel, c.dist, 0.0)];
+            if c.dt > 0.0 {
+                rows.push(plain.row_at(rel, c.dist, c.dt));
+            }
+            rows
+        };
+        let mut a = Vec::new();
         robust.rows(&c.rel, c.dist, 0.0, c.dt, &mut a);
-        plain.rows(&c.rel, c.dist, 0.0, c.dt, &mut b);
-        assert_eq!(bits(&a), bits(&b), "case {k}");
+        assert_eq!(bits(&a), bits(&psi2_rows(&c.rel)), "case {k}");
         let cx = RowContext { settings: &settings, dt: c.dt };
         let me = AgentAt { index: 0, p: c.rel.dp, v: c.rel.dv };
-        let (mut a, mut b) = (Vec::new(), Vec::new());
+        let mut a = Vec::new();
         robust.obstacle_rows(&cx, me, Vec3::zeros(), c.dist, &mut a);
-        plain.obstacle_rows(&cx, me, Vec3::zeros(), c.dist, &mut b);
-        assert_eq!(bits(&a), bits(&b), "obstacle case {k}");
+        assert_eq!(bits(&a), bits(&psi2_rows(&c.rel)), "obstacle case {k}");
         let (mut a, mut b) = (Vec::new(), Vec::new());
         robust.halfspace_rows(&cx, me, Vec3::z(), -1.0, &mut a);
-        plain.halfspace_rows(&cx, me, Vec3::z(), -1.0, &mut b);
+        crate::safety::cbf::halfspace_rows(c.g, Vec3::z(), -1.0, me.p, me.v, c.dt, &mut b);
         assert_eq!(bits(&a), bits(&b), "floor case {k}");
-    }
-    let n = 60;
-    for (mode, rule) in [
-        (FilterMode::Centralized, ShareRule::Fixed),
-        (FilterMode::Decentralized, ShareRule::Fixed),
-        (FilterMode::Decentralized, ShareRule::Brake),
-    ] {
-        let base = SafetySettings {
-            mode,
-            share_rule: rule,
-            sensing_range_m: Some(6.0),
-            obstacles: vec![crate::safety::Obstacle { centre: [0.0, 0.0, 0.0], radius: 1.0 }],
-            altitude_min_m: Some(-30.0),
-            ..SafetySettings::default()
-        };
-        let zero = SafetySettings { robust: Some(RobustMargin::default()), ..base.clone() };
-        let run = |s: &SafetySettings| {
-            let f = SafetyFilter::new(s.clone()).unwrap();
-            let mut st = FilterState::new(s, n);
-            let (mut p, mut v, u_hat) = crate::builtin::jittered_swarm(n, 2.4, 9);
-            let mut out = vec![Vec3::zeros(); n];
-            let mut all = Vec::new();
-            for _ in 0..20 {
-                f.apply(&p, &v, &u_hat, 0.01, &mut st, &mut out);
-                for i in 0..n {
-                    DoubleIntegrator::advance(&mut p[i], &mut v[i], out[i], 0.01);
-                }
-                all.extend(out.iter().flat_map(|u| [u.x.to_bits(), u.y.to_bits(), u.z.to_bits()]));
-            }
-            all
-        };
-        assert!(run(&base) == run(&zero), "{mode:?} {rule:?}");
     }
 }
 
