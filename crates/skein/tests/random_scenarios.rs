@@ -1,23 +1,34 @@
 //! Random valid scenarios nobody tuned for (seeded): every shape, centre, topology and
-//! switching kind, both barrier kinds, both filter modes and share rules, obstacles, floors,
-//! ceilings, acceleration boxes, speed limits, sensing ranges, the deadlock rule on and off.
+//! switching kind, every barrier kind, both filter modes and share rules, obstacles, floors,
+//! ceilings, acceleration boxes, speed limits, sensing ranges from just above D_s to large, the
+//! deadlock rule on and off, steps dt from 0.001 to 0.1 s, γ up to 30 /s, starts as close as
+//! 1.001·D_s and standing starts far from the references (nominal inputs far above every cap).
 //!
-//! What must hold on every one of them (issue 11):
+//! What must hold on every one of them (issues 11 and 23):
 //! - in every configuration the documentation calls guaranteed ([`guaranteed`], README
-//!   "Safety: what is guaranteed"), no pair ever comes closer than D_s, no agent enters an
-//!   obstacle or crosses the floor or ceiling, and no QP is ever infeasible;
+//!   "Safety: what is guaranteed"), no pair ever comes closer than D_s and no agent enters an
+//!   obstacle or crosses the floor or ceiling — in continuous time, over every hold, computed
+//!   here from each recorded step's state and applied input, independently of the summary —
+//!   and no QP is ever infeasible;
+//! - wherever the filter enforces a speed limit (`speed_max_mps`, the sensing-speed cap), no
+//!   agent is ever faster, at any recorded step (the speed step keeps it in every
+//!   configuration);
 //! - in every other configuration, each episode of violation or breach has a cause the
 //!   summary names (an infeasible QP of an agent involved, the filter off, a divergence) —
 //!   none is unexplained;
-//! - the filter never drives an agent away: no final tracking error of 100 m or more where
-//!   the filter-free run converges, and the deadlock rule never makes tracking diverge where
-//!   the filter without it converges;
-//! - a run that does not converge as the filter-free run does says why: every agent it
-//!   reports off its reference is held by the filter, or still closing on its reference, or
-//!   being resolved by the deadlock rule.
+//! - the filter never drives an agent away: where the filter-free run converges, no final
+//!   tracking error beyond the scenario's own scale (its largest initial error, plus twice the
+//!   farthest a reference travels, plus 10·D_s) unless the summary names a speed limit or the
+//!   box holding it, and the deadlock rule never makes tracking diverge where the filter
+//!   without it converges;
+//! - a run that does not converge as the filter-free run does says why, agent by agent: every
+//!   agent it reports off its reference is held by the filter, was held before, is closing on
+//!   its reference, is being resolved by the deadlock rule, or follows (through the protocol's
+//!   links) an agent that was held.
 //!
 //! `SKEIN_RANDOM_SCENARIOS=N` runs N scenarios instead of the default (a campaign for release
-//! builds); `SKEIN_RANDOM_SEED=S` starts at seed S.
+//! builds); `SKEIN_RANDOM_SEED=S` starts at seed S; `SKEIN_DUMP_SEED=S` prints scenario S as
+//! TOML (`the_generator_writes_scenarios_that_read_back`), for `skein run` on a reproducer.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -27,7 +38,8 @@ use skein::safety::{CbfKind, Constraint, DeadlockSettings, FilterMode, Obstacle,
 use skein::scenario::{
     AgentSpec, CentreKind, CentreSpec, Dwell, PhaseSpec, Scenario, SwitchingSpec, TableEntry, TopologySpec,
 };
-use skein::sim::{NoObserver, RunStatus, RunSummary, SimSettings, ViolationCause};
+use skein::sim::{Frame, NoObserver, Observer, RunStatus, RunSummary, SimSettings, ViolationCause};
+use skein::Vec3;
 use std::f64::consts::PI;
 
 /// Scenarios per `cargo test` run.
@@ -165,7 +177,7 @@ fn topology(rng: &mut ChaCha8Rng, n: usize, name: String) -> TopologySpec {
         4 => TopologySpec::KNearest { name, k: rng.random_range(1..4.min(n)), weight, mutual: rng.random_bool(0.5) },
         5 => TopologySpec::Random {
             name,
-            seed: Some(rng.random()),
+            seed: Some(rng.random::<u64>() >> 1),
             root: rng.random_range(1..=n),
             probability: round(uniform(rng, 0.0, 0.3), 3),
             weight,
@@ -188,14 +200,30 @@ fn topology(rng: &mut ChaCha8Rng, n: usize, name: String) -> TopologySpec {
     }
 }
 
+/// A step validation accepts, from 0.001 to 0.1 s; the paper's 0.01 s most often.
+fn step(rng: &mut ChaCha8Rng) -> f64 {
+    const STEPS: [f64; 10] = [0.001, 0.002, 0.005, 0.01, 0.02, 0.025, 0.04, 0.05, 0.08, 0.1];
+    if rng.random_bool(0.3) {
+        0.01
+    } else {
+        STEPS[rng.random_range(0..STEPS.len())]
+    }
+}
+
+/// `x` (s) moved to the nearest multiple of `dt`, written with few digits.
+fn on_grid(x: f64, dt: f64) -> f64 {
+    round((x / dt).round() * dt, 6)
+}
+
 /// Random scenario number `seed`; it may fail validation (then it is skipped and counted).
 fn scenario(seed: u64) -> Scenario {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let rng = &mut rng;
     let n = if rng.random_bool(0.7) { rng.random_range(3..=12) } else { rng.random_range(13..=32) };
     let ds = round(uniform(rng, 0.5, 3.0), 3);
-    let dt = if rng.random_bool(0.75) { 0.01 } else { 0.02 };
-    let duration = round((uniform(rng, 14.0, 30.0) / dt).round() * dt, 2);
+    let dt = step(rng);
+    // At most 2500 steps: 2.5 s at dt = 0.001, up to 30 s at the coarser steps.
+    let duration = on_grid(uniform(rng, 14.0, 30.0).min(2500.0 * dt), dt);
     let gains = Gains {
         k1: round(uniform(rng, 0.3, 2.0), 3),
         k2: round(uniform(rng, 1.0, 3.0), 3),
@@ -204,20 +232,34 @@ fn scenario(seed: u64) -> Scenario {
     };
     let origin =
         [round(uniform(rng, -10.0, 10.0), 3), round(uniform(rng, -10.0, 10.0), 3), round(uniform(rng, 10.0, 30.0), 3)];
-    // Initial positions: a jittered lattice around the origin, at least 1.04·D_s apart.
-    let lattice = ds * uniform(rng, 1.3, 3.0);
+    // Initial positions: a jittered lattice around the origin, its cells at least 1.001·D_s
+    // apart after the jitter (often just that: the tightest starts the barrier allows).
+    let tight = rng.random_bool(0.3);
+    let lattice = if tight { ds * uniform(rng, 1.001, 1.05) } else { ds * uniform(rng, 1.3, 3.0) };
+    let jitter = ((lattice - 1.001 * ds) / (2.0 * 3f64.sqrt() * lattice)).min(0.1);
     let side = (n as f64).cbrt().ceil() as usize;
     let mut agents: Vec<AgentSpec> = (0..n)
         .map(|k| {
             let (x, y, z) = ((k % side) as f64, ((k / side) % side) as f64, (k / (side * side)) as f64);
-            let j = |rng: &mut ChaCha8Rng| uniform(rng, -0.1, 0.1);
+            let j = |rng: &mut ChaCha8Rng| uniform(rng, -jitter, jitter.max(1e-12));
             AgentSpec::at([
-                round(origin[0] + (x + j(rng) - side as f64 / 2.0) * lattice, 4),
-                round(origin[1] + (y + j(rng) - side as f64 / 2.0) * lattice, 4),
-                round(origin[2] + (z + j(rng)) * lattice, 4),
+                round(origin[0] + (x + j(rng) - side as f64 / 2.0) * lattice, 6),
+                round(origin[1] + (y + j(rng) - side as f64 / 2.0) * lattice, 6),
+                round(origin[2] + (z + j(rng)) * lattice, 6),
             ])
         })
         .collect();
+    // Standing starts far from the references: their nominal inputs are k1 times that far.
+    if rng.random_bool(0.15) {
+        let far = if rng.random_bool(0.5) { uniform(rng, 50.0, 300.0) } else { uniform(rng, 300.0, 2000.0) };
+        let d = unit(rng);
+        for a in agents.iter_mut().take(rng.random_range(1..=2)) {
+            for (c, dc) in a.p.iter_mut().zip(d) {
+                *c = round(*c + far * dc, 6);
+            }
+            a.p[2] = a.p[2].max(origin[2]);
+        }
+    }
     let topologies: Vec<TopologySpec> =
         (0..rng.random_range(1..=3)).map(|k| topology(rng, n, format!("G{}", k + 1))).collect();
     let names: Vec<String> = topologies.iter().map(|t| t.name().to_string()).collect();
@@ -225,27 +267,27 @@ fn scenario(seed: u64) -> Scenario {
         (1, _) => None,
         (_, 0) => Some(SwitchingSpec::Periodic {
             cycle: names.clone(),
-            dwell_s: Dwell::One(round((uniform(rng, 0.5, 4.0) / dt).round() * dt, 2)),
+            dwell_s: Dwell::One(on_grid(uniform(rng, 0.5, 4.0), dt).max(dt)),
         }),
         (_, 1) => {
             let mut t = 0.0;
             let mut entries = Vec::new();
             while t < duration {
                 entries.push(TableEntry {
-                    time_s: round(t, 2),
+                    time_s: round(t, 6),
                     topology: names[rng.random_range(0..names.len())].clone(),
                 });
-                t += round((uniform(rng, 0.5, 6.0) / dt).round() * dt, 2);
+                t += on_grid(uniform(rng, 0.5, 6.0), dt).max(dt);
             }
             Some(SwitchingSpec::Table { entries })
         }
         _ => {
-            let lo = round((uniform(rng, 0.5, 2.0) / dt).round() * dt, 2);
+            let lo = on_grid(uniform(rng, 0.5, 2.0), dt).max(dt);
             Some(SwitchingSpec::Random {
                 topologies: Vec::new(),
                 min_dwell_s: lo,
-                max_dwell_s: round(lo + 2.0, 2),
-                seed: Some(rng.random()),
+                max_dwell_s: round(lo + on_grid(2.0, dt), 6),
+                seed: Some(rng.random::<u64>() >> 1),
             })
         }
     };
@@ -253,11 +295,11 @@ fn scenario(seed: u64) -> Scenario {
     let first = centre(rng, origin, duration);
     let mut phases = Vec::new();
     for k in 0..phase_count {
-        let start = if k == 0 { 0.0 } else { round(((duration * k as f64 / phase_count as f64) / dt).round() * dt, 2) };
+        let start = if k == 0 { 0.0 } else { on_grid(duration * k as f64 / phase_count as f64, dt) };
         let transition = if k == 0 || rng.random_bool(0.3) {
             Transition::Hard
         } else {
-            Transition::Smooth { duration_s: round((uniform(rng, 1.0, 6.0) / dt).round() * dt, 2) }
+            Transition::Smooth { duration_s: on_grid(uniform(rng, 1.0, 6.0), dt).max(dt) }
         };
         // Usually the same centre (a formation change), sometimes a new one.
         let c = if k == 0 || rng.random_bool(0.7) { first.clone() } else { centre(rng, origin, duration) };
@@ -299,11 +341,22 @@ fn scenario(seed: u64) -> Scenario {
             }
         }
     }
+    // γ log-uniform up to 30 /s for the second-order barrier (γ·dt up to 3).
+    let gamma = if cbf == CbfKind::SecondOrder {
+        (uniform(rng, 0.5f64.ln(), 30f64.ln())).exp()
+    } else {
+        uniform(rng, 0.5, 8.0)
+    };
+    // Ranges from just above D_s (a cap near zero: agents that barely move) to 5·D_s.
+    let range = rng.random_bool(0.3).then(|| {
+        let f = if rng.random_bool(0.2) { uniform(rng, 1.005, 1.2) } else { uniform(rng, 1.2, 5.0) };
+        round(ds * f, 4)
+    });
     let safety = SafetySettings {
         cbf,
-        gamma: round(if cbf == CbfKind::SecondOrder { uniform(rng, 0.5, 10.0) } else { uniform(rng, 0.5, 8.0) }, 3),
+        gamma: round(gamma, 3),
         safety_distance_m: ds,
-        sensing_range_m: rng.random_bool(0.3).then(|| round(ds * uniform(rng, 1.5, 5.0), 3)),
+        sensing_range_m: range,
         accel_max,
         mode,
         share_rule: if mode == FilterMode::Decentralized && rng.random_bool(0.5) {
@@ -315,7 +368,7 @@ fn scenario(seed: u64) -> Scenario {
         obstacles,
         altitude_min_m: rng.random_bool(0.25).then(|| round(zmin - uniform(rng, 0.5, 5.0), 3)),
         altitude_max_m: rng.random_bool(0.2).then(|| round(zmax + uniform(rng, 0.5, 5.0), 3)),
-        speed_max_mps: rng.random_bool(0.15).then(|| round(uniform(rng, 1.0, 6.0), 3)),
+        speed_max_mps: rng.random_bool(0.2).then(|| round(uniform(rng, 0.1, 6.0), 3)),
         sensing_speed_limit: rng.random_bool(0.85),
         deadlock: if rng.random_bool(0.5) { DeadlockSettings::on() } else { DeadlockSettings::default() },
         ..SafetySettings::default()
@@ -333,7 +386,7 @@ fn scenario(seed: u64) -> Scenario {
             dt_s: dt,
             duration_s: duration,
             record_every: 1,
-            windows: vec![[round(duration - 5.0, 2), duration]],
+            windows: vec![[on_grid((duration - 5.0).max(0.0), dt), duration]],
             seed,
         },
         disturbances: None,
@@ -347,24 +400,12 @@ fn scenario(seed: u64) -> Scenario {
 fn guaranteed(sc: &Scenario) -> Option<&'static str> {
     let s = &sc.safety;
     let boxed = s.accel_max.is_some() || sc.agents.iter().any(|a| a.accel_max.is_some());
-    let at_rest = sc.agents.iter().all(|a| a.v == [0.0; 3]);
-    let range_ok = s.sensing_range_m.is_none() || s.sensing_speed_limit;
-    if !(s.enabled && at_rest && range_ok) {
-        return None;
-    }
-    if s.cbf != CbfKind::SecondOrder || boxed {
+    if !guaranteed_inputs(sc) || s.cbf != CbfKind::SecondOrder || boxed {
         return None;
     }
     match (s.mode, s.share_rule) {
         (FilterMode::Decentralized, ShareRule::Brake) => Some("second-order, decentralized, brake-split shares"),
-        (FilterMode::Centralized, _)
-            if s.obstacles.is_empty()
-                && s.altitude_max_m.is_none()
-                && s.sensing_range_m.is_none()
-                && s.speed_max_mps.is_none() =>
-        {
-            Some("second-order, centralized, pairs and a floor only")
-        }
+        (FilterMode::Centralized, _) => Some("second-order, centralized"),
         _ => None,
     }
 }
@@ -399,20 +440,170 @@ fn describe(sc: &Scenario) -> String {
     )
 }
 
-/// Everything that is wrong with one scenario's runs, in words.
-fn check(seed: u64, sc: &Scenario) -> Option<Vec<String>> {
+/// The smallest ‖p + vτ + ½aτ²‖ over τ ∈ [0, dt] (m): at an end, or where the derivative of
+/// the squared distance, 2·(c₀ + c₁τ + c₂τ² + c₃τ³), changes sign from − to + (found on a grid
+/// and bisected).
+fn hold_min(p: Vec3, v: Vec3, a: Vec3, dt: f64) -> f64 {
+    let at = |t: f64| (p + v * t + a * (0.5 * t * t)).norm();
+    let (c0, c1, c2, c3) = (p.dot(&v), v.norm_squared() + p.dot(&a), 1.5 * v.dot(&a), 0.5 * a.norm_squared());
+    let slope = |t: f64| c0 + t * (c1 + t * (c2 + t * c3));
+    let mut best = at(0.0).min(at(dt));
+    const CELLS: usize = 32;
+    for k in 0..CELLS {
+        let (mut lo, mut hi) = (dt * k as f64 / CELLS as f64, dt * (k + 1) as f64 / CELLS as f64);
+        if !(slope(lo) < 0.0 && slope(hi) > 0.0) {
+            continue;
+        }
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if slope(mid) < 0.0 {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        best = best.min(at(lo)).min(at(hi));
+    }
+    best
+}
+
+/// What this test measures itself from every recorded step: the true closest approach of
+/// every pair and the smallest clearance of every agent to each obstacle, the floor and the
+/// ceiling over every hold (the recorded state moved exactly under the input held over the
+/// next step), and the fastest speed.
+struct Watch {
+    steps: u64,
+    dt: f64,
+    obstacles: Vec<(Vec3, f64)>,
+    floor: Option<f64>,
+    ceiling: Option<f64>,
+    /// Smallest distance of a pair over all holds (m), and its step.
+    min_pair: (f64, u64),
+    /// Smallest clearance over all holds (m; negative inside), and its step.
+    min_clear: (f64, u64),
+    /// Fastest ‖v_i‖ at any recorded step (m/s), and its step.
+    max_speed: (f64, u64),
+    /// Recorded frames.
+    frames: u64,
+}
+
+impl Watch {
+    fn new(sc: &Scenario, steps: u64) -> Self {
+        let s = &sc.safety;
+        Self {
+            steps,
+            dt: sc.simulation.dt_s,
+            obstacles: s.obstacles.iter().map(|o| (Vec3::from(o.centre), o.radius)).collect(),
+            floor: s.altitude_min_m,
+            ceiling: s.altitude_max_m,
+            min_pair: (f64::INFINITY, 0),
+            min_clear: (f64::INFINITY, 0),
+            max_speed: (0.0, 0),
+            frames: 0,
+        }
+    }
+}
+
+impl Observer for Watch {
+    fn frame(&mut self, f: &Frame<'_>) {
+        self.frames += 1;
+        // The last sample has no hold after it.
+        let dt = if f.step == self.steps { 0.0 } else { self.dt };
+        let n = f.p.len();
+        for i in 0..n {
+            let speed = f.v[i].norm();
+            if speed > self.max_speed.0 {
+                self.max_speed = (speed, f.step);
+            }
+            for j in i + 1..n {
+                let (dp, dv, da) = (f.p[i] - f.p[j], f.v[i] - f.v[j], f.u[i] - f.u[j]);
+                // No closer than this within the hold: skip pairs that cannot beat the minimum.
+                let reach = dv.norm() * dt + 0.5 * da.norm() * dt * dt;
+                if dp.norm() - reach < self.min_pair.0 {
+                    let d = hold_min(dp, dv, da, dt);
+                    if d < self.min_pair.0 {
+                        self.min_pair = (d, f.step);
+                    }
+                }
+            }
+            let (p, v, a) = (f.p[i], f.v[i], f.u[i]);
+            let mut clear = f64::INFINITY;
+            for &(c, r) in &self.obstacles {
+                clear = clear.min(hold_min(p - c, v, a, dt) - r);
+            }
+            // z(τ) = z + v_zτ + ½a_zτ²: extremes at the ends or at the vertex.
+            let z = |t: f64| p.z + v.z * t + 0.5 * a.z * t * t;
+            let vertex = (a.z != 0.0).then(|| -v.z / a.z).filter(|t| *t > 0.0 && *t < dt);
+            let zs = [Some(z(0.0)), Some(z(dt)), vertex.map(z)];
+            if let Some(lo) = self.floor {
+                clear = zs.iter().flatten().fold(clear, |m, &zz| m.min(zz - lo));
+            }
+            if let Some(hi) = self.ceiling {
+                clear = zs.iter().flatten().fold(clear, |m, &zz| m.min(hi - zz));
+            }
+            if clear < self.min_clear.0 {
+                self.min_clear = (clear, f.step);
+            }
+        }
+    }
+}
+
+/// Whether agent `i` (0-based) can follow, through the protocol's neighbour terms, an agent in
+/// `held`: an upstream path in some topology (edges j → i), with k3 or k4 > 0.
+fn follows_held(system: &skein::sim::System, i: usize, held: &[bool]) -> bool {
+    let g = system.gains();
+    if g.k3 == 0.0 && g.k4 == 0.0 {
+        return false;
+    }
+    let n = system.agents();
+    let mut seen = vec![false; n];
+    let mut stack = vec![i];
+    while let Some(k) = stack.pop() {
+        for t in system.topologies() {
+            for &(j, _) in t.in_neighbours(k) {
+                if !seen[j] {
+                    seen[j] = true;
+                    if held[j] {
+                        return true;
+                    }
+                    stack.push(j);
+                }
+            }
+        }
+    }
+    false
+}
+
+/// Everything that is wrong with one scenario's runs, in words, and the backup barrier's
+/// drift below its keep-out distances over the holds (a fraction of D_s) when it flew.
+fn check(seed: u64, sc: &Scenario) -> Option<(Vec<String>, Option<f64>)> {
     let (system, _) = sc.check().ok()?;
-    let with = system.run(&mut NoObserver);
+    let mut watch = Watch::new(sc, system.steps());
+    let with = system.run(&mut watch);
     let off = Scenario { safety: SafetySettings { enabled: false, ..sc.safety.clone() }, ..sc.clone() };
     let without = off.build().expect("the same scenario without the filter").run(&mut NoObserver);
     let mut wrong = Vec::new();
+    let ds = with.safety_distance_m;
     let breaches: u64 = with.environment.iter().map(|e| e.breach_samples).sum();
+    if watch.frames != system.steps() + 1 && with.status == RunStatus::Completed {
+        wrong.push(format!("{} frames recorded of {} steps", watch.frames, system.steps() + 1));
+    }
+    // The held motion reaches every sampled distance: the watch's minimum is at most the
+    // summary's (at the samples).
+    if watch.min_pair.0 > with.min_distance_m + 1e-12 {
+        wrong.push(format!(
+            "the watch's closest approach {} exceeds the summary's {}",
+            watch.min_pair.0, with.min_distance_m
+        ));
+    }
     // The backup barrier: never infeasible while every pair and obstacle is outside its
     // keep-out set (its backup inputs serve every row at once), and what its first-order rows
     // let slip between samples is small; only a pair that slipped inside can make it infeasible.
+    let mut drift = None;
     if sc.safety.cbf == CbfKind::Backup && guaranteed_inputs(sc) {
-        let depth = (with.safety_distance_m - with.min_distance_m).max(0.0);
-        let env_depth = with.environment.iter().map(|e| e.max_depth_m).fold(0.0, f64::max);
+        let depth = (ds - watch.min_pair.0).max(0.0);
+        let env_depth = (-watch.min_clear.0).max(0.0);
+        drift = Some(depth.max(env_depth) / ds);
         let slipped = with.violations > 0 || breaches > 0;
         if (with.qp.infeasible_steps > 0 && !slipped) || with.qp.failed_steps > 0 {
             wrong.push(format!(
@@ -420,9 +611,13 @@ fn check(seed: u64, sc: &Scenario) -> Option<Vec<String>> {
                 with.qp.infeasible_steps, with.qp.failed_steps
             ));
         }
-        if depth > 0.01 * with.safety_distance_m || env_depth > 0.01 * with.safety_distance_m {
-            wrong
-                .push(format!("backup barrier drifts {depth:.3e} m below D_s, {env_depth:.3e} m into the environment"));
+        // The README's bound on the drift: 1 % of D_s at the steps up to 0.02 s, 5 % above.
+        let bound = if sc.simulation.dt_s <= 0.02 { 0.01 } else { 0.05 };
+        if depth > bound * ds || env_depth > bound * ds {
+            wrong.push(format!(
+                "backup barrier drifts {depth:.3e} m below D_s, {env_depth:.3e} m into the environment (over the holds), beyond {} % of D_s",
+                100.0 * bound
+            ));
         }
     }
     if let Some(class) = guaranteed(sc) {
@@ -430,6 +625,22 @@ fn check(seed: u64, sc: &Scenario) -> Option<Vec<String>> {
             wrong.push(format!(
                 "guaranteed ({class}) but {} violations (min {:.6} m), {breaches} breach samples, {} infeasible and {} failed steps",
                 with.violations, with.min_distance_m, with.qp.infeasible_steps, with.qp.failed_steps
+            ));
+        }
+        if watch.min_pair.0 < ds - 1e-9 || watch.min_clear.0 < -1e-9 {
+            wrong.push(format!(
+                "guaranteed ({class}) but between samples a pair comes to {:.9} m (step {}, D_s {ds}) and the closest clearance is {:.3e} m (step {})",
+                watch.min_pair.0, watch.min_pair.1, watch.min_clear.0, watch.min_clear.1
+            ));
+        }
+    }
+    // Wherever the filter enforces a speed limit, no recorded step is faster (agents start at
+    // rest, below every limit).
+    if let (true, Some(limit)) = (sc.safety.enabled, sc.safety.speed_limit(sc.simulation.dt_s)) {
+        if watch.max_speed.0 > limit * (1.0 + 1e-9) + 1e-12 {
+            wrong.push(format!(
+                "an agent flies at {:.6} m/s at step {}, above the enforced speed limit {limit:.6} m/s",
+                watch.max_speed.0, watch.max_speed.1
             ));
         }
     }
@@ -453,30 +664,48 @@ fn check(seed: u64, sc: &Scenario) -> Option<Vec<String>> {
                 .collect::<Vec<_>>()
         ));
     }
-    let converges =
-        |r: &RunSummary| r.status == RunStatus::Completed && r.final_tracking_error_m < 0.1 * r.safety_distance_m;
+    let converges = |r: &RunSummary| r.status == RunStatus::Completed && r.final_tracking_error_m < 0.1 * ds;
+    // The scenario's own scale: its largest initial tracking error, plus twice the farthest any
+    // reference travels from where it starts (an agent held back while its reference moves on
+    // lags by up to that), plus 10·D_s.
+    let n = system.agents();
+    let e0 =
+        (0..n).map(|i| (system.initial_positions()[i] - system.plan().reference(i, 0.0).p).norm()).fold(0.0, f64::max);
+    let horizon = system.steps() as f64 * sc.simulation.dt_s;
+    let travel = (0..=200)
+        .map(|k| horizon * k as f64 / 200.0)
+        .flat_map(|t| (0..n).map(move |i| (i, t)))
+        .map(|(i, t)| (system.plan().reference(i, t).p - system.plan().reference(i, 0.0).p).norm())
+        .fold(0.0, f64::max);
+    let scale = e0 + 2.0 * travel + 10.0 * ds;
     if converges(&without) {
         // An agent held back at the end by a speed limit or the acceleration box lags by what
         // that limit allows (the summary names it): the limit, not the filter driving it away.
         let limited = with.end.as_ref().is_some_and(|e| {
             e.agents.first().is_some_and(|a| matches!(a.held_by, Some(Constraint::SpeedLimit | Constraint::AccelBox)))
         });
-        if with.status != RunStatus::Completed || (with.final_tracking_error_m >= 100.0 && !limited) {
+        if with.status != RunStatus::Completed || (with.final_tracking_error_m >= scale && !limited) {
             wrong.push(format!(
-                "the filter drives agents away: final error {:.3e} m ({:?}) where the filter-free run ends at {:.3e} m",
+                "the filter drives agents away: final error {:.3e} m ({:?}, scale {scale:.3e} m) where the filter-free run ends at {:.3e} m",
                 with.final_tracking_error_m, with.status, without.final_tracking_error_m
             ));
         }
         if let Some(end) = &with.end {
+            // Held now, held before (then released), closing, pushed by the deadlock rule, or
+            // downstream of an agent that was held: each is a cause the summary states, agent
+            // by agent. Agents the summary does not list are judged by the listed ones' causes.
+            let n = system.agents();
+            let mut held = vec![false; n];
             for a in &end.agents {
-                // Held now, held before (then released), closing, pushed by the deadlock
-                // rule, or never held while others were (the protocol couples errors): each is
-                // a cause the summary states.
+                held[a.agent - 1] = a.held_by.is_some() || a.last_held_s.is_some();
+            }
+            for a in &end.agents {
                 let accounted = a.held_by.is_some()
                     || a.last_held_s.is_some()
                     || a.error_rate_mps < 0.0
                     || a.deadlock_active
-                    || end.held + end.released > 0;
+                    || (end.held + end.released > 0 && follows_held(&system, a.agent - 1, &held))
+                    || (end.agents.len() < end.off_reference && end.held + end.released > 0);
                 if !accounted {
                     wrong.push(format!(
                         "agent {} ends {:.3} m off its reference, unexplained: {a:?}",
@@ -494,25 +723,22 @@ fn check(seed: u64, sc: &Scenario) -> Option<Vec<String>> {
         let mut off = sc.clone();
         off.safety.deadlock.enabled = false;
         let plain = off.build().expect("the same scenario").run(&mut NoObserver);
-        if converges(&plain) && (with.status != RunStatus::Completed || with.final_tracking_error_m >= 100.0) {
+        if converges(&plain) && (with.status != RunStatus::Completed || with.final_tracking_error_m >= scale) {
             wrong.push(format!(
                 "the deadlock rule drives agents away: {:.3e} m with it, {:.3e} m without",
                 with.final_tracking_error_m, plain.final_tracking_error_m
             ));
         }
     }
-    if wrong.is_empty() {
-        return Some(Vec::new());
-    }
-    Some(wrong.into_iter().map(|w| format!("seed {seed} [{}]: {w}", describe(sc))).collect())
+    let wrong = wrong.into_iter().map(|w| format!("seed {seed} [{}]: {w}", describe(sc))).collect();
+    Some((wrong, drift))
 }
 
 #[test]
 fn random_scenarios_keep_the_safety_promises() {
     let count = std::env::var("SKEIN_RANDOM_SCENARIOS").ok().and_then(|v| v.parse().ok()).unwrap_or(DEFAULT_COUNT);
     let first = std::env::var("SKEIN_RANDOM_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(0u64);
-    let (mut valid, mut guaranteed_runs, mut problems) = (0, 0, Vec::new());
-    let results: Vec<(u64, Scenario, Option<Vec<String>>)> = {
+    let results: Vec<(u64, Scenario, Option<(Vec<String>, Option<f64>)>)> = {
         use rayon::prelude::*;
         (first..first + count)
             .into_par_iter()
@@ -523,24 +749,95 @@ fn random_scenarios_keep_the_safety_promises() {
             })
             .collect()
     };
+    let (mut valid, mut problems) = (0, Vec::new());
+    let mut classes: std::collections::BTreeMap<&str, usize> = Default::default();
+    let (mut coarse, mut fine, mut large_gdt, mut far, mut tight, mut limited) = (0, 0, 0, 0, 0, 0);
+    // The backup barrier's worst drift (fraction of D_s) per step: dt ≤ 0.02 s, and coarser.
+    let (mut drift_fine, mut drift_coarse) = (0.0f64, 0.0f64);
     for (_, sc, r) in results {
-        if let Some(w) = r {
-            valid += 1;
-            guaranteed_runs += guaranteed(&sc).is_some() as usize;
-            problems.extend(w);
+        let Some((w, drift)) = r else { continue };
+        valid += 1;
+        if let Some(d) = drift {
+            if sc.simulation.dt_s <= 0.02 {
+                drift_fine = drift_fine.max(d);
+            } else {
+                drift_coarse = drift_coarse.max(d);
+            }
         }
+        *classes.entry(guaranteed(&sc).unwrap_or("best effort")).or_default() += 1;
+        let dt = sc.simulation.dt_s;
+        coarse += (dt >= 0.05) as usize;
+        fine += (dt <= 0.002) as usize;
+        large_gdt += (sc.safety.cbf == CbfKind::SecondOrder && sc.safety.gamma * dt > 0.35) as usize;
+        far += sc.agents.iter().any(|a| (Vec3::from(a.p) - Vec3::from(sc.agents[0].p)).norm() > 45.0) as usize;
+        tight += (0..sc.agents.len()).any(|i| {
+            (i + 1..sc.agents.len()).any(|j| {
+                (Vec3::from(sc.agents[i].p) - Vec3::from(sc.agents[j].p)).norm() < 1.06 * sc.safety.safety_distance_m
+            })
+        }) as usize;
+        limited += sc.safety.speed_limit(dt).is_some() as usize;
+        problems.extend(w);
     }
-    eprintln!("{valid} of {count} random scenarios valid, {guaranteed_runs} in guaranteed configurations");
+    eprintln!(
+        "{valid} of {count} random scenarios valid: {classes:?}; dt ≥ 0.05: {coarse}, dt ≤ 0.002: {fine}, γ·dt > 0.35: {large_gdt}, standing starts far away: {far}, starts within 1.06·D_s: {tight}, a speed limit: {limited}; the backup barrier's worst drift over the holds: {:.3} % of D_s at dt ≤ 0.02 s, {:.3} % above",
+        100.0 * drift_fine,
+        100.0 * drift_coarse
+    );
+    let guaranteed_runs: usize = classes.iter().filter(|(k, _)| **k != "best effort").map(|(_, v)| v).sum();
     assert!(valid * 10 >= count as usize * 8, "only {valid} of {count} generated scenarios are valid");
     assert!(guaranteed_runs * 8 >= valid, "too few guaranteed configurations to test: {guaranteed_runs}");
+    for (what, k) in [
+        ("coarse steps", coarse),
+        ("fine steps", fine),
+        ("γ·dt > 0.35", large_gdt),
+        ("far starts", far),
+        ("tight starts", tight),
+        ("speed limits", limited),
+    ] {
+        assert!(k * 40 >= valid, "too few scenarios with {what}: {k} of {valid}");
+    }
     assert!(problems.is_empty(), "{} problems:\n{}", problems.len(), problems.join("\n"));
 }
 
-/// Writes scenario `SKEIN_DUMP_SEED` as JSON to stdout (for `skein run` on a reproducer).
+/// The generator writes scenarios that validate and read back as they were written: every
+/// seed's scenario survives TOML and JSON unchanged (so that a reproducer flown with
+/// `skein run` is the scenario this test flew). `SKEIN_DUMP_SEED=S` prints seed S as TOML.
 #[test]
-fn dump_one() {
+fn the_generator_writes_scenarios_that_read_back() {
+    for seed in 0..40 {
+        let sc = scenario(seed);
+        let text = toml::to_string(&sc).expect("a scenario is TOML");
+        let back = Scenario::from_toml_str(&text).expect("it reads back");
+        assert_eq!(back, sc, "seed {seed} through TOML");
+        let json = serde_json::to_string(&sc).unwrap();
+        assert_eq!(serde_json::from_str::<Scenario>(&json).unwrap(), sc, "seed {seed} through JSON");
+    }
     if let Some(seed) = std::env::var("SKEIN_DUMP_SEED").ok().and_then(|v| v.parse().ok()) {
-        println!("{}", serde_json::to_string(&scenario(seed)).unwrap());
+        println!("{}", toml::to_string(&scenario(seed)).unwrap());
+    }
+}
+
+/// The test's own hold minimum against dense sampling, on random holds including standing
+/// pairs and tangent approaches.
+#[test]
+fn the_watch_hold_minimum_matches_dense_sampling() {
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    for case in 0..20000 {
+        let mut r3 = |s: f64| Vec3::new(uniform(&mut rng, -s, s), uniform(&mut rng, -s, s), uniform(&mut rng, -s, s));
+        let (p, mut v, a) = (r3(3.0), r3(6.0), r3(400.0));
+        if case % 5 == 0 {
+            v = Vec3::zeros();
+        }
+        let dt = [0.001, 0.01, 0.05, 0.1][case % 4];
+        let got = hold_min(p, v, a, dt);
+        let dense = (0..=100_000)
+            .map(|k| dt * k as f64 / 100_000.0)
+            .map(|t| (p + v * t + a * (0.5 * t * t)).norm())
+            .fold(f64::INFINITY, f64::min);
+        assert!(got <= dense + 1e-12, "case {case}: {got} above a sample {dense}");
+        // Dense sampling misses the minimum by at most ‖ṗ‖·(step/2) at its sample spacing.
+        let slack = (v.norm() + a.norm() * dt) * dt / 100_000.0;
+        assert!(got >= dense - slack - 1e-12, "case {case}: {got} below dense {dense}");
     }
 }
 
