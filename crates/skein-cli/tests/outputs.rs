@@ -73,7 +73,9 @@ fn a_write_failing_partway_leaves_only_whole_files() {
 }
 
 /// A folder the run may not write into: the error names the first file, nothing is left.
-/// (Skipped where permissions are not enforced, as for root.)
+/// Root ignores a folder's mode (CAP_DAC_OVERRIDE), as CI's root does: there the run is started
+/// by `setpriv` (util-linux) with that capability (and CAP_DAC_READ_SEARCH) dropped from its
+/// bounding set, so that the mode applies to it as to any user. Never skipped.
 #[cfg(unix)]
 #[test]
 fn a_read_only_folder_is_an_error_naming_the_file() {
@@ -82,11 +84,19 @@ fn a_read_only_folder_is_an_error_naming_the_file() {
     let dir = tmp.path().join("o");
     std::fs::create_dir(&dir).unwrap();
     std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o555)).unwrap();
-    if std::fs::write(dir.join("probe"), "").is_ok() {
-        eprintln!("skipped: permissions are not enforced here (root?)");
-        return;
-    }
-    let out = skein(tmp.path(), &["run", "head-on", "--quiet", "--duration", "1", "--out", "o"]);
+    let enforced = std::fs::write(dir.join("probe"), "").is_err();
+    let _ = std::fs::remove_file(dir.join("probe"));
+    let args = ["run", "head-on", "--quiet", "--duration", "1", "--out", "o"];
+    let mut cmd = if enforced {
+        Command::new(env!("CARGO_BIN_EXE_skein"))
+    } else {
+        let mut c = Command::new("setpriv");
+        c.args(["--bounding-set=-dac_override,-dac_read_search", "--", env!("CARGO_BIN_EXE_skein")]);
+        c
+    };
+    let out = cmd.args(args).current_dir(tmp.path()).output().unwrap_or_else(|e| {
+        panic!("permissions are not enforced for this user (root?), and setpriv (util-linux), which drops that privilege for the run, cannot start: {e}")
+    });
     let stderr = String::from_utf8_lossy(&out.stderr);
     std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o755)).unwrap();
     assert_eq!(out.status.code(), Some(1), "{stderr}");
