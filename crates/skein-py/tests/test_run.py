@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import json
+import sys
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -91,9 +91,15 @@ def test_record_false_keeps_the_summary_alone(paper, paper_run):
 
 
 def test_timing_is_apart_from_the_summary(paper_run):
-    assert set(paper_run.timing) == {"wall_time_s", "mean_solve_us", "max_solve_us"}
-    assert paper_run.timing["wall_time_s"] > 0
+    timing = paper_run.timing
+    assert set(timing) == {"wall_time_s", "mean_solve_us", "max_solve_us"}
     assert "wall_time_s" not in json.dumps(paper_run.summary)
+    # The clock's figures agree with one another and with the summary's counts: the run solved
+    # QPs (so each has a mean and a longest), one at a time inside the run loop.
+    solves = paper_run.summary["qp"]["solves"]
+    assert solves > 0
+    assert 0 < timing["mean_solve_us"] <= timing["max_solve_us"]
+    assert solves * timing["mean_solve_us"] * 1e-6 <= timing["wall_time_s"]
 
 
 def test_arrays_are_read_only(paper_run):
@@ -136,20 +142,35 @@ def test_divergence_raises_with_the_run(paper):
 
 
 def test_the_gil_is_released_during_a_run():
+    """Structural, by events, not durations: with a switch interval longer than the test, a thread
+    that holds the GIL keeps it until it blocks or releases it. The main thread waits for the
+    worker to start; the worker, still holding the GIL, reads the main thread's tick count,
+    calls skein.run and reads it again as soon as the call returns. Ticks between the two reads
+    were made by Python code that ran while the call was in progress — impossible if the call
+    held the GIL."""
     sc = skein.Scenario.builtin("sphere-swap", agents=2000)
-    counter = 0
-    done = threading.Event()
+    ticks = 0
+    seen = {}
+    started, done = threading.Event(), threading.Event()
 
     def work():
-        skein.run(sc, duration=2.0)
+        started.set()
+        seen["before"] = ticks
+        skein.run(sc, duration=2.0, record=False)
+        seen["after"] = ticks
         done.set()
 
-    t = threading.Thread(target=work)
-    t.start()
-    # While the run computes, this thread keeps running Python: it could not if the GIL were held.
-    t0 = time.perf_counter()
-    while not done.is_set():
-        counter += 1
-    t.join()
-    assert time.perf_counter() - t0 > 0.05, "the run was too short to tell"
-    assert counter > 1000
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1000.0)
+    try:
+        t = threading.Thread(target=work)
+        t.start()
+        started.wait()
+        while not done.is_set():
+            ticks += 1
+            done.wait(0.001)  # blocks, releasing the GIL, so that the worker can take it back
+        t.join()
+    finally:
+        sys.setswitchinterval(old)
+    assert seen["before"] == 0, "the main thread ran before the worker reached skein.run"
+    assert seen["after"] > seen["before"], f"no Python ran during skein.run: {seen}"
