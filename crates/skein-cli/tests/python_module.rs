@@ -49,5 +49,49 @@ fn python_module_test_suite() {
         .unwrap();
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "pytest crates/skein-py/tests failed:\n{text}");
-    println!("{}", text.lines().last().unwrap_or(""));
+    let closing = pytest_closing_line(&text).unwrap_or_else(|| panic!("no closing line from pytest:\n{text}"));
+    // The suite's conftest turns skips into failures under the flag; this holds the line to it
+    // as well, so that no skip (nor a run of no test) is ever counted as a pass.
+    if std::env::var("SKEIN_REQUIRE_PYTHON_MODULE").as_deref() == Ok("1") {
+        if let Err(why) = nothing_skipped(closing) {
+            panic!("SKEIN_REQUIRE_PYTHON_MODULE=1 but pytest {why}: `{closing}`\n{text}");
+        }
+    }
+    println!("{closing}");
+}
+
+/// pytest's closing line (`== 110 passed, 2 skipped in 9.81s ==`, or `110 passed in …` with -q).
+fn pytest_closing_line(text: &str) -> Option<&str> {
+    text.lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.contains(" passed") || l.contains(" failed") || l.contains("no tests ran"))
+}
+
+/// Err with what was not run when the closing line counts skipped, deselected or xfailed tests,
+/// or no passed one.
+fn nothing_skipped(closing: &str) -> Result<(), String> {
+    for word in ["skipped", "deselected", "xfailed", "xpassed", "no tests ran"] {
+        if closing.contains(word) {
+            return Err(format!("reports {word} tests"));
+        }
+    }
+    if !closing.contains(" passed") {
+        return Err("reports no passed test".into());
+    }
+    Ok(())
+}
+
+/// The check on pytest's closing line, on the lines pytest writes.
+#[test]
+fn a_closing_line_with_skips_is_refused() {
+    let text = "....s.\n110 passed, 2 skipped in 9.81s\n";
+    let line = pytest_closing_line(text).unwrap();
+    assert_eq!(line, "110 passed, 2 skipped in 9.81s");
+    assert_eq!(nothing_skipped(line), Err("reports skipped tests".to_string()));
+    assert!(nothing_skipped("===== 3 passed, 1 deselected in 0.1s =====").is_err());
+    assert!(nothing_skipped("1 passed, 1 xfailed in 0.2s").is_err());
+    assert!(nothing_skipped("no tests ran in 0.01s").is_err());
+    assert_eq!(nothing_skipped("112 passed in 20.50s"), Ok(()));
+    assert_eq!(pytest_closing_line("x\n"), None);
 }

@@ -8,19 +8,27 @@ import pytest
 
 import skein
 from cbf_rows import pair_rows, worst_violation
-
-cvxopt = pytest.importorskip("cvxopt")
-from cvxopt import matrix, solvers  # noqa: E402
-
-solvers.options.update({"show_progress": False, "abstol": 1e-10, "reltol": 1e-10, "feastol": 1e-10})
+from conftest import import_or_missing
 
 
-def cvxopt_filter(u_hat, rows, rhs):
-    """min ‖u − û‖² subject to rows·u ≤ rhs, by cvxopt's interior-point QP."""
-    n = u_hat.size
-    sol = solvers.qp(matrix(np.eye(n)), matrix(-u_hat.reshape(-1)), matrix(rows), matrix(rhs))
-    assert sol["status"] == "optimal"
-    return np.array(sol["x"]).reshape(u_hat.shape)
+@pytest.fixture(scope="module")
+def cvxopt_filter():
+    """min ‖u − û‖² subject to rows·u ≤ rhs, by cvxopt's interior-point QP: the second solver.
+    Only the tests that compare with it need cvxopt (the package's `test` extra); without it
+    they skip, or fail under SKEIN_REQUIRE_PYTHON_MODULE=1."""
+    cvxopt = import_or_missing("cvxopt", "pip install './crates/skein-py[test]'")
+    from cvxopt import solvers
+
+    solvers.options.update({"show_progress": False, "abstol": 1e-10, "reltol": 1e-10, "feastol": 1e-10})
+
+    def solve(u_hat, rows, rhs):
+        n = u_hat.size
+        m = cvxopt.matrix
+        sol = solvers.qp(m(np.eye(n)), m(-u_hat.reshape(-1)), m(rows), m(rhs))
+        assert sol["status"] == "optimal"
+        return np.array(sol["x"]).reshape(u_hat.shape)
+
+    return solve
 
 
 def scenario_with(paper, **safety):
@@ -74,7 +82,7 @@ def test_equals_the_engines_filter_decentralized(paper, safety):
     assert diff <= 1e-9
 
 
-def test_optimum_equals_a_second_solver_on_independent_rows(paper, paper_run, active_steps):
+def test_optimum_equals_a_second_solver_on_independent_rows(paper, paper_run, active_steps, cvxopt_filter):
     f = skein.SafetyFilter.from_scenario(paper)
     worst = 0.0
     for k in active_steps[:: max(1, len(active_steps) // 40)]:
@@ -123,7 +131,9 @@ def random_swarm(rng, n, spread, speed):
 
 
 @pytest.mark.parametrize("mode", ["centralized", "decentralized"])
-def test_random_swarms_satisfy_every_row_or_say_why(mode):
+def test_random_swarms_satisfy_every_row_or_say_why(mode, request):
+    # The second solver checks the joint QP's optimum (centralized only).
+    cvxopt_filter = request.getfixturevalue("cvxopt_filter") if mode == "centralized" else None
     rng = np.random.default_rng(7)
     gamma, ds, dt = 1.5, 1.0, 0.02
     checked = 0
@@ -221,3 +231,4 @@ def test_bad_settings_name_the_key():
     f = skein.SafetyFilter(4, dt=0.05, gamma=3.0, safety_distance=1.5, mode="decentralized", accel_max=4.0)
     s = f.settings
     assert (s["gamma"], s["safety_distance_m"], s["mode"], s["accel_max"]) == (3.0, 1.5, "decentralized", 4.0)
+
