@@ -57,8 +57,25 @@ fn honest(name: &str, s: &Value) {
     }
 }
 
+/// `episodes` is not empty and every one of them has `cause` (an empty list proves nothing).
+fn all_caused_by(episodes: &Value, cause: &str) -> bool {
+    let e = episodes.as_array().unwrap_or_else(|| panic!("not a list of episodes: {episodes}"));
+    !e.is_empty() && e.iter().all(|e| e["cause"] == cause)
+}
+
+/// The run has violation episodes, and every one has `cause`.
 fn episodes_caused_by(s: &Value, cause: &str) -> bool {
-    s["violation_episodes"].as_array().unwrap().iter().all(|e| e["cause"] == cause)
+    all_caused_by(&s["violation_episodes"], cause)
+}
+
+/// Every violation of the run is in an episode with `cause`: none and no episode, or some and
+/// episodes that all have it (so that neither a violation without an episode nor an episode
+/// without a violation passes).
+fn every_violation_caused_by(s: &Value, cause: &str) -> bool {
+    match s["violations"].as_u64().unwrap() {
+        0 => s["violation_episode_count"] == 0 && s["violation_episodes"].as_array().unwrap().is_empty(),
+        _ => s["violation_episode_count"].as_u64().unwrap() > 0 && episodes_caused_by(s, cause),
+    }
 }
 
 #[test]
@@ -94,7 +111,9 @@ fn flyaway_deadlock_rule_is_bounded() {
     let (_, with) = run("flyaway_deadlock_n16", rule_on);
     let (_, without) = run("flyaway_deadlock_n16", as_is);
     honest("flyaway_deadlock_n16", &with);
-    assert!(f(&with["final_tracking_error_m"]) <= f(&without["final_tracking_error_m"]) + 1.0, "{with}");
+    // No worse means no worse: no slack. (Today the rule does not fire here at all, and the two
+    // runs end at the same 11.0 m.)
+    assert!(f(&with["final_tracking_error_m"]) <= f(&without["final_tracking_error_m"]), "{with}\n{without}");
     assert!(with["end"]["held"].as_u64().unwrap() > 0, "{}", with["end"]);
     assert!(with["end"]["reason"].as_str().unwrap().contains("the safety filter holds"), "{}", with["end"]);
     // With a faster barrier the same swarm converges, with the rule on.
@@ -118,7 +137,7 @@ fn nan_lie_runs_say_diverged() {
         let (step, t) = (d["step"].as_u64().unwrap(), f(&d["time_s"]));
         assert!((t - step as f64 * 0.01).abs() < 1e-9 && t < 50.0, "{d}");
         assert!(s["end"].is_null());
-        assert!(episodes_caused_by(&s, "diverging") || s["violations"] == 0, "{s}");
+        assert!(every_violation_caused_by(&s, "diverging"), "{s}");
     }
 }
 
@@ -133,7 +152,7 @@ fn obstacle_penetration_is_reported() {
     assert!(f(&e["min_clearance_m"]) < -2.0, "{e}");
     assert!(e["breach_samples"].as_u64().unwrap() > 10, "{e}");
     assert!(f(&e["time_s"]) > 0.0 && e["agent"].as_u64().unwrap() >= 1);
-    assert!(e["episodes"].as_array().unwrap().iter().all(|x| x["cause"] == "infeasible-qp"), "{e}");
+    assert!(all_caused_by(&e["episodes"], "infeasible-qp"), "{e}");
     assert!(s["qp"]["infeasible_steps"].as_u64().unwrap() > 0);
     // The braking barrier, sized to the box, keeps it clear.
     let (_, b) = run("ctrl_obstacle_braking", as_is);
@@ -152,7 +171,7 @@ fn uneven_shares_add_up_to_the_pair() {
     }
     // Fixed shares in a head-on swap can be infeasible: then every violation says so.
     let (_, s) = run("viol_share03_headon", as_is);
-    assert!(episodes_caused_by(&s, "infeasible-qp"), "{s}");
+    assert!(every_violation_caused_by(&s, "infeasible-qp"), "{s}");
 }
 
 /// A pair first sensed closing faster than its barrier can absorb collided with every QP
