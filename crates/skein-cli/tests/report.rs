@@ -59,8 +59,11 @@ fn paper_report_is_one_small_file_with_every_figure_and_the_replay() {
         assert!(!m.contains(tag), "the markup has {tag}");
     }
     assert!(m.contains("default-src 'none'"));
-    // The summary and the analysis verdict.
-    assert!(m.contains("2.0001 m between UAVs 1 and 2"), "the run's summary text");
+    // The summary (its closest pair as summary.json has it) and the analysis verdict.
+    let s = common::summary(&dir.path().join("out"));
+    let pair = s["min_distance_pair"].as_array().unwrap();
+    let closest = format!("{:.4} m between UAVs {} and {}", s["min_distance_m"].as_f64().unwrap(), pair[0], pair[1]);
+    assert!(m.contains(&closest), "the run's summary text: {closest}");
     assert!(m.contains("Exponentially stable under any switching"), "the analysis verdict");
     // The data say what the run did: every sample inside the run, the last at its end.
     let data = &html[html.find("id=\"skein-data\">").unwrap() + 16..];

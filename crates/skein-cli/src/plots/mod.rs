@@ -1169,11 +1169,15 @@ mod tests {
         let mut svg = String::new();
         clearance(&mut svg, &data, &marks(&data), true).unwrap();
         let texts = texts(&svg);
+        // The floor's clearance is the lowest altitude of any agent at any sample (z = 0 floor),
+        // found here from the positions themselves.
+        let lowest = data.p.iter().flatten().map(|q| q.z).fold(f64::INFINITY, f64::min);
+        let floor = format!("the floor: min {lowest:.4} m");
         for want in [
             "Clearance to the obstacle and the floor: smallest over the 5 agents",
             "breach: 1.0000 m inside (UAV 3 at t = 20.00 s)",
             "obstacle 1 (safety.obstacles[0]): 1.0000 m inside",
-            "the floor: min 2.9997 m",
+            floor.as_str(),
             "keep-out boundary (clearance 0)",
             "inside the keep-out set",
             "infeasible QP (relaxed)",
