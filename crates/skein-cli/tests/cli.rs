@@ -9,7 +9,17 @@ fn f(v: &Value, key: &str) -> f64 {
     v[key].as_f64().unwrap_or_else(|| panic!("{key} missing in {v}"))
 }
 
+/// The numbers of each row of trajectory.csv (header excluded), and the header's columns.
+fn read_csv(text: &str) -> (Vec<String>, Vec<Vec<f64>>) {
+    let mut lines = text.lines();
+    let header = lines.next().unwrap().split(',').map(str::to_string).collect();
+    let rows = lines.map(|l| l.split(',').map(|x| x.parse::<f64>().unwrap()).collect()).collect();
+    (header, rows)
+}
+
 /// Must show (issue 2): the paper's run keeps D_s, never relaxes a QP, tracks within 0.15 m.
+/// The summary's figures are the ones the scenario file and the trajectory give, computed
+/// again here from trajectory.csv (every step of the paper is recorded).
 #[test]
 fn paper_run_is_safe_and_tracks() {
     let tmp = tempfile::tempdir().unwrap();
@@ -21,7 +31,8 @@ fn paper_run_is_safe_and_tracks() {
     assert_eq!(s["scenario"], "paper");
     assert_eq!(s["agents"], 5);
     assert_eq!(s["cbf"], true);
-    assert!(f(&s, "min_distance_m") >= 2.0 - 1e-3, "{s}");
+    // The violation tolerance of the summary and the README: 1e-6 m below D_s.
+    assert!(f(&s, "min_distance_m") >= 2.0 - 1e-6, "{s}");
     assert_eq!(s["violations"], 0);
     assert_eq!(s["qp"]["infeasible_steps"], 0);
     assert_eq!(s["qp"]["failed_steps"], 0);
@@ -32,28 +43,63 @@ fn paper_run_is_safe_and_tracks() {
     }
     assert_eq!(s["topology_switches"], 16);
     assert_eq!(s["formation_switches"], 1);
-    let pair = s["min_distance_pair"].as_array().unwrap();
-    assert!(pair.iter().all(|i| (1..=5).contains(&i.as_u64().unwrap())));
-    for key in ["dt_s", "duration_s", "safety_distance_m", "min_distance_time_s", "final_tracking_error_m"] {
-        f(&s, key);
-    }
-    for key in ["solves", "active_steps"] {
-        assert!(s["qp"][key].is_number(), "qp.{key}");
-    }
-    // The clock's part lives in timing.json, so that summary.json reproduces.
-    let timing: Value =
-        serde_json::from_str(&std::fs::read_to_string(tmp.path().join("o/timing.json")).unwrap()).unwrap();
-    for key in ["wall_time_s", "mean_solve_us", "max_solve_us"] {
-        assert!(f(&timing, key) > 0.0, "timing.{key}");
-    }
-    assert!(s.get("wall_time_s").is_none() && s["qp"].get("mean_solve_us").is_none());
-    // Outputs: the trajectory with one row per step plus the header, and the five figures.
+    // What the scenario file says.
+    let file: toml::Table = std::fs::read_to_string(scenarios_dir().join("paper.toml")).unwrap().parse().unwrap();
+    let (sim, safety) = (&file["simulation"], &file["safety"]);
+    assert_eq!(f(&s, "dt_s"), sim["dt_s"].as_float().unwrap());
+    assert_eq!(f(&s, "duration_s"), sim["duration_s"].as_float().unwrap());
+    assert_eq!(f(&s, "safety_distance_m"), safety["safety_distance_m"].as_float().unwrap());
+    assert_eq!(s["steps"].as_f64().unwrap(), (f(&s, "duration_s") / f(&s, "dt_s")).round());
+
+    // The closest pair, its time, the final error and the active steps, from trajectory.csv.
     let csv = std::fs::read_to_string(tmp.path().join("o/trajectory.csv")).unwrap();
-    let mut lines = csv.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let (header, rows) = read_csv(&csv);
     assert_eq!(header.len(), 2 + 5 * 15);
     assert_eq!(header[2], "p1_x");
-    assert_eq!(lines.count(), 5001);
+    assert_eq!(rows.len(), 5001);
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap_or_else(|| panic!("no column {name}"));
+    let vec3 = |row: &[f64], q: &str, i: usize| {
+        let c = col(&format!("{q}{i}_x"));
+        [row[c], row[c + 1], row[c + 2]]
+    };
+    let dist =
+        |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+    let (mut best, mut best_pair, mut best_t) = (f64::INFINITY, [0, 0], 0.0);
+    let mut active = 0;
+    for row in &rows {
+        for i in 1..=5 {
+            for j in i + 1..=5 {
+                let d = dist(vec3(row, "p", i), vec3(row, "p", j));
+                if d < best {
+                    (best, best_pair, best_t) = (d, [i, j], row[0]);
+                }
+            }
+        }
+        // The filter changed some input at this step (the summary's 1e-9 m/s²).
+        active += (1..=5).any(|i| dist(vec3(row, "u", i), vec3(row, "uhat", i)) > 1e-9) as u64;
+    }
+    assert!((f(&s, "min_distance_m") - best).abs() <= 1e-12, "{} vs {best}", f(&s, "min_distance_m"));
+    let pair: Vec<u64> = s["min_distance_pair"].as_array().unwrap().iter().map(|i| i.as_u64().unwrap()).collect();
+    assert_eq!(pair, best_pair.map(|i| i as u64));
+    assert_eq!(f(&s, "min_distance_time_s"), best_t);
+    let last = rows.last().unwrap();
+    let final_error = (1..=5).map(|i| dist(vec3(last, "p", i), vec3(last, "r", i))).fold(0.0, f64::max);
+    assert!((f(&s, "final_tracking_error_m") - final_error).abs() <= 1e-12, "{s}");
+    assert_eq!(s["qp"]["active_steps"].as_u64(), Some(active));
+    // Centralized: one joint QP at most per step, and one at every step the filter acted.
+    let solves = s["qp"]["solves"].as_u64().unwrap();
+    assert!(solves >= active && solves <= rows.len() as u64, "{solves} solves, {active} active steps");
+
+    // The clock's part lives in timing.json, so that summary.json reproduces; its figures are
+    // consistent with one another (the solves happen inside the run loop, one at a time).
+    let timing: Value =
+        serde_json::from_str(&std::fs::read_to_string(tmp.path().join("o/timing.json")).unwrap()).unwrap();
+    let (wall, mean, max) = (f(&timing, "wall_time_s"), f(&timing, "mean_solve_us"), f(&timing, "max_solve_us"));
+    assert!(mean > 0.0 && mean <= max, "{timing}");
+    assert!(solves as f64 * mean * 1e-6 <= wall, "{solves} solves of {mean} µs in {wall} s: {timing}");
+    assert!(s.get("wall_time_s").is_none() && s["qp"].get("mean_solve_us").is_none());
+    // The printed summary quotes timing.json.
+    assert!(stdout.contains(&format!("mean {mean:.1} µs, max {max:.1} µs")), "{stdout}");
     for fig in
         ["fig2_topology", "fig3_distances", "fig4_trajectories", "fig5_tracking_error", "fig6_actual_vs_reference"]
     {
@@ -136,7 +182,7 @@ fn compare_prints_both_runs() {
     assert!(stdout.contains("with CBF") && stdout.contains("without CBF"), "{stdout}");
     let with = summary(&tmp.path().join("c/cbf"));
     let without = summary(&tmp.path().join("c/no-cbf"));
-    assert!(f(&with, "min_distance_m") >= 2.0 - 1e-3);
+    assert!(f(&with, "min_distance_m") >= 2.0 - 1e-6, "{with}");
     assert!(f(&without, "min_distance_m") < 2.0);
     assert_eq!(f(&with, "duration_s"), 30.0);
 }
