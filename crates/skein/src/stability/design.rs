@@ -446,9 +446,7 @@ mod tests {
         let topo = paper_topologies();
         let bounds = GainBounds { k1: (0.2, 2.0), k2: (0.5, 3.0), k3: (0.1, 1.5), k4: (0.1, 2.0) };
         let settings = DesignSettings { grid_per_axis: 3, max_lmi_evaluations: 12, ..DesignSettings::default() };
-        let t0 = std::time::Instant::now();
         let r = design_gains(&topo, bounds, DesignObjective::MaxAlpha, &settings);
-        let elapsed = t0.elapsed();
         assert!(r.found, "{r:?}");
         assert!(r.theorem1.iter().all(|t| t.holds));
         let ly = r.lyapunov.as_ref().unwrap();
@@ -456,16 +454,18 @@ mod tests {
         let f = error_system(&topo, &r.gains).matrices;
         assert!(verify_certificate(&f, ly).ok);
         // The paper's gains are inside the box; the design must do at least as well as
-        // their certified α (up to the search tolerance).
-        let paper = analyse_topologies(&topo, &Gains::PAPER, &LmiSettings::default());
-        assert!(ly.alpha >= paper.alpha * (1.0 - 2e-3), "{} vs paper {}", ly.alpha, paper.alpha);
+        // their certified α. Both α are found by the final analysis' bisection, each within
+        // `alpha_rel_tol` below its true best, so that is the only slack owed.
+        let final_lmi = settings.final_lmi;
+        let paper = analyse_topologies(&topo, &Gains::PAPER, &final_lmi);
+        assert!(ly.alpha >= paper.alpha * (1.0 - final_lmi.alpha_rel_tol), "{} vs paper {}", ly.alpha, paper.alpha);
         let g = r.gains;
         for (v, (lo, hi)) in g.as_array().iter().zip(bounds.ranges()) {
             assert!(*v >= lo && *v <= hi);
         }
         eprintln!(
-            "design: {:?} alpha {} (paper gains {}), {} LMI evaluations, {:?}",
-            g, ly.alpha, paper.alpha, r.lmi_evaluations, elapsed
+            "design: {:?} alpha {} (paper gains {}), {} LMI evaluations",
+            g, ly.alpha, paper.alpha, r.lmi_evaluations
         );
     }
 
@@ -509,8 +509,10 @@ mod tests {
         assert!(d.tied >= 1 && d.tied <= d.scored && d.scored == r.history.len());
         // The fallback ranks like max-alpha, so it does at least as well as the paper's gains
         // (inside this box) on the certified α.
-        let paper = analyse_topologies(&topo, &Gains::PAPER, &LmiSettings::default());
-        assert!(ly.alpha >= paper.alpha * (1.0 - 2e-3), "{} vs paper {}", ly.alpha, paper.alpha);
+        // (Both α from the final analysis: `alpha_rel_tol` is the bisection's slack, as above.)
+        let final_lmi = settings.final_lmi;
+        let paper = analyse_topologies(&topo, &Gains::PAPER, &final_lmi);
+        assert!(ly.alpha >= paper.alpha * (1.0 - final_lmi.alpha_rel_tol), "{} vs paper {}", ly.alpha, paper.alpha);
         // max-alpha reports no degeneracy, and keeps the coupling too.
         let m = design_gains(&topo, CLI_BOUNDS, DesignObjective::MaxAlpha, &settings);
         assert!(m.degenerate.is_none() && (m.gains.k3 > 0.0 || m.gains.k4 > 0.0));

@@ -823,8 +823,10 @@ mod tests {
                 let p0 = lyapunov_solve(&a, &DMatrix::identity(n, n)).unwrap();
                 let want = p0.trace();
                 assert!((sol.objective - want).abs() < 1e-6 * (1.0 + want), "n={n}: {} vs {want}", sol.objective);
+                // Every feasible P is P0 + Δ with Δ ⪰ 0 (Aᵀ Δ + Δ A ⪯ 0 and A stable), and
+                // ‖Δ‖_F ≤ tr Δ for Δ ⪰ 0: P is within the objective's own gap of P0.
                 let p = lay.matrix(0, &sol.x);
-                assert!((p - p0).norm() < 1e-3 * (1.0 + want));
+                assert!((&p - &p0).norm() < 1e-6 * (1.0 + want), "n={n}: ‖P − P0‖ = {}", (p - p0).norm());
             }
         }
     }
