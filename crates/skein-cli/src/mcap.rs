@@ -669,8 +669,33 @@ mod tests {
         let c = parse(&|o| cbf_json(o, ns, &info, &f));
         assert_eq!(c["acting"], serde_json::json!([false, true]));
         assert_eq!(c["acting_count"], 1);
-        parse(&|o| obstacles_json(o, ns, &info));
-        parse(&|o| pose_json(o, ns, &f.p[..3]));
-        parse(&|o| references_json(o, ns, &info, &f));
+        let colour = |c: &serde_json::Value| ["r", "g", "b", "a"].map(|k| c[k].as_f64().unwrap());
+        let position = |p: &serde_json::Value| ["x", "y", "z"].map(|k| p["position"][k].as_f64().unwrap());
+        let obstacles = parse(&|o| obstacles_json(o, ns, &info));
+        let e = &obstacles["entities"].as_array().unwrap()[..];
+        assert_eq!(e.len(), 1);
+        assert_eq!(e[0]["id"], "obstacle/1");
+        assert_eq!(e[0]["frame_id"], "world");
+        let s = &e[0]["spheres"][0];
+        assert_eq!(position(&s["pose"]), [1.0, 2.0, 3.0]);
+        assert_eq!(s["size"], serde_json::json!({"x": 1.0, "y": 1.0, "z": 1.0}), "the diameter, 2 × 0.5 m");
+        assert_eq!(colour(&s["color"]), OBSTACLE);
+        let pose = parse(&|o| pose_json(o, ns, &f.p[..3]));
+        assert_eq!(pose["frame_id"], "world");
+        assert_eq!(pose["timestamp"], serde_json::json!({"sec": 0, "nsec": 300_000_000}));
+        let [x, y, z] = position(&pose["pose"]);
+        // (serde_json reads 5e300 to within an ulp; the writer's text is ryu's exact shortest.)
+        assert!(x == 0.1 && y == -1e-10 && (z / 5e300 - 1.0).abs() <= f64::EPSILON, "{pose}");
+        assert_eq!(pose["pose"]["orientation"], serde_json::json!({"x": 0, "y": 0, "z": 0, "w": 1}));
+        let refs = parse(&|o| references_json(o, ns, &info, &f));
+        let spheres = refs["entities"][0]["spheres"].as_array().unwrap();
+        assert_eq!(refs["entities"][0]["id"], "references");
+        assert_eq!(spheres.len(), 2, "one per agent");
+        for s in spheres {
+            assert_eq!(position(&s["pose"]), [0.0; 3]);
+            // A fifth of D_s = 2 m (0.2 · 2 rounds to 0.4 in f64).
+            assert_eq!(s["size"]["x"].as_f64(), Some(0.2 * 2.0));
+            assert_eq!(colour(&s["color"]), REFERENCE);
+        }
     }
 }
