@@ -138,34 +138,62 @@ fn artifacts() -> PathBuf {
     dir
 }
 
-/// The browser test's tools: node, Chromium and the installed playwright-core. Without them
-/// the test says so and passes, unless SKEIN_REQUIRE_BROWSER=1 (set by .ci/run, which
-/// installs them).
-fn browser() -> Option<PathBuf> {
+/// The Chromium the browser test drives: `$SKEIN_CHROMIUM` when set (it must be there), else
+/// the first of `chromium`, `chromium-browser` on PATH. The error says what was looked for.
+fn find_chromium() -> Result<PathBuf, String> {
+    if let Some(p) = std::env::var_os("SKEIN_CHROMIUM").filter(|p| !p.is_empty()) {
+        let p = PathBuf::from(p);
+        return if p.is_file() {
+            Ok(p)
+        } else {
+            Err(format!("chromium: SKEIN_CHROMIUM={} is not a file", p.display()))
+        };
+    }
+    let names = ["chromium", "chromium-browser"];
+    let path = std::env::var_os("PATH").unwrap_or_default();
+    for dir in std::env::split_paths(&path) {
+        for name in names {
+            let p = dir.join(name);
+            if p.is_file() {
+                return Ok(p);
+            }
+        }
+    }
+    Err(format!(
+        "chromium: none of {} on PATH (apt-get install chromium, or set SKEIN_CHROMIUM to its executable)",
+        names.join(", ")
+    ))
+}
+
+/// The browser test's tools: node, Chromium and the installed playwright-core, as (the
+/// script's folder, Chromium). Without them the test says so and passes, unless
+/// SKEIN_REQUIRE_BROWSER=1 (set by .ci/run, which installs them).
+fn browser() -> Option<(PathBuf, PathBuf)> {
     let script_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/browser");
-    let chromium = std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());
+    let chromium = find_chromium();
     let node = Command::new("node").arg("--version").output().is_ok_and(|o| o.status.success());
-    let missing: Vec<&str> = [
-        (!node).then_some("node"),
-        (!Path::new(&chromium).exists()).then_some("chromium (apt-get install chromium)"),
+    let missing: Vec<String> = [
+        (!node).then(|| "node".to_string()),
+        chromium.as_ref().err().cloned(),
         (!script_dir.join("node_modules/playwright-core").exists())
-            .then_some("playwright-core (npm ci --prefix crates/skein-cli/tests/browser)"),
+            .then(|| "playwright-core (npm ci --prefix crates/skein-cli/tests/browser)".to_string()),
     ]
     .into_iter()
     .flatten()
     .collect();
-    if missing.is_empty() {
-        return Some(script_dir);
+    if let (true, Ok(chromium)) = (missing.is_empty(), chromium) {
+        return Some((script_dir, chromium));
     }
-    let msg = format!("browser test needs {}", missing.join(", "));
-    assert!(std::env::var("SKEIN_REQUIRE_BROWSER").as_deref() != Ok("1"), "{msg}");
+    let msg = format!("browser test needs {}", missing.join("; "));
+    assert!(std::env::var("SKEIN_REQUIRE_BROWSER").as_deref() != Ok("1"), "SKEIN_REQUIRE_BROWSER=1 but the {msg}");
     eprintln!("skipped: {msg}");
     None
 }
 
-fn in_browser(script_dir: &Path, report: &Path, name: &str, figures: usize) {
+fn in_browser((script_dir, chromium): &(PathBuf, PathBuf), report: &Path, name: &str, figures: usize) {
     let shots = artifacts().join(name);
     let out = Command::new("node")
+        .env("SKEIN_CHROMIUM", chromium)
         .arg(script_dir.join("report.mjs"))
         .arg(report)
         .arg(&shots)
@@ -180,11 +208,11 @@ fn in_browser(script_dir: &Path, report: &Path, name: &str, figures: usize) {
 
 #[test]
 fn reports_load_and_play_in_headless_chromium() {
-    let Some(script_dir) = browser() else { return };
+    let Some(tools) = browser() else { return };
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     run_report(d, &["run", "paper", "--out", "out", "--report", "--quiet"]);
-    in_browser(&script_dir, &d.join("out/report.html"), "paper", 5);
+    in_browser(&tools, &d.join("out/report.html"), "paper", 5);
     // 1000 agents: instanced meshes, no trails, the closest-pair figure only.
     let out = skein(
         d,
@@ -203,5 +231,5 @@ fn reports_load_and_play_in_headless_chromium() {
         ],
     );
     assert!(out.status.success(), "{}", stderr(&out));
-    in_browser(&script_dir, &d.join("big/report.html"), "sphere-swap-1000", 2);
+    in_browser(&tools, &d.join("big/report.html"), "sphere-swap-1000", 2);
 }

@@ -28,11 +28,9 @@ fn short_scenario(dir: &Path) -> PathBuf {
     path
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("skein-sweep-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh temporary folder, removed when dropped — also when the test fails.
+fn tmp(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new().prefix(&format!("skein-sweep-test-{name}-")).tempdir().unwrap()
 }
 
 fn ok(o: &Output) {
@@ -59,7 +57,8 @@ fn sweep(dir: &Path, scenario: &Path, out: &str, extra: &[&str]) -> Output {
 
 #[test]
 fn results_do_not_depend_on_threads_or_shards() {
-    let dir = tmp("shards");
+    let tmpdir = tmp("shards");
+    let dir = tmpdir.path().to_path_buf();
     let sc = short_scenario(&dir);
     ok(&sweep(&dir, &sc, "one", &["--threads", "1"]));
     ok(&sweep(&dir, &sc, "two", &["--threads", "2"]));
@@ -165,7 +164,6 @@ fn results_do_not_depend_on_threads_or_shards() {
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o.stderr).contains("shards of different sweeps: base_seed: 42 vs 43"), "{}", text(&o.stderr));
     assert!(!dir.join("mixed").exists());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The raw text of `"key": VALUE` in a JSON file.
@@ -176,7 +174,8 @@ fn json_raw(json: &str, key: &str) -> String {
 
 #[test]
 fn run_i_is_skein_run_with_run_is_seed() {
-    let dir = tmp("seed");
+    let tmpdir = tmp("seed");
+    let dir = tmpdir.path().to_path_buf();
     let sc = short_scenario(&dir);
     ok(&skein(&dir, &["sweep", sc.to_str().unwrap(), "--runs", "3", "--seed", "5", "--out", "s", "--quiet"]));
     let runs = read(&dir.join("s/runs.csv"));
@@ -196,12 +195,12 @@ fn run_i_is_skein_run_with_run_is_seed() {
         assert_eq!(json_raw(&summary, "min_distance_m"), min_d, "run {i} (seed {seed})");
     }
     assert!(distinct.len() > 1, "the seed changes the random switching, so the runs differ: {runs}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn bad_vary_arguments_fail_before_any_run() {
-    let dir = tmp("bad");
+    let tmpdir = tmp("bad");
+    let dir = tmpdir.path().to_path_buf();
     let sc = short_scenario(&dir);
     let scs = sc.to_str().unwrap();
     let fail = |vary: &str| {
@@ -285,5 +284,4 @@ fn bad_vary_arguments_fail_before_any_run() {
             "--quiet",
         ],
     ));
-    let _ = std::fs::remove_dir_all(&dir);
 }

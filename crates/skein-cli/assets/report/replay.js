@@ -5,12 +5,19 @@ const blobUrl = (src) => URL.createObjectURL(new Blob([src], { type: 'text/javas
 const status = document.getElementById('status');
 const hooks = { ready: false, errors: [] };
 window.skeinReplay = hooks;
+// Page-ready signal: `window.skeinReady` resolves, and <html data-ready="yes"> is set, once the
+// replay has drawn its first frame; both say "error" (the promise rejects) if it cannot start.
+let readyResolve, readyReject;
+window.skeinReady = new Promise((resolve, reject) => { readyResolve = resolve; readyReject = reject; });
+window.skeinReady.catch(() => {});
 
 try {
   await main();
 } catch (e) {
   status.textContent = 'The replay could not start: ' + e;
   status.classList.add('bad');
+  document.documentElement.dataset.ready = 'error';
+  readyReject(e);
   throw e;
 }
 
@@ -259,6 +266,15 @@ async function main() {
   let playing = false;
   let last = null;
   let dirty = true;
+  // What the canvas holds: frames drawn so far and the sample of the last one (for the test,
+  // which waits on these rather than on the clock).
+  let frames = 0;
+  let drawnSample = -1;
+  function draw() {
+    renderer.render(scene, camera);
+    frames += 1;
+    drawnSample = shown;
+  }
 
   function resize() {
     const w = Math.max(stage.clientWidth, 320);
@@ -313,7 +329,7 @@ async function main() {
       slider.value = String(shown);
       dirty = true;
     }
-    if (dirty) { renderer.render(scene, camera); dirty = false; }
+    if (dirty) { draw(); dirty = false; }
     requestAnimationFrame(frame);
   }
 
@@ -330,14 +346,14 @@ async function main() {
     (notes.length ? ' Not drawn: ' + notes.join('; ') + '.' : '');
 
   place(tNow);
-  renderer.render(scene, camera);
+  draw();
   requestAnimationFrame(frame);
 
   // For the browser test: show a sample and report what is drawn.
   Object.assign(hooks, {
     samples: F,
     agents: N,
-    setSample(k) { slider.value = String(k); slider.dispatchEvent(new Event('input')); renderer.render(scene, camera); },
+    setSample(k) { slider.value = String(k); slider.dispatchEvent(new Event('input')); draw(); },
     screenPositions() {
       const v = new THREE.Vector3();
       const box = renderer.domElement.getBoundingClientRect();
@@ -347,6 +363,10 @@ async function main() {
       });
     },
     shown: () => shown,
+    // The frames drawn so far, and the sample the last one showed.
+    drawn: () => ({ frames, sample: drawnSample }),
     ready: true,
   });
+  document.documentElement.dataset.ready = 'yes';
+  readyResolve();
 }

@@ -1,7 +1,11 @@
 // Loads a skein report.html from disk in headless Chromium with the network off and checks
 // that it works as a reader would use it. Run by crates/skein-cli/tests/report.rs.
 //
-//   node report.mjs REPORT.html SCREENSHOT_PREFIX [--figures N]
+//   SKEIN_CHROMIUM=/path/to/chromium node report.mjs REPORT.html SCREENSHOT_PREFIX [--figures N]
+//
+// Nothing waits on the clock: the page says when the replay has drawn its first frame
+// (window.skeinReady, <html data-ready>), and window.skeinReplay.drawn() which sample the
+// canvas last showed, so each check waits for the frame it needs (with a generous timeout).
 //
 // Fails (exit 1, with every failure listed) when: the page requests anything but its own file
 // (or blob:/data: URLs made from it), logs a console error or throws; the replay does not
@@ -22,8 +26,13 @@ const failures = [];
 const fail = (m) => { failures.push(m); console.error('FAIL ' + m); };
 const url = pathToFileURL(path.resolve(file)).href;
 
+const executablePath = process.env.SKEIN_CHROMIUM;
+if (!executablePath) {
+  console.error('report.mjs: set SKEIN_CHROMIUM to the Chromium executable (tests/report.rs finds it on PATH)');
+  process.exit(2);
+}
 const browser = await chromium.launch({
-  executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
+  executablePath,
   // Software WebGL (no GPU on CI), and none of Chromium's own background connections.
   args: ['--no-sandbox', '--disable-gpu', '--use-angle=swiftshader', '--enable-unsafe-swiftshader', '--disable-background-networking',
     '--disable-component-update', '--disable-sync', '--no-first-run', '--disable-quic'],
@@ -45,12 +54,10 @@ try {
   page.on('requestfailed', (r) => { if (!external.includes(r.url())) errors.push('request failed: ' + r.url()); });
 
   await page.goto(url, { waitUntil: 'load', timeout: 120_000 });
-  try {
-    await page.waitForFunction(() => window.skeinReplay && window.skeinReplay.ready, null, { timeout: 180_000 });
-  } catch {
-    fail('the replay did not start: ' + (await page.textContent('#status').catch(() => '?')));
-  }
-  const ready = await page.evaluate(() => !!(window.skeinReplay && window.skeinReplay.ready));
+  // The page's own ready signal: set once the first frame is drawn, or to "error".
+  await page.waitForFunction(() => document.documentElement.dataset.ready, null, { timeout: 180_000 }).catch(() => {});
+  const ready = (await page.evaluate(() => document.documentElement.dataset.ready)) === 'yes';
+  if (!ready) fail('the replay did not start: ' + (await page.textContent('#status').catch(() => '?')));
   if (ready) {
     const info = await page.evaluate(() => ({ samples: window.skeinReplay.samples, agents: window.skeinReplay.agents }));
     console.log(`replay: ${info.agents} agents, ${info.samples} samples`);
@@ -80,9 +87,10 @@ try {
     const at0 = await page.evaluate(() => window.skeinReplay.screenPositions());
     const mid = Math.floor(info.samples / 2);
     await page.locator('#slider').fill(String(mid));
-    await page.waitForTimeout(300);
-    const shownMid = await page.evaluate(() => window.skeinReplay.shown());
-    if (shownMid !== mid) fail(`the slider at ${mid} shows sample ${shownMid}`);
+    // The next frame drawn after the slider moved shows sample `mid`.
+    await page.waitForFunction((k) => window.skeinReplay.drawn().sample === k, mid, { timeout: 60_000 }).catch(() => {});
+    const shownMid = await page.evaluate(() => window.skeinReplay.drawn().sample);
+    if (shownMid !== mid) fail(`the slider at ${mid} shows sample ${shownMid} (no frame of it drawn in 60 s)`);
     const atMid = await page.evaluate(() => window.skeinReplay.screenPositions());
     const moved = at0.reduce((m, p, i) => Math.max(m, Math.hypot(p[0] - atMid[i][0], p[1] - atMid[i][1])), 0);
     console.log(`slider 0 → ${mid}: agents moved up to ${moved.toFixed(1)} px on screen`);
@@ -94,12 +102,14 @@ try {
 
     // Playing advances the shown sample.
     await page.locator('#slider').fill('0');
+    await page.waitForFunction(() => window.skeinReplay.drawn().sample === 0, null, { timeout: 60_000 }).catch(() => {});
+    if ((await page.evaluate(() => window.skeinReplay.drawn().sample)) !== 0) fail('the slider at 0 drew no frame of sample 0 in 60 s');
     await page.click('#play');
     // Software WebGL on a loaded machine may draw a large swarm slowly: wait for progress.
     const t0 = Date.now();
-    await page.waitForFunction(() => window.skeinReplay.shown() > 0, null, { timeout: 60_000 }).catch(() => {});
+    await page.waitForFunction(() => window.skeinReplay.drawn().sample > 0, null, { timeout: 60_000 }).catch(() => {});
     await page.click('#play');
-    const played = await page.evaluate(() => window.skeinReplay.shown());
+    const played = await page.evaluate(() => window.skeinReplay.drawn().sample);
     console.log(`played: at sample ${played} after ${Date.now() - t0} ms`);
     if (!(played > 0)) fail('play did not advance the replay in 60 s');
 
