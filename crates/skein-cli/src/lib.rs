@@ -10,6 +10,7 @@
 
 pub mod atomic;
 pub mod diagnostics;
+pub mod digest;
 pub mod init;
 pub mod load;
 pub mod out;

@@ -32,6 +32,7 @@ use serde::{Deserialize, Serialize};
 use skein::builtin::GENERATED;
 use skein::scenario::{KeyPath, PathSeg, Scenario};
 use skein::sim::{NoObserver, System};
+use skein_cli::digest::fnv1a64;
 use skein_cli::load::{self, BadScenario, Overrides, Rejected};
 use skein_cli::{atomic, errln};
 use std::path::{Path, PathBuf};
@@ -72,17 +73,6 @@ fn splitmix64_mix(mut z: u64) -> u64 {
 pub fn run_seed(base: u64, i: u64) -> u64 {
     let state = base.wrapping_add(i.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
     splitmix64_mix(state) >> 1
-}
-
-/// FNV-1a (64 bits) of `bytes`, as 16 hex digits: identifies the scenario text of a sweep (an
-/// identity check between shards, not a security measure).
-pub fn fnv1a64(bytes: &[u8]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in bytes {
-        h ^= *b as u64;
-        h = h.wrapping_mul(0x0000_0100_0000_01B3);
-    }
-    format!("{h:016x}")
 }
 
 /// What defines a sweep: the same in every shard of it, in summary.json and in shard.json.
