@@ -55,25 +55,40 @@ pub struct AutoRecord {
 }
 
 /// summary.json's text: the run's summary, then, when skein chose `simulation.record_every`,
-/// the value and why (`skein run` and the Python module write the same).
-pub fn summary_json(summary: &skein::sim::RunSummary, auto: Option<&AutoRecord>) -> serde_json::Result<String> {
-    match auto {
-        None => serde_json::to_string_pretty(summary),
-        Some(a) => {
-            #[derive(serde::Serialize)]
-            struct WithRecord<'a> {
-                #[serde(flatten)]
-                summary: &'a skein::sim::RunSummary,
-                record_every: usize,
-                record_every_chosen: &'a str,
-            }
-            serde_json::to_string_pretty(&WithRecord {
-                summary,
-                record_every: a.record_every,
-                record_every_chosen: &a.reason,
-            })
-        }
+/// the value and why, and last `scenario_fnv1a64`, the FNV-1a 64 ([`crate::digest`]) of
+/// `scenario_toml`, the scenario as it ran written as `scenario.toml` (`skein run` and the
+/// Python module write the same), by which `skein report` knows the two files belong together.
+pub fn summary_json(
+    summary: &skein::sim::RunSummary,
+    auto: Option<&AutoRecord>,
+    scenario_toml: &str,
+) -> serde_json::Result<String> {
+    #[derive(serde::Serialize)]
+    struct Written<'a> {
+        #[serde(flatten)]
+        summary: &'a skein::sim::RunSummary,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        record_every: Option<usize>,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        record_every_chosen: Option<&'a str>,
+        scenario_fnv1a64: String,
     }
+    serde_json::to_string_pretty(&Written {
+        summary,
+        record_every: auto.map(|a| a.record_every),
+        record_every_chosen: auto.map(|a| a.reason.as_str()),
+        scenario_fnv1a64: crate::digest::fnv1a64(scenario_toml.as_bytes()),
+    })
+}
+
+/// What summary.json holds beside the [`skein::sim::RunSummary`] (see [`summary_json`]), as
+/// read back; absent fields are `None` (an older skein's summary has no hash).
+#[derive(Debug, Clone, Default, PartialEq, serde::Deserialize)]
+pub struct SummaryExtras {
+    /// `simulation.record_every`, when skein chose it.
+    pub record_every: Option<usize>,
+    /// FNV-1a 64 of the scenario.toml the run wrote.
+    pub scenario_fnv1a64: Option<String>,
 }
 
 /// Whether the scenario `text` sets `simulation.record_every` itself.

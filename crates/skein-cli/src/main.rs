@@ -549,11 +549,11 @@ pub fn run_to(
     let replay = rec.replay.take();
     let mcap = rec.take_mcap();
     let (plot, csv) = rec.finish();
-    let json = load::summary_json(&summary, outputs.auto_record)?;
-    let timing = serde_json::to_string_pretty(&summary.timing)?;
     // The scenario as run (with the filter off when it was), so that `skein report` and a
-    // rerun start from exactly what ran.
+    // rerun start from exactly what ran; summary.json holds its hash.
     let toml = toml::to_string(sc).context("cannot write the scenario as TOML")?;
+    let json = load::summary_json(&summary, outputs.auto_record, &toml)?;
+    let timing = serde_json::to_string_pretty(&summary.timing)?;
     let written = skein_cli::atomic::write(&dir.join("summary.json"), json + "\n")
         .and_then(|()| skein_cli::atomic::write(&dir.join("timing.json"), timing + "\n"))
         .and_then(|()| skein_cli::atomic::write(&dir.join("scenario.toml"), toml));
@@ -579,7 +579,10 @@ pub fn run_to(
 
 /// `skein report DIR`: report.html from a finished run's outputs. Figures older than its
 /// summary.json are from an earlier run into the same folder and are left out (the page says
-/// so).
+/// so). The files must be one run's: scenario.toml the one summary.json was written from (its
+/// `scenario_fnv1a64`), and trajectory.csv the frames that run recorded (its steps every
+/// `record_every`, at t = k·dt, finite); anything else is refused naming the file and what
+/// does not fit (exit status 1).
 fn report_from(dir: &Path) -> Result<PathBuf> {
     let file = |name: &str| dir.join(name);
     let read = |name: &str| {
@@ -587,8 +590,10 @@ fn report_from(dir: &Path) -> Result<PathBuf> {
             format!("cannot read {} (is {} the output folder of `skein run`?)", file(name).display(), dir.display())
         })
     };
-    let mut summary: RunSummary = serde_json::from_str(&read("summary.json")?)
-        .with_context(|| format!("{}: not a skein summary", file("summary.json").display()))?;
+    let summary_text = read("summary.json")?;
+    let not_summary = || format!("{}: not a skein summary", file("summary.json").display());
+    let mut summary: RunSummary = serde_json::from_str(&summary_text).with_context(not_summary)?;
+    let extras: load::SummaryExtras = serde_json::from_str(&summary_text).with_context(not_summary)?;
     // Wall time is kept out of summary.json (so that summaries reproduce), in timing.json.
     if let Ok(text) = std::fs::read_to_string(file("timing.json")) {
         summary.timing = serde_json::from_str(&text)
@@ -601,6 +606,22 @@ fn report_from(dir: &Path) -> Result<PathBuf> {
         );
     }
     let spec = file("scenario.toml").display().to_string();
+    let scenario_bytes = std::fs::read(file("scenario.toml")).with_context(|| format!("cannot read {spec}"))?;
+    let Some(want) = extras.scenario_fnv1a64 else {
+        anyhow::bail!(
+            "{} has no scenario_fnv1a64 (an older skein wrote this folder), so scenario.toml cannot be checked \
+             against it: rerun with `skein run … --report`",
+            file("summary.json").display()
+        );
+    };
+    let got = skein_cli::digest::fnv1a64(&scenario_bytes);
+    if got != want {
+        anyhow::bail!(
+            "{spec} is not the scenario {} was written from (its FNV-1a 64 is {got}, the summary's \
+             scenario_fnv1a64 is {want}): it was changed after the run, or the two files are not from the same run",
+            file("summary.json").display()
+        );
+    }
     // Its warnings were printed when it ran.
     let sc = load::check_sized(&spec, None, load::Overrides { no_trajectory: true, ..Default::default() })
         .map_err(BadScenario::from)?
@@ -617,11 +638,20 @@ fn report_from(dir: &Path) -> Result<PathBuf> {
             summary.steps
         );
     }
+    let every = system.sim().record_every;
+    if let Some(k) = extras.record_every.filter(|&k| k != every) {
+        anyhow::bail!(
+            "{} says skein chose record_every = {k}, but {spec} records {}: they are not from the same run",
+            file("summary.json").display(),
+            html::csv::every_steps(every as u64)
+        );
+    }
     let csv = file("trajectory.csv");
     if !csv.exists() {
         anyhow::bail!("{} has no trajectory.csv (run without --no-trajectory, or with --report)", dir.display());
     }
-    let replay = html::csv::read(&csv, summary.agents, summary.steps, summary.dt_s)?;
+    let frames = html::csv::Frames::of(&summary, every as u64, system.sim().dt_s);
+    let replay = html::csv::read(&csv, summary.agents, summary.steps, &frames)?;
     let (figures, stale) = html::figures_in(dir, &file("summary.json"))?;
     for f in &stale {
         errln!("note: {f} is older than summary.json (an earlier run's): left out of the report");

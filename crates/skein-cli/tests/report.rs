@@ -233,3 +233,154 @@ fn reports_load_and_play_in_headless_chromium() {
     assert!(out.status.success(), "{}", stderr(&out));
     in_browser(&tools, &d.join("big/report.html"), "sphere-swap-1000", 2);
 }
+
+/// `skein report` of a folder whose files are not one run's (issue 23): a trajectory.csv with
+/// a frame deleted, duplicated or moved, a value that is not finite (NaN, or 1e400, which
+/// reads as inf), an edited scenario.toml, or a summary.json whose `record_every` is not the
+/// scenario's. Each is refused (status 1) naming the file and what does not fit, and no page
+/// is written; the untouched folder, and a run that diverged, give their page.
+#[test]
+fn report_refuses_files_that_are_not_from_one_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let out = skein(d, &["run", "paper", "--duration", "10", "--out", "base", "--quiet", "--no-figures"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    // summary.json names its scenario.toml by FNV-1a 64, computed here from its definition.
+    let fnv = std::fs::read(d.join("base/scenario.toml"))
+        .unwrap()
+        .iter()
+        .fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3));
+    assert_eq!(common::summary(&d.join("base"))["scenario_fnv1a64"], format!("{fnv:016x}"));
+    let base_csv = std::fs::read_to_string(d.join("base/trajectory.csv")).unwrap();
+    let lines: Vec<&str> = base_csv.lines().collect();
+    assert_eq!(lines.len(), 1 + 1001, "the header and steps 0..=1000");
+    let set_cell = |line: &str, k: usize, v: &str| {
+        let mut c: Vec<&str> = line.split(',').collect();
+        c[k] = v;
+        c.join(",")
+    };
+    let t_of = |line: &str| line.split(',').next().unwrap().to_string();
+    // Line 300 of the file is step 298.
+    let with_lines = |f: &dyn Fn(&mut Vec<String>)| {
+        let mut v: Vec<String> = lines.iter().map(|l| l.to_string()).collect();
+        f(&mut v);
+        v.join("\n") + "\n"
+    };
+    // The t of step k as the file writes it (`k·dt`, shortest decimal), and column names.
+    let t = |k: usize| t_of(lines[k + 1]);
+    let header: Vec<&str> = lines[0].split(',').collect();
+    let cases: Vec<(&str, String, String)> = vec![
+        (
+            "row-deleted",
+            with_lines(&|v| drop(v.remove(299))),
+            format!(
+                "trajectory.csv:300: t = {} s, but frame 298 of the run is step 298 (t = {} s); this is later: a \
+                 frame before this line is missing or out of order",
+                t(299),
+                t(298)
+            ),
+        ),
+        (
+            "nan",
+            with_lines(&|v| v[299] = set_cell(&v[299], 2, "NaN")),
+            format!("trajectory.csv:300: column 3 ({}) is `NaN`, not a finite number", header[2]),
+        ),
+        (
+            "1e400",
+            with_lines(&|v| v[299] = set_cell(&v[299], 5, "1e400")),
+            format!("trajectory.csv:300: column 6 ({}) is `1e400`, not a finite number", header[5]),
+        ),
+        (
+            "duplicated-time",
+            with_lines(&|v| {
+                let t = t_of(&v[299]);
+                v[300] = set_cell(&v[300], 0, &t)
+            }),
+            format!(
+                "trajectory.csv:301: t = {} s, but frame 299 of the run is step 299 (t = {} s); this is the time of \
+                 the line before: a frame is duplicated",
+                t(298),
+                t(299)
+            ),
+        ),
+        ("swapped", with_lines(&|v| v.swap(299, 300)), format!("trajectory.csv:300: t = {} s, but frame 298", t(299))),
+        (
+            "cut-short",
+            with_lines(&|v| v.truncate(900)),
+            "trajectory.csv: 899 frames, but summary.json and scenario.toml say the run recorded 1001 frames, every \
+             step of 0.01 s from t = 0 to step 1000 (t = 10 s)"
+                .into(),
+        ),
+    ];
+    let copy = |name: &str| {
+        let to = d.join(name);
+        std::fs::create_dir_all(&to).unwrap();
+        for f in ["summary.json", "timing.json", "scenario.toml", "trajectory.csv"] {
+            std::fs::copy(d.join("base").join(f), to.join(f)).unwrap();
+        }
+        to
+    };
+    let refused = |name: &str, want: &str| {
+        let out = skein(d, &["report", name]);
+        let e = stderr(&out);
+        assert_eq!(out.status.code(), Some(1), "{name}: {e}");
+        assert!(e.contains(&format!("{name}/")) && e.contains(want), "{name}: expected `{want}` in\n{e}");
+        assert!(!d.join(name).join("report.html").exists(), "{name}: no page");
+    };
+    for (name, csv, want) in &cases {
+        std::fs::write(copy(name).join("trajectory.csv"), csv).unwrap();
+        refused(name, want);
+    }
+    // The scenario edited (γ = 2 → 3): not the one the summary was written from.
+    let g = copy("gamma");
+    let toml = std::fs::read_to_string(g.join("scenario.toml")).unwrap();
+    assert!(toml.contains("gamma = 2.0"), "{toml}");
+    std::fs::write(g.join("scenario.toml"), toml.replace("gamma = 2.0", "gamma = 3.0")).unwrap();
+    refused("gamma", "gamma/scenario.toml is not the scenario gamma/summary.json was written from");
+    // A summary without the hash (an older skein's, or edited): it cannot vouch for the scenario.
+    let old = copy("unhashed");
+    let text = std::fs::read_to_string(old.join("summary.json")).unwrap();
+    let hash_line = text.lines().find(|l| l.contains("\"scenario_fnv1a64\"")).expect("summary.json has the hash");
+    let text = text.replace(&format!(",\n{hash_line}"), "").replace(&format!("{hash_line}\n"), "");
+    std::fs::write(old.join("summary.json"), text).unwrap();
+    refused("unhashed", "unhashed/summary.json has no scenario_fnv1a64");
+    // A record_every the summary says skein chose, that the scenario does not have.
+    let re = copy("record-every");
+    let text = std::fs::read_to_string(re.join("summary.json")).unwrap();
+    let text = text.replacen("{\n", "{\n  \"record_every\": 7,\n", 1);
+    std::fs::write(re.join("summary.json"), text).unwrap();
+    refused("record-every", "says skein chose record_every = 7, but record-every/scenario.toml records every step");
+
+    // The folder as the run left it: a page.
+    let out = skein(d, &["report", "base"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(d.join("base/report.html").exists());
+    // A run recorded every 7 steps: the last frame is its last step, off that grid.
+    let every7 = d.join("every7.toml");
+    let paper = std::fs::read_to_string(common::scenarios_dir().join("paper.toml")).unwrap();
+    std::fs::write(&every7, paper.replace("[simulation]\n", "[simulation]\nrecord_every = 7\n")).unwrap();
+    let out =
+        skein(d, &["run", every7.to_str().unwrap(), "--duration", "10", "--out", "seven", "--quiet", "--no-figures"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let out = skein(d, &["report", "seven"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}
+
+/// A run that diverged stopped at its first non-finite value; its folder still gives a page
+/// (the frames up to the divergence, and the last may hold what was not finite).
+#[test]
+fn report_of_a_run_that_diverged() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let regressions = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/regressions");
+    for name in ["nan_lie_k1_1e4_paper", "nan_lie_k1_1e6_paper"] {
+        let spec = regressions.join(format!("{name}.toml"));
+        let out = skein(d, &["run", spec.to_str().unwrap(), "--out", name, "--quiet", "--no-figures"]);
+        assert_eq!(out.status.code(), Some(1), "{name}: {}", stderr(&out));
+        let s = common::summary(&d.join(name));
+        assert_eq!(s["status"], "diverged", "{name}");
+        let out = skein(d, &["report", name]);
+        assert!(out.status.success(), "{name}: {}", stderr(&out));
+        assert!(d.join(name).join("report.html").exists());
+    }
+}

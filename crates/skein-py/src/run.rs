@@ -163,7 +163,8 @@ pub fn run(
         let summary = if record { system.run(&mut rec) } else { system.run(&mut NoObserver) };
         (summary, rec)
     })?;
-    let json = skein_cli::load::summary_json(&summary, checked.auto_record.as_ref())
+    let scenario_toml = toml::to_string(&checked.scenario).map_err(|e| crate::InternalError::new_err(e.to_string()))?;
+    let json = skein_cli::load::summary_json(&summary, checked.auto_record.as_ref(), &scenario_toml)
         .map_err(|e| crate::InternalError::new_err(e.to_string()))?;
     let s = rec.t.len();
     let out = Run {
@@ -178,7 +179,7 @@ pub fn run(
         topology_names: system.topologies().iter().map(|t| t.name().to_string()).collect(),
         summary: crate::json_to_py(py, &json)?.unbind(),
         timing: to_py(py, &summary.timing)?.unbind(),
-        scenario_toml: toml::to_string(&checked.scenario).map_err(|e| crate::InternalError::new_err(e.to_string()))?,
+        scenario_toml,
     };
     // Arrays are the run's own: read-only, so that a slip cannot change what the run recorded.
     for a in [&out.t, &out.step, &out.p, &out.v, &out.u, &out.u_nominal, &out.r, &out.topology] {

@@ -102,6 +102,15 @@ def test_timing_is_apart_from_the_summary(paper_run):
     assert solves * timing["mean_solve_us"] * 1e-6 <= timing["wall_time_s"]
 
 
+def test_the_summary_names_its_scenario_by_hash(paper_run):
+    # summary.json's scenario_fnv1a64 is FNV-1a 64 of the scenario.toml the run writes,
+    # computed here from its definition.
+    h = 0xCBF29CE484222325
+    for b in paper_run.scenario_toml.encode():
+        h = ((h ^ b) * 0x100000001B3) % 2**64
+    assert paper_run.summary["scenario_fnv1a64"] == f"{h:016x}"
+
+
 def test_arrays_are_read_only(paper_run):
     with pytest.raises(ValueError):
         paper_run.p[0, 0, 0] = 1.0
