@@ -127,6 +127,30 @@ fn results_do_not_depend_on_threads_or_shards() {
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o.stderr).contains("JOB_COMPLETION_INDEX=\"x\""), "{}", text(&o.stderr));
 
+    // A shard's table edited by hand after it ran: the merge refuses it, naming the shard and
+    // the file, and writes nothing.
+    for (file, edit) in [("runs.csv", 5), ("timing.csv", 2)] {
+        let edited = dir.join(format!("edited-{file}"));
+        for k in 0..4 {
+            let (from, to) = (dir.join(format!("sharded/shard-{k}-of-4")), edited.join(format!("shard-{k}-of-4")));
+            std::fs::create_dir_all(&to).unwrap();
+            for f in ["runs.csv", "timing.csv", "shard.json"] {
+                std::fs::copy(from.join(f), to.join(f)).unwrap();
+            }
+        }
+        let path = edited.join("shard-1-of-4").join(file);
+        let mut lines: Vec<String> = read(&path).lines().map(str::to_string).collect();
+        let mut cells: Vec<String> = lines[1].split(',').map(str::to_string).collect();
+        cells[edit] = "9.5".into();
+        lines[1] = cells.join(",");
+        std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+        let o = skein(&dir, &["sweep-merge", edited.to_str().unwrap()]);
+        let e = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{file}: {e}");
+        assert!(e.contains(&format!("shard-1-of-4/{file}: shard 1 of 4's {file} is not the one it wrote")), "{e}");
+        assert!(!edited.join("summary.json").exists() && !edited.join("runs.csv").exists(), "{file}: nothing written");
+    }
+
     // A missing shard: the merge names it and its runs and writes nothing.
     let partial = dir.join("partial");
     std::fs::create_dir_all(&partial).unwrap();

@@ -577,6 +577,11 @@ pub struct Manifest {
     pub shards: u64,
     /// Runs in this shard.
     pub shard_runs: u64,
+    /// FNV-1a 64 of the shard's runs.csv as written ([`skein_cli::digest`]): `sweep-merge`
+    /// refuses a runs.csv changed since.
+    pub runs_csv_fnv1a64: String,
+    /// FNV-1a 64 of the shard's timing.csv as written.
+    pub timing_csv_fnv1a64: String,
     /// The sweep.
     pub sweep: Params,
 }
@@ -609,9 +614,17 @@ pub fn write_sweep(
 pub fn write_shard(dir: &Path, shard: &Shard, params: &Params, rows: &[Row], timing: &[Timing]) -> Result<PathBuf> {
     let d = dir.join(shard.dir_name());
     std::fs::create_dir_all(&d).with_context(|| format!("cannot create output folder {}", d.display()))?;
-    atomic::write(&d.join("runs.csv"), table::runs_csv(&params.columns, rows))?;
-    atomic::write(&d.join("timing.csv"), table::timing_csv(timing))?;
-    let m = Manifest { shard: shard.k, shards: shard.n, shard_runs: rows.len() as u64, sweep: params.clone() };
+    let (runs_csv, timing_csv) = (table::runs_csv(&params.columns, rows), table::timing_csv(timing));
+    let m = Manifest {
+        shard: shard.k,
+        shards: shard.n,
+        shard_runs: rows.len() as u64,
+        runs_csv_fnv1a64: fnv1a64(runs_csv.as_bytes()),
+        timing_csv_fnv1a64: fnv1a64(timing_csv.as_bytes()),
+        sweep: params.clone(),
+    };
+    atomic::write(&d.join("runs.csv"), runs_csv)?;
+    atomic::write(&d.join("timing.csv"), timing_csv)?;
     atomic::write(&d.join("shard.json"), serde_json::to_string_pretty(&m)? + "\n")?;
     Ok(d)
 }
@@ -748,13 +761,25 @@ pub fn merge(inputs: &[PathBuf], out: Option<&Path>, allow_missing: bool) -> Res
     let mut timing: Vec<Timing> = Vec::new();
     for f in by_k.iter().flatten() {
         let (k, d) = (f.manifest.shard, &f.dir);
-        let read = |name: &str| -> Result<String> {
+        // Each table as the shard wrote it: its hash is the manifest's.
+        let read = |name: &str, want: &str| -> Result<String> {
             let p = d.join(name);
-            std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))
+            let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+            let got = fnv1a64(text.as_bytes());
+            if got != want {
+                bail!(BadScenario(format!(
+                    "{}: shard {k} of {n}'s {name} is not the one it wrote (its FNV-1a 64 is {got}, {} says {want}): \
+                     it was changed after the shard ran; rerun the shard with --shard {k}/{n}",
+                    p.display(),
+                    d.join("shard.json").display()
+                )));
+            }
+            Ok(text)
         };
-        let r = table::parse_runs_csv(&read("runs.csv")?, &params.columns, params.vary.len())
+        let m = &f.manifest;
+        let r = table::parse_runs_csv(&read("runs.csv", &m.runs_csv_fnv1a64)?, &params.columns, params.vary.len())
             .map_err(|e| bad(format!("{}: {e}", d.join("runs.csv").display())))?;
-        let t = table::parse_timing_csv(&read("timing.csv")?)
+        let t = table::parse_timing_csv(&read("timing.csv", &m.timing_csv_fnv1a64)?)
             .map_err(|e| bad(format!("{}: {e}", d.join("timing.csv").display())))?;
         let expected = Shard { k, n, from: String::new() }.indices(params.runs);
         let got: Vec<u64> = r.iter().map(|r| r.run).collect();
