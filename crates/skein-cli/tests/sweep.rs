@@ -112,7 +112,14 @@ fn results_do_not_depend_on_threads_or_shards() {
         args.extend(["--out", out, "--quiet"]);
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_skein"));
         cmd.args(&args).current_dir(&dir);
-        for v in ["SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_COUNT", "SLURM_ARRAY_TASK_MIN", "JOB_COMPLETION_INDEX"] {
+        for v in [
+            "SLURM_ARRAY_TASK_ID",
+            "SLURM_ARRAY_TASK_COUNT",
+            "SLURM_ARRAY_TASK_MIN",
+            "SLURM_ARRAY_TASK_STEP",
+            "JOB_COMPLETION_INDEX",
+            "SKEIN_SHARD_COUNT",
+        ] {
             cmd.env_remove(v);
         }
         cmd.envs(vars.iter().copied());
@@ -126,6 +133,13 @@ fn results_do_not_depend_on_threads_or_shards() {
     let o = env_sweep("bad-env", &[("JOB_COMPLETION_INDEX", "x"), ("SKEIN_SHARD_COUNT", "4")]);
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o.stderr).contains("JOB_COMPLETION_INDEX=\"x\""), "{}", text(&o.stderr));
+    // Slurm's and Kubernetes' variables at once: refused, naming both, before anything runs.
+    let both = [slurm[0], slurm[1], ("JOB_COMPLETION_INDEX", "2"), ("SKEIN_SHARD_COUNT", "4")];
+    let o = env_sweep("both", &both);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o.stderr));
+    let e = text(&o.stderr);
+    assert!(e.contains("SLURM_ARRAY_TASK_ID=\"11\"") && e.contains("JOB_COMPLETION_INDEX=\"2\""), "{e}");
+    assert!(!dir.join("both").exists(), "nothing written");
 
     // A shard's table edited by hand after it ran: the merge refuses it, naming the shard and
     // the file, and writes nothing.

@@ -510,8 +510,19 @@ pub fn parse_shard(s: &str) -> std::result::Result<(u64, u64), String> {
 /// - a Kubernetes Indexed Job: `JOB_COMPLETION_INDEX` of `SKEIN_SHARD_COUNT` (Kubernetes sets
 ///   the index only; set the count to the Job's `completions`).
 ///
-/// `None` when neither is set. A bad value is an error naming the variable.
+/// `None` when neither is set. A bad value is an error naming the variable, and so are both
+/// kinds at once (which would be a guess): `SLURM_ARRAY_TASK_ID` with `JOB_COMPLETION_INDEX`
+/// or `SKEIN_SHARD_COUNT`.
 pub fn shard_from_env(get: impl Fn(&str) -> Option<String>) -> std::result::Result<Option<Shard>, String> {
+    let slurm = get("SLURM_ARRAY_TASK_ID");
+    let k8s = ["JOB_COMPLETION_INDEX", "SKEIN_SHARD_COUNT"].into_iter().find_map(|v| get(v).map(|x| (v, x)));
+    if let (Some(id), Some((var, value))) = (&slurm, &k8s) {
+        return Err(format!(
+            "both a Slurm array task (SLURM_ARRAY_TASK_ID={id:?}) and a Kubernetes Indexed Job ({var}={value:?}) \
+             are in the environment: which shard to run would be a guess; unset the variables of the one this \
+             is not, or pass --shard K/N"
+        ));
+    }
     let int = |name: &str| -> std::result::Result<Option<u64>, String> {
         match get(name) {
             None => Ok(None),
@@ -909,6 +920,17 @@ mod tests {
         assert!(
             e(&[("JOB_COMPLETION_INDEX", "0"), ("SKEIN_SHARD_COUNT", "-1")]).starts_with("SKEIN_SHARD_COUNT=\"-1\"")
         );
+        // Both kinds at once: refused, naming both variables.
+        for k8s in ["JOB_COMPLETION_INDEX", "SKEIN_SHARD_COUNT"] {
+            let pairs: &'static [(&'static str, &'static str)] = match k8s {
+                "JOB_COMPLETION_INDEX" => {
+                    &[("SLURM_ARRAY_TASK_ID", "1"), ("SLURM_ARRAY_TASK_COUNT", "4"), ("JOB_COMPLETION_INDEX", "2")]
+                }
+                _ => &[("SLURM_ARRAY_TASK_ID", "1"), ("SLURM_ARRAY_TASK_COUNT", "4"), ("SKEIN_SHARD_COUNT", "4")],
+            };
+            let msg = e(pairs);
+            assert!(msg.contains("SLURM_ARRAY_TASK_ID=\"1\"") && msg.contains(&format!("{k8s}=")), "{msg}");
+        }
         assert_eq!(parse_shard("1/4"), Ok((1, 4)));
         assert!(parse_shard("4/4").is_err() && parse_shard("1").is_err() && parse_shard("a/2").is_err());
         assert_eq!(Shard { k: 1, n: 4, from: String::new() }.indices(10), vec![1, 5, 9]);
