@@ -42,12 +42,16 @@ const ALIASES: &[(&str, &str)] = &[
 /// the nominal input, which the caller gives here). With `capture=True` every QP the filter hands its solver is kept for `info.qps`.
 ///
 /// The filter keeps solver warm starts between calls (`reset()` clears them): call it once per
-/// step of one simulation.
-#[pyclass(module = "skein._skein")]
+/// step of one simulation. One filter may be shared by several threads: its calls take turns
+/// (a lock inside the filter, taken with the GIL released, so that a call waiting for it lets
+/// every other thread run), and each call sees the warm starts the call before it left — so
+/// threads that interleave steps of different simulations should each have their own filter.
+#[pyclass(module = "skein._skein", frozen)]
 pub struct SafetyFilter {
     filter: skein::safety::SafetyFilter,
-    // A Mutex only to make the class Sync (PyO3 requires it); calls take `&mut self` and reach
-    // the state through `get_mut`, without locking.
+    // The solver workspace and warm starts, one call at a time. Locked only with the GIL
+    // released (`compute`): a thread holding the GIL never waits for it, so no call can
+    // deadlock against another thread that needs the GIL.
     state: Mutex<FilterState>,
     n: usize,
     dt: f64,
@@ -140,6 +144,13 @@ impl SafetyFilter {
         if n_agents == 0 {
             return Err(PyValueError::new_err("n_agents must be at least 1"));
         }
+        // The limit a scenario's validation holds swarms to: the workspace is sized to N.
+        let most = skein::scenario::Limits::default().max_agents;
+        if n_agents > most {
+            return Err(PyValueError::new_err(format!(
+                "n_agents = {n_agents}: at most {most} agents (the limit a scenario's validation sets)"
+            )));
+        }
         if !(dt.is_finite() && dt > 0.0) {
             return Err(PyValueError::new_err(format!("dt = {dt} s: must be a positive number of seconds")));
         }
@@ -197,7 +208,7 @@ impl SafetyFilter {
     /// converted first. The GIL is released while the QP is solved.
     #[pyo3(signature = (p, v, u_nominal, out = None))]
     fn filter<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         p: &Bound<'py, PyAny>,
         v: &Bound<'py, PyAny>,
@@ -226,25 +237,32 @@ impl SafetyFilter {
             )));
         }
         let u: &mut [Vec3] = bytemuck::cast_slice_mut(rw.as_slice_mut().expect("checked C-contiguous"));
-        let state = self.state.get_mut().unwrap_or_else(PoisonError::into_inner);
-        let (filter, dt) = (&self.filter, self.dt);
-        let step = compute(py, || filter.apply(ps, vs, us, dt, state, u))?;
-        let mut relaxed = Vec::new();
-        state.for_each_relaxed(|i| relaxed.push(i));
-        let info = FilterInfo {
-            step,
-            relaxed,
-            modification: u.iter().zip(us).map(|(a, b)| (a - b).norm()).collect(),
-            blockers: state.blockers.clone(),
-            qps: if self.capture { state.take_captured_by_agent() } else { Vec::new() },
-        };
+        let (filter, dt, capture, lock) = (&self.filter, self.dt, self.capture, &self.state);
+        // The lock is taken, and what the call reports read from the state, with the GIL
+        // released: calls from several threads take turns without blocking the interpreter.
+        let info = compute(py, || {
+            let mut state = lock.lock().unwrap_or_else(PoisonError::into_inner);
+            let step = filter.apply(ps, vs, us, dt, &mut state, u);
+            let mut relaxed = Vec::new();
+            state.for_each_relaxed(|i| relaxed.push(i));
+            FilterInfo {
+                step,
+                relaxed,
+                modification: u.iter().zip(us).map(|(a, b)| (a - b).norm()).collect(),
+                blockers: state.blockers.clone(),
+                qps: if capture { state.take_captured_by_agent() } else { Vec::new() },
+            }
+        })?;
         drop(rw);
         Ok((target, info))
     }
 
-    /// Forgets the solvers' warm starts and the last blockers (a new simulation).
-    fn reset(&mut self) {
-        self.state = Mutex::new(fresh_state(&self.filter, self.n, self.capture));
+    /// Forgets the solvers' warm starts and the last blockers (a new simulation). Waits for a
+    /// call in progress on another thread to finish.
+    fn reset(&self, py: Python<'_>) -> PyResult<()> {
+        let fresh = fresh_state(&self.filter, self.n, self.capture);
+        let lock = &self.state;
+        compute(py, move || *lock.lock().unwrap_or_else(PoisonError::into_inner) = fresh)
     }
 
     /// Number of agents N.
@@ -269,8 +287,9 @@ impl SafetyFilter {
     }
     /// The QP solver's name.
     #[getter]
-    fn solver(&self) -> &'static str {
-        self.state.lock().unwrap_or_else(PoisonError::into_inner).solver_name()
+    fn solver(&self, py: Python<'_>) -> PyResult<&'static str> {
+        let lock = &self.state;
+        compute(py, || lock.lock().unwrap_or_else(PoisonError::into_inner).solver_name())
     }
 
     fn __repr__(&self, py: Python<'_>) -> PyResult<String> {

@@ -3,6 +3,10 @@ says so), and it is the engine's own filter."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import threading
+
 import numpy as np
 import pytest
 
@@ -232,3 +236,61 @@ def test_bad_settings_name_the_key():
     s = f.settings
     assert (s["gamma"], s["safety_distance_m"], s["mode"], s["accel_max"]) == (3.0, 1.5, "decentralized", 4.0)
 
+
+def test_more_agents_than_a_scenario_may_have_is_a_clear_error():
+    # SafetyFilter(10**12) asked for a 24 TB workspace and aborted the interpreter (issue 23).
+    with pytest.raises(ValueError, match=r"^n_agents = 1000000000000: at most 100000 agents \(the limit"):
+        skein.SafetyFilter(10**12, dt=0.01)
+    with pytest.raises(ValueError, match=r"n_agents = 100001: at most 100000 agents"):
+        skein.SafetyFilter(100_001)
+    with pytest.raises(OverflowError):
+        skein.SafetyFilter(10**30)  # beyond a machine integer: Python's own error
+    assert skein.SafetyFilter(100_000, mode="decentralized").n_agents == 100_000
+    # And in a process of its own: an exception, not an abort (exit 134).
+    p = subprocess.run(
+        [sys.executable, "-c", "import skein; skein.SafetyFilter(10**12, dt=0.01)"], capture_output=True, text=True
+    )
+    assert p.returncode == 1 and "ValueError: n_agents = 1000000000000" in p.stderr, (p.returncode, p.stderr)
+
+
+def grid_swarm(n):
+    p = np.stack(np.meshgrid(*[np.arange(4)] * 3), -1).reshape(-1, 3)[:n] * 2.2
+    v = np.random.default_rng(0).normal(size=(n, 3))
+    return p, v
+
+
+def test_one_filter_shared_by_threads_takes_turns():
+    # 40 threads on one filter raised RuntimeError('Already borrowed') (issue 23). Now the calls
+    # take turns, and each gives the answer a filter of its own gives for the same input.
+    n = 50
+    p, v = grid_swarm(n)
+    inputs = [np.random.default_rng(k).normal(size=(n, 3)) * 5 for k in range(8)]
+    expected = []
+    for uh in inputs:
+        u, info = skein.SafetyFilter(n, dt=0.01, mode="centralized").filter(p, v, uh)
+        expected.append(u)
+    assert any(np.abs(u - uh).max() > 1e-6 for u, uh in zip(expected, inputs)), "the filter acts on these inputs"
+    shared = skein.SafetyFilter(n, dt=0.01, mode="centralized")
+    errors, worst = [], []
+
+    def work(t):
+        try:
+            for c in range(20):
+                k = (t + c) % len(inputs)
+                u, _ = shared.filter(p, v, inputs[k])
+                worst.append(np.abs(u - expected[k]).max())
+                if c == 10 and t % 8 == 0:
+                    shared.reset()
+                assert shared.solver == "dual-active-set"
+        except Exception as e:  # noqa: BLE001 - every failure is reported below
+            errors.append(repr(e))
+
+    threads = [threading.Thread(target=work, args=(t,)) for t in range(40)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    assert len(worst) == 40 * 20
+    # Warm starts from the call before change the path to the optimum, not the optimum.
+    assert max(worst) <= 1e-9

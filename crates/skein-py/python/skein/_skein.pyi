@@ -134,7 +134,12 @@ class FilterInfo:
         """With capture=True: the QPs solved (agent, G, h, target, weights, lower, upper)."""
 
 class SafetyFilter:
-    """The CBF-QP safety filter for a swarm of `n_agents` double integrators."""
+    """The CBF-QP safety filter for a swarm of `n_agents` double integrators (1 to 100 000, the
+    limit a scenario's validation sets; more raises ValueError).
+
+    A filter may be shared by threads: its calls take turns (a lock taken with the GIL
+    released), each seeing the warm starts the one before left. Give each simulation its own
+    filter."""
 
     def __init__(self, n_agents: int, dt: float = 0.01, capture: bool = False, **settings: Any) -> None: ...
     @staticmethod
