@@ -28,11 +28,9 @@ fn short_scenario(dir: &Path) -> PathBuf {
     path
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("skein-sweep-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh temporary folder, removed when dropped — also when the test fails.
+fn tmp(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new().prefix(&format!("skein-sweep-test-{name}-")).tempdir().unwrap()
 }
 
 fn ok(o: &Output) {
@@ -59,7 +57,8 @@ fn sweep(dir: &Path, scenario: &Path, out: &str, extra: &[&str]) -> Output {
 
 #[test]
 fn results_do_not_depend_on_threads_or_shards() {
-    let dir = tmp("shards");
+    let tmpdir = tmp("shards");
+    let dir = tmpdir.path().to_path_buf();
     let sc = short_scenario(&dir);
     ok(&sweep(&dir, &sc, "one", &["--threads", "1"]));
     ok(&sweep(&dir, &sc, "two", &["--threads", "2"]));
@@ -113,7 +112,14 @@ fn results_do_not_depend_on_threads_or_shards() {
         args.extend(["--out", out, "--quiet"]);
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_skein"));
         cmd.args(&args).current_dir(&dir);
-        for v in ["SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_COUNT", "SLURM_ARRAY_TASK_MIN", "JOB_COMPLETION_INDEX"] {
+        for v in [
+            "SLURM_ARRAY_TASK_ID",
+            "SLURM_ARRAY_TASK_COUNT",
+            "SLURM_ARRAY_TASK_MIN",
+            "SLURM_ARRAY_TASK_STEP",
+            "JOB_COMPLETION_INDEX",
+            "SKEIN_SHARD_COUNT",
+        ] {
             cmd.env_remove(v);
         }
         cmd.envs(vars.iter().copied());
@@ -127,6 +133,37 @@ fn results_do_not_depend_on_threads_or_shards() {
     let o = env_sweep("bad-env", &[("JOB_COMPLETION_INDEX", "x"), ("SKEIN_SHARD_COUNT", "4")]);
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o.stderr).contains("JOB_COMPLETION_INDEX=\"x\""), "{}", text(&o.stderr));
+    // Slurm's and Kubernetes' variables at once: refused, naming both, before anything runs.
+    let both = [slurm[0], slurm[1], ("JOB_COMPLETION_INDEX", "2"), ("SKEIN_SHARD_COUNT", "4")];
+    let o = env_sweep("both", &both);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o.stderr));
+    let e = text(&o.stderr);
+    assert!(e.contains("SLURM_ARRAY_TASK_ID=\"11\"") && e.contains("JOB_COMPLETION_INDEX=\"2\""), "{e}");
+    assert!(!dir.join("both").exists(), "nothing written");
+
+    // A shard's table edited by hand after it ran: the merge refuses it, naming the shard and
+    // the file, and writes nothing.
+    for (file, edit) in [("runs.csv", 5), ("timing.csv", 2)] {
+        let edited = dir.join(format!("edited-{file}"));
+        for k in 0..4 {
+            let (from, to) = (dir.join(format!("sharded/shard-{k}-of-4")), edited.join(format!("shard-{k}-of-4")));
+            std::fs::create_dir_all(&to).unwrap();
+            for f in ["runs.csv", "timing.csv", "shard.json"] {
+                std::fs::copy(from.join(f), to.join(f)).unwrap();
+            }
+        }
+        let path = edited.join("shard-1-of-4").join(file);
+        let mut lines: Vec<String> = read(&path).lines().map(str::to_string).collect();
+        let mut cells: Vec<String> = lines[1].split(',').map(str::to_string).collect();
+        cells[edit] = "9.5".into();
+        lines[1] = cells.join(",");
+        std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+        let o = skein(&dir, &["sweep-merge", edited.to_str().unwrap()]);
+        let e = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{file}: {e}");
+        assert!(e.contains(&format!("shard-1-of-4/{file}: shard 1 of 4's {file} is not the one it wrote")), "{e}");
+        assert!(!edited.join("summary.json").exists() && !edited.join("runs.csv").exists(), "{file}: nothing written");
+    }
 
     // A missing shard: the merge names it and its runs and writes nothing.
     let partial = dir.join("partial");
@@ -165,7 +202,6 @@ fn results_do_not_depend_on_threads_or_shards() {
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o.stderr).contains("shards of different sweeps: base_seed: 42 vs 43"), "{}", text(&o.stderr));
     assert!(!dir.join("mixed").exists());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The raw text of `"key": VALUE` in a JSON file.
@@ -176,7 +212,8 @@ fn json_raw(json: &str, key: &str) -> String {
 
 #[test]
 fn run_i_is_skein_run_with_run_is_seed() {
-    let dir = tmp("seed");
+    let tmpdir = tmp("seed");
+    let dir = tmpdir.path().to_path_buf();
     let sc = short_scenario(&dir);
     ok(&skein(&dir, &["sweep", sc.to_str().unwrap(), "--runs", "3", "--seed", "5", "--out", "s", "--quiet"]));
     let runs = read(&dir.join("s/runs.csv"));
@@ -196,12 +233,12 @@ fn run_i_is_skein_run_with_run_is_seed() {
         assert_eq!(json_raw(&summary, "min_distance_m"), min_d, "run {i} (seed {seed})");
     }
     assert!(distinct.len() > 1, "the seed changes the random switching, so the runs differ: {runs}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn bad_vary_arguments_fail_before_any_run() {
-    let dir = tmp("bad");
+    let tmpdir = tmp("bad");
+    let dir = tmpdir.path().to_path_buf();
     let sc = short_scenario(&dir);
     let scs = sc.to_str().unwrap();
     let fail = |vary: &str| {
@@ -285,5 +322,4 @@ fn bad_vary_arguments_fail_before_any_run() {
             "--quiet",
         ],
     ));
-    let _ = std::fs::remove_dir_all(&dir);
 }

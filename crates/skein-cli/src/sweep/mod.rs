@@ -32,6 +32,7 @@ use serde::{Deserialize, Serialize};
 use skein::builtin::GENERATED;
 use skein::scenario::{KeyPath, PathSeg, Scenario};
 use skein::sim::{NoObserver, System};
+use skein_cli::digest::fnv1a64;
 use skein_cli::load::{self, BadScenario, Overrides, Rejected};
 use skein_cli::{atomic, errln};
 use std::path::{Path, PathBuf};
@@ -72,17 +73,6 @@ fn splitmix64_mix(mut z: u64) -> u64 {
 pub fn run_seed(base: u64, i: u64) -> u64 {
     let state = base.wrapping_add(i.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
     splitmix64_mix(state) >> 1
-}
-
-/// FNV-1a (64 bits) of `bytes`, as 16 hex digits: identifies the scenario text of a sweep (an
-/// identity check between shards, not a security measure).
-pub fn fnv1a64(bytes: &[u8]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in bytes {
-        h ^= *b as u64;
-        h = h.wrapping_mul(0x0000_0100_0000_01B3);
-    }
-    format!("{h:016x}")
 }
 
 /// What defines a sweep: the same in every shard of it, in summary.json and in shard.json.
@@ -520,8 +510,19 @@ pub fn parse_shard(s: &str) -> std::result::Result<(u64, u64), String> {
 /// - a Kubernetes Indexed Job: `JOB_COMPLETION_INDEX` of `SKEIN_SHARD_COUNT` (Kubernetes sets
 ///   the index only; set the count to the Job's `completions`).
 ///
-/// `None` when neither is set. A bad value is an error naming the variable.
+/// `None` when neither is set. A bad value is an error naming the variable, and so are both
+/// kinds at once (which would be a guess): `SLURM_ARRAY_TASK_ID` with `JOB_COMPLETION_INDEX`
+/// or `SKEIN_SHARD_COUNT`.
 pub fn shard_from_env(get: impl Fn(&str) -> Option<String>) -> std::result::Result<Option<Shard>, String> {
+    let slurm = get("SLURM_ARRAY_TASK_ID");
+    let k8s = ["JOB_COMPLETION_INDEX", "SKEIN_SHARD_COUNT"].into_iter().find_map(|v| get(v).map(|x| (v, x)));
+    if let (Some(id), Some((var, value))) = (&slurm, &k8s) {
+        return Err(format!(
+            "both a Slurm array task (SLURM_ARRAY_TASK_ID={id:?}) and a Kubernetes Indexed Job ({var}={value:?}) \
+             are in the environment: which shard to run would be a guess; unset the variables of the one this \
+             is not, or pass --shard K/N"
+        ));
+    }
     let int = |name: &str| -> std::result::Result<Option<u64>, String> {
         match get(name) {
             None => Ok(None),
@@ -587,6 +588,11 @@ pub struct Manifest {
     pub shards: u64,
     /// Runs in this shard.
     pub shard_runs: u64,
+    /// FNV-1a 64 of the shard's runs.csv as written ([`skein_cli::digest`]): `sweep-merge`
+    /// refuses a runs.csv changed since.
+    pub runs_csv_fnv1a64: String,
+    /// FNV-1a 64 of the shard's timing.csv as written.
+    pub timing_csv_fnv1a64: String,
     /// The sweep.
     pub sweep: Params,
 }
@@ -619,9 +625,17 @@ pub fn write_sweep(
 pub fn write_shard(dir: &Path, shard: &Shard, params: &Params, rows: &[Row], timing: &[Timing]) -> Result<PathBuf> {
     let d = dir.join(shard.dir_name());
     std::fs::create_dir_all(&d).with_context(|| format!("cannot create output folder {}", d.display()))?;
-    atomic::write(&d.join("runs.csv"), table::runs_csv(&params.columns, rows))?;
-    atomic::write(&d.join("timing.csv"), table::timing_csv(timing))?;
-    let m = Manifest { shard: shard.k, shards: shard.n, shard_runs: rows.len() as u64, sweep: params.clone() };
+    let (runs_csv, timing_csv) = (table::runs_csv(&params.columns, rows), table::timing_csv(timing));
+    let m = Manifest {
+        shard: shard.k,
+        shards: shard.n,
+        shard_runs: rows.len() as u64,
+        runs_csv_fnv1a64: fnv1a64(runs_csv.as_bytes()),
+        timing_csv_fnv1a64: fnv1a64(timing_csv.as_bytes()),
+        sweep: params.clone(),
+    };
+    atomic::write(&d.join("runs.csv"), runs_csv)?;
+    atomic::write(&d.join("timing.csv"), timing_csv)?;
     atomic::write(&d.join("shard.json"), serde_json::to_string_pretty(&m)? + "\n")?;
     Ok(d)
 }
@@ -758,13 +772,25 @@ pub fn merge(inputs: &[PathBuf], out: Option<&Path>, allow_missing: bool) -> Res
     let mut timing: Vec<Timing> = Vec::new();
     for f in by_k.iter().flatten() {
         let (k, d) = (f.manifest.shard, &f.dir);
-        let read = |name: &str| -> Result<String> {
+        // Each table as the shard wrote it: its hash is the manifest's.
+        let read = |name: &str, want: &str| -> Result<String> {
             let p = d.join(name);
-            std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))
+            let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
+            let got = fnv1a64(text.as_bytes());
+            if got != want {
+                bail!(BadScenario(format!(
+                    "{}: shard {k} of {n}'s {name} is not the one it wrote (its FNV-1a 64 is {got}, {} says {want}): \
+                     it was changed after the shard ran; rerun the shard with --shard {k}/{n}",
+                    p.display(),
+                    d.join("shard.json").display()
+                )));
+            }
+            Ok(text)
         };
-        let r = table::parse_runs_csv(&read("runs.csv")?, &params.columns, params.vary.len())
+        let m = &f.manifest;
+        let r = table::parse_runs_csv(&read("runs.csv", &m.runs_csv_fnv1a64)?, &params.columns, params.vary.len())
             .map_err(|e| bad(format!("{}: {e}", d.join("runs.csv").display())))?;
-        let t = table::parse_timing_csv(&read("timing.csv")?)
+        let t = table::parse_timing_csv(&read("timing.csv", &m.timing_csv_fnv1a64)?)
             .map_err(|e| bad(format!("{}: {e}", d.join("timing.csv").display())))?;
         let expected = Shard { k, n, from: String::new() }.indices(params.runs);
         let got: Vec<u64> = r.iter().map(|r| r.run).collect();
@@ -894,6 +920,17 @@ mod tests {
         assert!(
             e(&[("JOB_COMPLETION_INDEX", "0"), ("SKEIN_SHARD_COUNT", "-1")]).starts_with("SKEIN_SHARD_COUNT=\"-1\"")
         );
+        // Both kinds at once: refused, naming both variables.
+        for k8s in ["JOB_COMPLETION_INDEX", "SKEIN_SHARD_COUNT"] {
+            let pairs: &'static [(&'static str, &'static str)] = match k8s {
+                "JOB_COMPLETION_INDEX" => {
+                    &[("SLURM_ARRAY_TASK_ID", "1"), ("SLURM_ARRAY_TASK_COUNT", "4"), ("JOB_COMPLETION_INDEX", "2")]
+                }
+                _ => &[("SLURM_ARRAY_TASK_ID", "1"), ("SLURM_ARRAY_TASK_COUNT", "4"), ("SKEIN_SHARD_COUNT", "4")],
+            };
+            let msg = e(pairs);
+            assert!(msg.contains("SLURM_ARRAY_TASK_ID=\"1\"") && msg.contains(&format!("{k8s}=")), "{msg}");
+        }
         assert_eq!(parse_shard("1/4"), Ok((1, 4)));
         assert!(parse_shard("4/4").is_err() && parse_shard("1").is_err() && parse_shard("a/2").is_err());
         assert_eq!(Shard { k: 1, n: 4, from: String::new() }.indices(10), vec![1, 5, 9]);
