@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import skein
-from cbf_rows import pair_rows, worst_violation
+from cbf_rows import hold_min_distance, hold_rate, pair_rows, worst_violation
 from conftest import import_or_missing
 
 
@@ -108,7 +108,7 @@ def test_captured_qps_are_the_rows(paper, paper_run, active_steps):
     assert qp["agent"] is None and qp["G"].shape[1] == 3 * paper.agents
     assert np.array_equal(qp["target"], uh.reshape(-1))
     rows, rhs = pair_rows(p, v, 2.0, 2.0, paper.dt)
-    # The same rows, in the same order (the pairs i < j, τ = 0 then dt).
+    # The same rows, in the same order (the pairs i < j; the sample row, then the hold rows).
     assert np.allclose(qp["G"], rows, rtol=1e-12, atol=1e-12) and np.allclose(qp["h"], rhs, rtol=1e-12, atol=1e-12)
     assert (qp["G"] @ u.reshape(-1) - qp["h"]).max() <= 1e-9 * max(1.0, np.abs(qp["h"]).max())
 
@@ -134,33 +134,88 @@ def random_swarm(rng, n, spread, speed):
     return p, v
 
 
-@pytest.mark.parametrize("mode", ["centralized", "decentralized"])
-def test_random_swarms_satisfy_every_row_or_say_why(mode, request):
+@pytest.mark.parametrize(
+    "mode, share_rule, gamma, dt",
+    [
+        ("centralized", None, 1.5, 0.02),
+        ("decentralized", "fixed", 1.5, 0.02),
+        ("decentralized", "brake", 1.5, 0.02),
+        # γ·dt = 0.78: the hold rate γ_h = 7 /s is below γ, and the brake split's fallback
+        # −2γ_h·v must still meet every row (issue 23: it used to relax the end-of-hold rows).
+        ("decentralized", "brake", 15.6, 0.05),
+        ("centralized", None, 15.6, 0.05),
+    ],
+)
+def test_random_swarms_satisfy_every_row_or_say_why(mode, share_rule, gamma, dt, request):
     # The second solver checks the joint QP's optimum (centralized only).
     cvxopt_filter = request.getfixturevalue("cvxopt_filter") if mode == "centralized" else None
     rng = np.random.default_rng(7)
-    gamma, ds, dt = 1.5, 1.0, 0.02
-    checked = 0
+    ds = 1.0
+    gh = hold_rate(gamma, dt)
+    checked = in_safe_set = 0
     for trial in range(60):
         n = int(rng.integers(2, 9))
         p, v = random_swarm(rng, n, 3.0, 2.0)
         rows, rhs = pair_rows(p, v, gamma, ds, dt)
-        if (np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(n) * 9).min() < ds:
+        dist = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(n) * 9
+        if dist.min() < ds:
             continue  # outside the safe set: no barrier promises anything there
         uh = rng.normal(0, 3, (n, 3))
-        f = skein.SafetyFilter(n, dt=dt, gamma=gamma, safety_distance=ds, mode=mode)
+        extra = {} if share_rule is None else {"share_rule": share_rule}
+        f = skein.SafetyFilter(n, dt=dt, gamma=gamma, safety_distance=ds, mode=mode, **extra)
         u, info = f.filter(p, v, uh)
         if info.infeasible or info.failed:
             assert info.relaxed and info.max_slack > 0
             continue
         checked += 1
+        # Each agent keeps its share of every pair's bound; together they keep the pair's rows.
+        assert worst_violation(u, rows, rhs) <= 1e-9
         if mode == "centralized":
-            assert worst_violation(u, rows, rhs) <= 1e-9
             assert np.abs(u - cvxopt_filter(uh, rows, rhs)).max() <= 1e-6
-        else:
-            # Each agent keeps its share of every pair's bound; together they keep the pair's row.
-            assert worst_violation(u, rows, rhs) <= 1e-9
+        # From the safe set {h ≥ 0, ḣ + γ_h·h ≥ 0}, every pair stays D_s apart over the hold.
+        pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+        psi = [2 * (p[i] - p[j]) @ (v[i] - v[j]) + gh * (dist[i, j] ** 2 - ds * ds) for i, j in pairs]
+        if min(psi) >= 0:
+            in_safe_set += 1
+            for i, j in pairs:
+                d = hold_min_distance(p[i] - p[j], v[i] - v[j], u[i] - u[j], dt)
+                assert d >= ds - 1e-9, (trial, i, j, d)
     assert checked >= 30
+    assert in_safe_set >= 5
+
+
+def test_the_brake_split_at_large_gamma_and_dt_meets_the_rows():
+    # The state of ../shared/repro/python/brake_filter_rows.py (issue 23): three agents closing
+    # at up to 26 m/s, γ = 15.6 /s, dt = 0.05 s. Decentralized with brake shares the filter used
+    # to relax the end-of-hold rows its fallback missed and say nothing; now its answer meets
+    # every row of model §7.1, or the step says it was infeasible.
+    kw = {"dt": 0.05, "gamma": 15.56740484010374, "safety_distance": 2.241566672946857}
+    p = np.array(
+        [
+            [-1.6104227771056305, -0.9361775195259422, -1.3738433428739814],
+            [-0.039202706041617144, 0.2980089837249585, 1.1896622764506244],
+            [0.19198594235934419, -2.877588098472022, 0.39551284615298893],
+        ]
+    )
+    v = np.array(
+        [
+            [12.085762881166854, -3.5341563079568123, 19.715357295193588],
+            [-8.18420551713536, -10.687777459924664, -21.905871585702815],
+            [5.545252859307487, 15.698369908086763, -11.787032757369367],
+        ]
+    )
+    u0 = np.array(
+        [
+            [-8.20502671021288, 5.187036312973463, 23.674423589387374],
+            [-8.519588488291184, 0.6597328134999693, 8.695242101400503],
+            [0.3498817525724145, -0.17525291860059025, 2.410428023328687],
+        ]
+    )
+    rows, rhs = pair_rows(p, v, kw["gamma"], kw["safety_distance"], kw["dt"])
+    for mode, extra in [("decentralized", {"share_rule": "brake"}), ("centralized", {})]:
+        f = skein.SafetyFilter(3, mode=mode, **kw, **extra)
+        u, info = f.filter(p, v, u0)
+        assert info.infeasible or worst_violation(u, rows, rhs) <= 1e-9, (mode, worst_violation(u, rows, rhs))
 
 
 def test_infeasible_is_reported_not_hidden():

@@ -52,16 +52,12 @@ pub fn speed_pull(u: Vec3, f: Vec3, v: Vec3, dt: f64, vmax: f64) -> f64 {
 
 impl SafetySettings {
     /// The fallback at velocity `v` (m/s) for the speed step (m/s²): `backup` (the backup
-    /// barrier's braking input, −a·v̂) if given, held no longer than stopping takes
-    /// (‖backup‖ ≤ ‖v‖/dt, so that it never reverses the agent), else the braking fallback −κ·v
-    /// at step `dt` (s) (κ·dt ≤ 0.7); either clipped to the box |u|∞ ≤ `box_bound`. Each keeps
-    /// ‖v + f·dt‖ ≤ ‖v‖.
+    /// barrier's braking input −a·v̂, which meets every one of its rows) if given, else the
+    /// braking fallback −κ·v at step `dt` (s); either clipped to the box |u|∞ ≤ `box_bound`.
+    /// −κ·v keeps ‖v + f·dt‖ ≤ ‖v‖ (κ·dt ≤ 0.7); −a·v̂ held for a whole hold may reverse a slow
+    /// agent, to at most a·dt: with the backup barrier the limit holds up to max(v_max, a·dt).
     pub(super) fn speed_fallback(&self, v: Vec3, backup: Option<Vec3>, dt: f64, box_bound: f64) -> Vec3 {
-        let f = match backup {
-            Some(b) if dt > 0.0 && b.norm() * dt > v.norm() => b * (v.norm() / (b.norm() * dt)),
-            Some(b) => b,
-            None => v * -self.fallback_rate(dt),
-        };
+        let f = backup.unwrap_or(v * -self.fallback_rate(dt));
         f.map(|x| x.clamp(-box_bound, box_bound))
     }
 }

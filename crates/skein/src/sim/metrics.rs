@@ -99,8 +99,9 @@ pub enum ViolationCause {
     /// A QP of an agent involved (any agent, with the centralized filter) was infeasible and
     /// relaxed, or failed, during the episode or in the lookback before it.
     InfeasibleQp,
-    /// No QP was relaxed, the sensing range is finite and the sensing-speed limit is off: a
-    /// pair was first sensed closing too fast for its barrier (see
+    /// No QP was relaxed, the sensing range is finite and no sensing-speed cap holds the
+    /// agents (the limit is off, or the range is too short for any speed at this step): a pair
+    /// was first sensed closing too fast for its barrier (see
     /// [`SafetySettings::sensing_speed_cap`]).
     SensedTooLate,
     /// No QP was relaxed, and the world perturbs what the filter assumes (model §9):
@@ -326,7 +327,9 @@ impl Metrics {
     pub fn new(windows: &[[f64; 2]], safety: &SafetySettings, cbf: bool, n: usize, dt: f64, perturbed: bool) -> Self {
         let env = environment(safety);
         let env_len = env.len();
-        let sensing_unlimited_speed = safety.sensing_range_m.is_some() && !safety.sensing_speed_limit;
+        // The range has no speed cap: turned off, or too short for any speed at this step.
+        let sensing_unlimited_speed =
+            safety.sensing_range_m.is_some() && (!safety.sensing_speed_limit || safety.sensing_speed_cap(dt).is_none());
         Self {
             grid: SpatialGrid::new(),
             last_min: f64::INFINITY,
