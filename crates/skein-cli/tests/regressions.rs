@@ -1,4 +1,4 @@
-//! Regression tests named after what broke: the reproducers of issue 11 (copied into
+//! Regression tests named after what broke: the reproducers of issues 11 and 23 (copied into
 //! tests/regressions/, each with its own `description` of what it showed), run through the
 //! binary as a user would. Every one must either fly with no violation or report each
 //! violation with its cause, never fly away, and never end in a summary that lies.
@@ -13,18 +13,25 @@ fn file(name: &str) -> PathBuf {
 
 /// Runs `name` (its text changed by `edit`) in a temp folder; returns the output and summary.
 fn run(name: &str, edit: impl Fn(String) -> String) -> (Output, Value) {
+    run_keeping(name, edit, None)
+}
+
+/// [`run`], writing `trajectory.csv` into `keep` (a folder) when given.
+fn run_keeping(name: &str, edit: impl Fn(String) -> String, keep: Option<&Path>) -> (Output, Value) {
     let tmp = tempfile::tempdir().unwrap();
     let text = edit(std::fs::read_to_string(file(name)).unwrap());
     std::fs::write(tmp.path().join("s.toml"), text).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_skein"))
-        .args(["run", "s.toml", "--quiet", "--no-trajectory", "--no-figures", "--out", "o"])
-        .current_dir(tmp.path())
-        .output()
-        .unwrap();
+    let mut args = vec!["run", "s.toml", "--quiet", "--no-figures", "--out"];
+    let out_dir = keep.map_or("o".to_string(), |k| k.to_str().unwrap().to_string());
+    args.push(&out_dir);
+    if keep.is_none() {
+        args.push("--no-trajectory");
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_skein")).args(&args).current_dir(tmp.path()).output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!stderr.contains("panicked"), "{name}: {stderr}");
-    let text =
-        std::fs::read_to_string(tmp.path().join("o/summary.json")).unwrap_or_else(|e| panic!("{name}: {e}: {stderr}"));
+    let text = std::fs::read_to_string(tmp.path().join(&out_dir).join("summary.json"))
+        .unwrap_or_else(|e| panic!("{name}: {e}: {stderr}"));
     (out, serde_json::from_str(&text).unwrap())
 }
 
@@ -52,7 +59,10 @@ fn honest(name: &str, s: &Value) {
     for e in episodes {
         assert_ne!(e["cause"], "unexplained", "{name}: {e}");
     }
-    if s["status"] == "completed" {
+    // A worst agent the summary names as held back at the end (by another agent, a speed
+    // limit, the box, …) is explained: a lag, not a fly-away.
+    let held = !s["end"]["agents"][0]["held_by"].is_null();
+    if s["status"] == "completed" && !held {
         assert!(f(&s["final_tracking_error_m"]) < 100.0, "{name}: flies away: {s}");
     }
 }
@@ -198,4 +208,67 @@ fn second_order_with_a_box_warns_and_explains() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("cbf = \"braking\""));
     assert!(s["violations"].as_u64().unwrap() > 0);
     assert!(episodes_caused_by(&s, "infeasible-qp"), "{s}");
+}
+
+/// Issue 23: six random scenarios in the configurations the README calls guaranteed collided,
+/// slipped between samples or broke a speed limit — a standing start 2000 m from the reference
+/// beating the sensing-speed cap in one step, a speed limit of 1 m/s reached at 5 m/s, pairs
+/// sliding below D_s between samples at γ·dt up to 1.4, pairs first sensed inside a hold at
+/// dt = 0.05. Each now flies with no violation, no breach and no infeasible step, its closest
+/// approach at least D_s, and no recorded speed above the limit the filter enforces.
+#[test]
+fn guaranteed_configurations_hold_on_the_issue_23_reproducers() {
+    let names = [
+        "guar_standing_start_sensing",
+        "guar_speed_limit_first_step",
+        "guar_large_dt_brake_slip",
+        "guar_sensing_dt005_n10",
+        "guar_sensing_dt005_gamma28_n33",
+        "guar_gamma24_speedlimit_n26",
+    ];
+    for name in names {
+        let keep = tempfile::tempdir().unwrap();
+        let (out, s) = run_keeping(name, as_is, Some(keep.path()));
+        assert!(out.status.success(), "{name}: {}", String::from_utf8_lossy(&out.stderr));
+        honest(name, &s);
+        assert_eq!(s["violations"], 0, "{name}: {s}");
+        assert_eq!(s["qp"]["infeasible_steps"], 0, "{name}");
+        assert_eq!(s["qp"]["failed_steps"], 0, "{name}");
+        for e in s["environment"].as_array().unwrap() {
+            assert_eq!(e["breach_samples"], 0, "{name}: {e}");
+        }
+        let ds = f(&s["safety_distance_m"]);
+        assert!(f(&s["min_distance_m"]) >= ds - 1e-6, "{name}: {}", s["min_distance_m"]);
+        // The speed limit the filter enforces, from the scenario that ran, at every recorded
+        // step of trajectory.csv.
+        let sc: toml::Value =
+            toml::from_str(&std::fs::read_to_string(keep.path().join("scenario.toml")).unwrap()).unwrap();
+        let safety = &sc["safety"];
+        let limit = safety.get("speed_max_mps").and_then(|v| v.as_float());
+        let csv = std::fs::read_to_string(keep.path().join("trajectory.csv")).unwrap();
+        let mut lines = csv.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let n = s["agents"].as_u64().unwrap() as usize;
+        let col = |k: &str| header.iter().position(|h| *h == k).unwrap_or_else(|| panic!("{name}: no column {k}"));
+        let cols: Vec<[usize; 3]> =
+            (1..=n).map(|i| [col(&format!("v{i}_x")), col(&format!("v{i}_y")), col(&format!("v{i}_z"))]).collect();
+        let mut fastest: f64 = 0.0;
+        for line in lines {
+            let row: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+            for c in &cols {
+                fastest = fastest.max((row[c[0]].powi(2) + row[c[1]].powi(2) + row[c[2]].powi(2)).sqrt());
+            }
+        }
+        if let Some(limit) = limit {
+            assert!(fastest <= limit * (1.0 + 1e-9), "{name}: {fastest} m/s above the limit {limit} m/s");
+        }
+        if name == "guar_standing_start_sensing" {
+            // R = 5 m, D_s = 2 m, γ = 2 /s at dt = 0.01 s: the cap is about 2.1 m/s (model §7.5),
+            // and the agent 2000 m away flies at it instead of 20 m/s after its first step —
+            // into the agent sitting between it and its reference, which holds it (the summary
+            // says so: a head-on deadlock, with the deadlock rule off).
+            assert!(fastest < 2.2 && fastest > 1.9, "{name}: fastest {fastest} m/s");
+            assert_eq!(s["end"]["agents"][0]["held_by"]["kind"], "agent", "{name}");
+        }
+    }
 }
