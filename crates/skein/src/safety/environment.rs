@@ -6,8 +6,10 @@ impl SafetyFilter {
     /// Appends agent i's environment rows (obstacles, floor, ceiling, the speed limit
     /// `speed_limit`) on its own input. With `fallback` (the brake split's u_i^f and its drift
     /// tolerance) each constraint's rows are relaxed to what the fallback achieves as pair rows
-    /// are (see [`ShareRule::Brake`]): end-of-hold rows by any miss, sample rows by a drift
-    /// below the violation tolerance — so the fallback stays feasible for the agent's own QP.
+    /// are (see [`ShareRule::Brake`]): the rows the barrier marks loose by any miss (the
+    /// second-order barrier's, while the agent is in the constraint's safe set up to the
+    /// violation tolerance), the strict ones only by the drift — so the fallback stays feasible
+    /// for the agent's own QP.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn environment_rows(
         &self,

@@ -291,7 +291,8 @@ mod tests {
             let bound = rng.random_range(-3.0..6.0) * scale;
             rows.push(CbfRow { coeff: dir * scale, bound });
             if rng.random_bool(0.5) {
-                // The end-of-hold companion: nearly parallel, nearly the same bound.
+                // A companion row (as a hold row is to a sample row): nearly parallel, nearly
+                // the same bound.
                 let tilt = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), 0.0) * 0.03;
                 rows.push(CbfRow { coeff: (dir + tilt) * scale * 1.02, bound: bound * 1.01 + 0.01 });
             }

@@ -344,8 +344,9 @@ mod decentralized {
 
     /// Agent i's and agent j's parts of every row of their pair, as each agent's own QP
     /// builds them, add up to the pair's whole bound — for fixed shares of any ρ (the lower
-    /// index takes ρ, the other 1 − ρ) and both barrier kinds; for the brake split exactly at
-    /// the sample row and at least the bound at the end-of-hold row, which it may relax.
+    /// index takes ρ, the other 1 − ρ) and both barrier kinds; for the brake split exactly, or
+    /// at least the bound where the pair is in its safe set and a row the fallbacks miss by a
+    /// rounding error is relaxed.
     #[test]
     fn two_agents_shares_of_a_pair_add_up_to_its_bound() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17);
