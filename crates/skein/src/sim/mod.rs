@@ -25,6 +25,7 @@
 //! [`AgentController::nominal`], then the same per-agent filter solve that
 //! [`AgentController::control`] makes.
 
+pub mod hold;
 pub mod metrics;
 pub mod world;
 
