@@ -12,7 +12,7 @@
 //! | `/references` | foxglove.SceneUpdate | one entity `references`: a small sphere at each r_ip |
 //! | `/topology` | foxglove.SceneUpdate | one entity `topology`: a LINE_LIST with a segment p_j → p_i per edge j → i of the active topology G_σ |
 //! | `/agents/<i>/pose` | foxglove.PoseInFrame | p_i, identity orientation (only up to [`POSE_MAX_AGENTS`] agents) |
-//! | `/metrics` | skein.Metrics | closest pair and its distance, margin to D_s, largest tracking error, clearances |
+//! | `/metrics` | skein.Metrics | the step's closest approach (over its hold, between samples too, when the run is so measured), its pair, time and margin to D_s; the closest pair at the sample; largest tracking error; clearances over the step |
 //! | `/cbf` | skein.Cbf | the filter's step: active, infeasible, failed, solves, max slack; per agent acting and ‖u − û‖ |
 //!
 //! and, once at t = 0 when the scenario has obstacles, `/obstacles` (foxglove.SceneUpdate, a
@@ -130,6 +130,8 @@ struct FrameMsg {
     /// ‖u_i − û_i‖ per agent.
     correction: Vec<f64>,
     closest: Option<(f64, usize, usize)>,
+    closest_time_s: f64,
+    closest_sampled: Option<(f64, usize, usize)>,
     clearance: Vec<(f64, usize)>,
     max_error_m: f64,
     filter: skein::safety::FilterStep,
@@ -210,6 +212,8 @@ impl McapStream {
             r,
             correction,
             closest: m.closest,
+            closest_time_s: m.closest_time_s,
+            closest_sampled: m.closest_sampled,
             clearance: m.clearance.clone(),
             max_error_m: m.max_error_m,
             filter: m.filter,
@@ -563,10 +567,20 @@ fn metrics_json(o: &mut String, ns: u64, info: &RunInfo, f: &FrameMsg) {
     match f.closest {
         Some((d, i, j)) => {
             num(o, d);
-            o.push_str(&format!(",\"closest_pair\":[{},{}],\"closest_margin_m\":", i + 1, j + 1));
+            o.push_str(&format!(",\"closest_pair\":[{},{}],\"closest_time_s\":", i + 1, j + 1));
+            num(o, f.closest_time_s);
+            o.push_str(",\"closest_margin_m\":");
             num(o, d - info.safety_distance_m);
         }
-        None => o.push_str("null,\"closest_pair\":null,\"closest_margin_m\":null"),
+        None => o.push_str("null,\"closest_pair\":null,\"closest_time_s\":null,\"closest_margin_m\":null"),
+    }
+    o.push_str(",\"closest_sampled_m\":");
+    match f.closest_sampled {
+        Some((d, i, j)) => {
+            num(o, d);
+            o.push_str(&format!(",\"closest_sampled_pair\":[{},{}]", i + 1, j + 1));
+        }
+        None => o.push_str("null,\"closest_sampled_pair\":null"),
     }
     o.push_str(",\"max_tracking_error_m\":");
     num(o, f.max_error_m);
@@ -640,6 +654,8 @@ mod tests {
             r: vec![0.0; 6],
             correction: vec![0.0, 0.25],
             closest: Some((1.5, 0, 1)),
+            closest_time_s: 0.305,
+            closest_sampled: Some((1.75, 0, 1)),
             clearance: vec![(-0.125, 1)],
             max_error_m: 0.5,
             filter: Default::default(),
@@ -664,6 +680,8 @@ mod tests {
         let m = parse(&|o| metrics_json(o, ns, &info, &f));
         assert_eq!(m["closest_pair"], serde_json::json!([1, 2]));
         assert_eq!(m["closest_margin_m"], -0.5);
+        assert_eq!((m["closest_time_s"].as_f64(), m["closest_sampled_m"].as_f64()), (Some(0.305), Some(1.75)));
+        assert_eq!(m["closest_sampled_pair"], serde_json::json!([1, 2]));
         assert_eq!(m["min_clearance_m"], -0.125);
         assert_eq!(m["t_s"].as_f64().unwrap().to_bits(), (0.1f64 + 0.2).to_bits());
         let c = parse(&|o| cbf_json(o, ns, &info, &f));

@@ -46,12 +46,14 @@ pub struct PlotData {
     pub p: Vec<Vec<Vec3>>,
     /// Reference positions per sample (m).
     pub r: Vec<Vec<Vec3>>,
-    /// Per sample, the closest-pair distance min_{i<j} ‖p_i − p_j‖ (m), smallest over the
-    /// interval; +∞ with fewer than two agents. Kept at any number of agents.
+    /// Per sample, the closest approach min_{i<j} ‖p_i − p_j‖ (m) of each step
+    /// ([`SampleMetrics::closest`]: over the step's hold when the run is measured between
+    /// samples), smallest over the interval; +∞ with fewer than two agents. Kept at any number
+    /// of agents.
     pub closest: Vec<f64>,
     /// Per environment constraint (in the order of [`skein::sim::metrics::environment`]), per
-    /// sample, the smallest clearance over agents (m; negative inside), smallest over the
-    /// interval. Kept at any number of agents.
+    /// sample, the smallest clearance over agents (m; negative inside) of each step (likewise
+    /// over its hold), smallest over the interval. Kept at any number of agents.
     pub clearance: Vec<Vec<f64>>,
     /// Per sample, whether the filter was infeasible (relaxed) or failed at some frame of the
     /// interval.

@@ -2,7 +2,7 @@
 
 use crate::plots::Drawn;
 use skein::scenario::Scenario;
-use skein::sim::RunSummary;
+use skein::sim::{Measured, RunSummary};
 use std::fmt::Write;
 use std::path::Path;
 
@@ -16,6 +16,29 @@ fn metres(v: f64) -> String {
         format!("{v:.3e}")
     } else {
         format!("{v:.4}")
+    }
+}
+
+/// Whether the run was measured between samples too.
+fn continuous(s: &RunSummary) -> bool {
+    s.measured == Measured::Continuous
+}
+
+/// A time to 0.01 s at the samples, or to 0.1 ms inside a hold.
+fn when(s: &RunSummary, t: f64) -> String {
+    if continuous(s) {
+        format!("{t:.4}")
+    } else {
+        format!("{t:.2}")
+    }
+}
+
+/// What a violation counts: steps (their holds) or samples.
+fn counted(s: &RunSummary) -> &'static str {
+    if continuous(s) {
+        "steps"
+    } else {
+        "samples"
     }
 }
 
@@ -72,31 +95,46 @@ pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>, figures: 
         let verdict = if s.min_distance_m >= s.safety_distance_m - 1e-6 { "≥ D_s" } else { "BELOW D_s" };
         let _ = writeln!(
             o,
-            "  min distance    {:.4} m between UAVs {} and {} at t = {:.2} s ({verdict})",
-            s.min_distance_m, s.min_distance_pair[0], s.min_distance_pair[1], s.min_distance_time_s
+            "  min distance    {:.4} m between UAVs {} and {} at t = {} s ({verdict})",
+            s.min_distance_m,
+            s.min_distance_pair[0],
+            s.min_distance_pair[1],
+            when(s, s.min_distance_time_s)
         );
     }
+    let with_pair = if continuous(s) { "steps with a pair" } else { "samples" };
     let _ = writeln!(
         o,
-        "  violations      {} samples closer than D_s{}",
+        "  violations      {} {with_pair} closer than D_s{}",
         s.violations,
         episodes_text(s.violation_episode_count, &s.violation_episodes)
     );
+    if continuous(s) {
+        let sampled = match no_pairs(s) {
+            Some(_) => String::new(),
+            None => format!("; at the samples alone the minimum is {:.4} m", s.min_distance_sampled_m),
+        };
+        let _ = writeln!(o, "  measured        between samples too, exact under zero-order hold{sampled}");
+    } else {
+        let _ = writeln!(o, "  measured        at the samples only (the plant does not say how it moves between them)");
+    }
     for e in &s.environment {
         let name = e.constraint.to_string();
         match e.min_clearance_m {
             None => {}
-            Some(c) if e.breach_samples == 0 => {
-                let _ = writeln!(o, "  {name:<15} min clearance {c:.4} m (UAV {} at t = {:.2} s)", e.agent, e.time_s);
+            Some(c) if e.breach_steps == 0 => {
+                let _ =
+                    writeln!(o, "  {name:<15} min clearance {c:.4} m (UAV {} at t = {} s)", e.agent, when(s, e.time_s));
             }
             Some(_) => {
                 let _ = writeln!(
                     o,
-                    "  {name:<15} BREACHED: {:.4} m inside (UAV {} at t = {:.2} s), {} samples{}",
+                    "  {name:<15} BREACHED: {:.4} m inside (UAV {} at t = {} s), {} {}{}",
                     e.max_depth_m,
                     e.agent,
-                    e.time_s,
-                    e.breach_samples,
+                    when(s, e.time_s),
+                    e.breach_steps,
+                    counted(s),
                     episodes_text(e.episode_count, &e.episodes)
                 );
             }
@@ -204,10 +242,13 @@ pub fn compare_text(
     row(&mut o, "min distance (m)", distance(with), distance(without));
     let pair = |s: &RunSummary| match no_pairs(s) {
         Some(why) => format!("none: {why}"),
-        None => format!("{}–{} at {:.2} s", s.min_distance_pair[0], s.min_distance_pair[1], s.min_distance_time_s),
+        None => {
+            format!("{}–{} at {} s", s.min_distance_pair[0], s.min_distance_pair[1], when(s, s.min_distance_time_s))
+        }
     };
     row(&mut o, "closest pair", pair(with), pair(without));
-    row(&mut o, "violations (samples)", with.violations.to_string(), without.violations.to_string());
+    let violations = format!("violations ({})", counted(with));
+    row(&mut o, &violations, with.violations.to_string(), without.violations.to_string());
     for (a, b) in with.tracking_windows.iter().zip(&without.tracking_windows) {
         row(&mut o, &format!("tracking [{}, {}) s", a.start_s, a.end_s), opt(a.max_error_m), opt(b.max_error_m));
     }

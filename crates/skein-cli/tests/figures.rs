@@ -84,7 +84,14 @@ fn obstacle_penetration_shows_in_the_clearance_figure() {
     assert!(s["qp"]["infeasible_steps"].as_u64().unwrap() > 0);
     let svg = figure(tmp.path(), "fig7_clearance.svg");
     let texts = texts(&svg);
-    let note = format!("breach: {depth:.4} m inside (UAV {agent} at t = {time:.2} s)");
+    let note = format!("breach: {depth:.4} m inside (UAV {agent} at t = {} s)", time_text(&s, time));
+    // The deepest point lies inside a hold: the note says so, with the depth at the samples.
+    let sampled = f(&e["min_clearance_sampled_m"]);
+    assert!(continuous(&s) && sampled >= -depth, "{e}");
+    let note = match sampled > -depth + 1e-9 {
+        true => format!("{note} (between samples; {:.4} m inside at the samples)", -sampled),
+        false => note,
+    };
     for want in [
         note.as_str(),
         &format!("obstacle 1 (safety.obstacles[0]): {depth:.4} m inside"),
@@ -149,18 +156,11 @@ fn sixty_agents_draw_the_closest_pair() {
     let tmp = tempfile::tempdir().unwrap();
     let s = run(tmp.path(), &["run", "sphere-swap", "--agents", "60", "--duration", "3"]);
     let texts = texts_of(tmp.path(), "fig3_distances.svg");
-    let pair = s["min_distance_pair"].as_array().unwrap();
-    let closest = format!(
-        "closest {:.4} m: UAVs {} and {} at t = {:.2} s",
-        f(&s["min_distance_m"]),
-        pair[0],
-        pair[1],
-        f(&s["min_distance_time_s"])
-    );
+    let closest = closest_note(&s);
     for want in [
         "Closest pair of 60 agents: min over i &lt; j of ‖p_i − p_j‖",
         "D_s = 2 m",
-        "closest pair",
+        "closest pair (between samples too)",
         "distance (m)",
         "t (s)",
         &closest,
@@ -320,14 +320,7 @@ fn distance_legend_is_off_the_curves() {
     let right = long.iter().flat_map(|c| c.iter().map(|p| p.0)).fold(f64::NEG_INFINITY, f64::max);
     assert!(right < left, "curves end at x = {right}, the legend starts at {left}");
     let t = texts(&svg);
-    let pair = s["min_distance_pair"].as_array().unwrap();
-    let note = format!(
-        "closest {:.4} m: UAVs {} and {} at t = {:.2} s",
-        f(&s["min_distance_m"]),
-        pair[0],
-        pair[1],
-        f(&s["min_distance_time_s"])
-    );
+    let note = closest_note(&s);
     assert!(t.contains(&note.as_str()), "{note}: {t:?}");
     for i in 1..=5 {
         for j in i + 1..=5 {
@@ -354,7 +347,7 @@ fn hundred_agents_draw_aggregates() {
         assert!(top <= y && y <= bottom, "median at ({x}, {y}) outside [{top}, {bottom}]");
     }
     let t = texts(&svg);
-    assert!(t.contains(&"nearest neighbour: median") && t.contains(&"closest pair"), "{t:?}");
+    assert!(t.contains(&"nearest neighbour: median") && t.contains(&"closest pair (between samples too)"), "{t:?}");
     let t5 = texts_of(tmp.path(), "fig5_tracking_error.svg");
     for want in ["Tracking error ‖p_i − r_ip‖ over 100 agents", "median", "p95", "max (over each interval)"] {
         assert!(t5.iter().any(|t| t == want), "{want}: {t5:?}");

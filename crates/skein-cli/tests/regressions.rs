@@ -131,13 +131,13 @@ fn obstacle_penetration_is_reported() {
     assert_eq!(e["constraint"]["kind"], "obstacle");
     assert!(f(&e["max_depth_m"]) > 2.0, "{e}");
     assert!(f(&e["min_clearance_m"]) < -2.0, "{e}");
-    assert!(e["breach_samples"].as_u64().unwrap() > 10, "{e}");
+    assert!(e["breach_steps"].as_u64().unwrap() > 10, "{e}");
     assert!(f(&e["time_s"]) > 0.0 && e["agent"].as_u64().unwrap() >= 1);
     assert!(e["episodes"].as_array().unwrap().iter().all(|x| x["cause"] == "infeasible-qp"), "{e}");
     assert!(s["qp"]["infeasible_steps"].as_u64().unwrap() > 0);
     // The braking barrier, sized to the box, keeps it clear.
     let (_, b) = run("ctrl_obstacle_braking", as_is);
-    assert_eq!(b["environment"][0]["breach_samples"], 0);
+    assert_eq!(b["environment"][0]["breach_steps"], 0);
     assert!(f(&b["environment"][0]["min_clearance_m"]) >= 0.0);
 }
 

@@ -59,8 +59,16 @@ fn paper_report_is_one_small_file_with_every_figure_and_the_replay() {
         assert!(!m.contains(tag), "the markup has {tag}");
     }
     assert!(m.contains("default-src 'none'"));
-    // The summary and the analysis verdict.
-    assert!(m.contains("2.0001 m between UAVs 1 and 2"), "the run's summary text");
+    // The summary, in the terminal's words and on its card, and the analysis verdict.
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("out/summary.json")).unwrap()).unwrap();
+    let (d, pair, at) = (s["min_distance_m"].as_f64().unwrap(), &s["min_distance_pair"], &s["min_distance_time_s"]);
+    let (i, j) = (&pair[0], &pair[1]);
+    let at = at.as_f64().unwrap();
+    assert_eq!(s["measured"], "continuous (exact under zero-order hold)");
+    assert!(m.contains(&format!("{d:.4} m between UAVs {i} and {j} at t = {at:.4} s")), "the run's summary text");
+    assert!(m.contains(&format!("{d:.4} m (UAVs {i} and {j}, t = {at:.4} s")), "the closest-pair card");
+    assert!(m.contains("between samples too (exact under zero-order hold)"), "the measurement card");
     assert!(m.contains("Exponentially stable under any switching"), "the analysis verdict");
     // The data say what the run did: every sample inside the run, the last at its end.
     let data = &html[html.find("id=\"skein-data\">").unwrap() + 16..];

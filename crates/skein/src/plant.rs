@@ -1,6 +1,7 @@
 //! The vehicle model behind a seam (model §2): a [`Plant`] has its own state type, exposes
 //! position and velocity to the controllers and the metrics, names any further recorded
-//! columns, and steps under an input held for dt. The paper's double integrator is the one
+//! columns, steps under an input held for dt, and says whether its motion over a hold is the
+//! double integrator's parabola (then the metrics measure between samples too). The paper's double integrator is the one
 //! shipped; a quadrotor fills the same trait with attitude and rates in its state.
 
 use crate::Vec3;
@@ -19,6 +20,14 @@ pub trait Plant: Send + Sync {
     fn velocity(&self, s: &Self::State) -> Vec3;
     /// Advances `s` by `dt` (s) under the commanded acceleration `u` (m/s²) held constant.
     fn step(&self, s: &mut Self::State, u: Vec3, dt: f64);
+    /// Whether, over every step of `dt` under a held `u`, the position is exactly
+    /// p(τ) = p + v·τ + ½·u·τ², τ ∈ [0, dt] (p, v at the step's start): the double integrator's
+    /// motion (model §2). When it is, the run's metrics measure every hold exactly, between the
+    /// samples too; when it is not (the default) they measure the samples only, and the
+    /// summary says so (`measured`, model §7.8).
+    fn hold_is_quadratic(&self) -> bool {
+        false
+    }
     /// Names (with units) of the recorded columns beyond position and velocity, per agent;
     /// none by default.
     fn columns(&self) -> &'static [&'static str] {
@@ -64,6 +73,10 @@ impl Plant for DoubleIntegrator {
     }
     fn step(&self, s: &mut PointMass, u: Vec3, dt: f64) {
         Self::advance(&mut s.p, &mut s.v, u, dt);
+    }
+    /// True: [`Self::advance`] is that parabola, solved exactly.
+    fn hold_is_quadratic(&self) -> bool {
+        true
     }
 }
 

@@ -406,7 +406,7 @@ fn check(seed: u64, sc: &Scenario) -> Option<Vec<String>> {
     let off = Scenario { safety: SafetySettings { enabled: false, ..sc.safety.clone() }, ..sc.clone() };
     let without = off.build().expect("the same scenario without the filter").run(&mut NoObserver);
     let mut wrong = Vec::new();
-    let breaches: u64 = with.environment.iter().map(|e| e.breach_samples).sum();
+    let breaches: u64 = with.environment.iter().map(|e| e.breach_steps).sum();
     // The backup barrier: never infeasible while every pair and obstacle is outside its
     // keep-out set (its backup inputs serve every row at once), and what its first-order rows
     // let slip between samples is small; only a pair that slipped inside can make it infeasible.
@@ -574,7 +574,7 @@ fn braking_against_backup() {
         let (viol, runs_v) = stat(&|r| r.violations as f64, pick);
         let (inf, runs_i) = stat(&|r| r.qp.infeasible_steps as f64, pick);
         let worst = rows.iter().map(|(a, b)| depth(if pick == 0 { a } else { b })).fold(0.0, f64::max);
-        let breach = stat(&|r| r.environment.iter().map(|e| e.breach_samples).sum::<u64>() as f64, pick);
+        let breach = stat(&|r| r.environment.iter().map(|e| e.breach_steps).sum::<u64>() as f64, pick);
         eprintln!(
             "{name:8} {} scenarios: {viol} violation samples in {runs_v} runs, {inf} infeasible steps in {runs_i} runs, \
              worst depth {worst:.4} m, {} breach samples in {} runs",

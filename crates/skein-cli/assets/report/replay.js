@@ -325,7 +325,9 @@ async function main() {
     '<b>Legend</b><br>● UAV · ◇ its reference<br><span style="color:#5f86b3">◯</span> safety sphere, radius D<sub>s</sub>/2 = ' + (Ds / 2) + ' m' +
     '<br><span style="color:#ff3b1f">◯</span> the filter is changing this UAV\'s input<br>— communication edge, light sender → dark receiver' +
     (data.trails ? '<br>— trail · - - formation shape' : '') + '<br>click a UAV for its nearest neighbour';
-  const closest = N >= 2 ? ` The closest pair of the run: UAVs ${data.min_distance_pair[0]} and ${data.min_distance_pair[1]}, ${data.min_distance_m.toFixed(4)} m at t = ${data.min_distance_time_s.toFixed(2)} s.` : '';
+  // Measured between samples, the closest approach can fall inside a hold, between two samples.
+  const inside = data.measured_continuous ? 4 : 2;
+  const closest = N >= 2 ? ` The closest pair of the run: UAVs ${data.min_distance_pair[0]} and ${data.min_distance_pair[1]}, ${data.min_distance_m.toFixed(4)} m at t = ${data.min_distance_time_s.toFixed(inside)} s${data.measured_continuous ? ' (measured between samples too)' : ''}.` : '';
   status.textContent = `${F} samples, one every ${S.every_steps} steps (interpolated while playing); a sphere lights when the filter acted in its sample's interval.${closest}` +
     (notes.length ? ' Not drawn: ' + notes.join('; ') + '.' : '');
 

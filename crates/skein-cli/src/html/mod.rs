@@ -11,7 +11,7 @@ use crate::analyze;
 use anyhow::{Context, Result};
 use serde::Serialize;
 use skein::analysis::AnalysisReport;
-use skein::sim::{RunSummary, System};
+use skein::sim::{Measured, RunSummary, System};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -57,6 +57,8 @@ struct Scene<'a> {
     min_distance_m: f64,
     min_distance_pair: [usize; 2],
     min_distance_time_s: f64,
+    /// Whether the run was measured between samples (its closest approach may lie inside a hold).
+    measured_continuous: bool,
     samples: &'a replay::Samples,
 }
 
@@ -177,6 +179,7 @@ fn scene<'a>(r: &'a Report<'a>) -> Scene<'a> {
         min_distance_m: r.summary.min_distance_m,
         min_distance_pair: r.summary.min_distance_pair,
         min_distance_time_s: r.summary.min_distance_time_s,
+        measured_continuous: r.summary.measured == Measured::Continuous,
         samples: &r.samples,
     }
 }
@@ -195,12 +198,23 @@ fn card(o: &mut String, label: &str, value: &str, bad: bool) {
 /// Headline numbers of the run, as cards.
 fn cards(o: &mut String, s: &RunSummary) {
     let mut card = |label: &str, value: String, bad: bool| card(o, label, &value, bad);
+    let continuous = s.measured == Measured::Continuous;
     if s.agents >= 2 {
         let below = s.min_distance_m < s.safety_distance_m - 1e-6;
+        let (digits, between) = match continuous {
+            true if s.min_distance_sampled_m > s.min_distance_m + 1e-9 => {
+                let (at_samples, exact) =
+                    (format!("{:.4}", s.min_distance_sampled_m), format!("{:.4}", s.min_distance_m));
+                let more = if at_samples == exact { String::new() } else { format!("; {at_samples} m at the samples") };
+                (4, format!(", between samples{more}"))
+            }
+            true => (4, String::new()),
+            false => (2, String::new()),
+        };
         card(
             "closest pair",
             format!(
-                "{:.4} m (UAVs {} and {}, t = {:.2} s){}",
+                "{:.4} m (UAVs {} and {}, t = {:.digits$} s{between}){}",
                 s.min_distance_m,
                 s.min_distance_pair[0],
                 s.min_distance_pair[1],
@@ -212,7 +226,12 @@ fn cards(o: &mut String, s: &RunSummary) {
     }
     card("safety distance D_s", format!("{} m", s.safety_distance_m), false);
     card("final tracking error", format!("{:.4} m", s.final_tracking_error_m), false);
-    card("steps below D_s", s.violations.to_string(), s.violations > 0);
+    let (label, measured) = match continuous {
+        true => ("steps below D_s", "between samples too (exact under zero-order hold)"),
+        false => ("samples below D_s", "at the samples only"),
+    };
+    card(label, s.violations.to_string(), s.violations > 0);
+    card("distances measured", measured.into(), false);
     card(
         "infeasible QP steps",
         format!("{} (failed: {})", s.qp.infeasible_steps, s.qp.failed_steps),

@@ -2,13 +2,13 @@
 //! over time with and without the safety filter on one plot, with D_s marked.
 
 use super::{
-    annotate, between_samples, distinct_pixels, draw_infeasible, draw_legend_column, err, mesh, t_range, write_figure,
-    Format, Note, Swatch, CLOSEST, INFEASIBLE, INFEASIBLE_LABEL, LEGEND_COLUMN_PX,
+    annotate, between_samples, distance_at_samples, distinct_pixels, draw_infeasible, draw_legend_column, err, mesh,
+    t_range, time_text, write_figure, Format, Note, Swatch, CLOSEST, INFEASIBLE, INFEASIBLE_LABEL, LEGEND_COLUMN_PX,
 };
 use crate::record::PlotData;
 use anyhow::Result;
 use plotters::prelude::*;
-use skein::sim::RunSummary;
+use skein::sim::{Measured, RunSummary};
 use std::path::{Path, PathBuf};
 
 /// The overlay's file name (without the extension).
@@ -19,7 +19,8 @@ const WITH: RGBColor = RGBColor(31, 119, 180);
 
 /// Draws the overlay of the closest pair's distance over time of the run with the filter
 /// (`with`) and without it (`without`) into `dir` in `format`; returns the file written.
-/// Each curve is the smallest distance over each sample's interval, and each run's closest
+/// Each curve is the smallest distance over each sample's interval (over every step's hold,
+/// when the run was measured between samples), and each run's closest
 /// approach is marked as its summary reports it. The infeasible steps shaded are those of the
 /// run with the filter (the run without has no QP).
 pub fn draw_compare(
@@ -77,8 +78,11 @@ fn overlay(svg: &mut String, with: (&PlotData, &RunSummary), without: (&PlotData
         if pairs {
             let recorded = finite(data).into_iter().fold(f64::INFINITY, f64::min);
             let [i, j] = summary.min_distance_pair;
+            let continuous = summary.measured == Measured::Continuous;
             let at = summary.min_distance_time_s;
-            let text = format!("{d:.4} m: UAVs {i} and {j} at t = {at:.2} s{}", between_samples(recorded, d));
+            let sampled = continuous.then_some(summary.min_distance_sampled_m);
+            let note = between_samples(recorded, d, sampled, distance_at_samples);
+            let text = format!("{d:.4} m: UAVs {i} and {j} at t = {} s{note}", time_text(continuous, at));
             notes.push(Note { at: (at, d), text, col });
         }
     }

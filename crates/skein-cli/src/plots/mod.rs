@@ -10,7 +10,7 @@ use plotters::coord::{CoordTranslate, Shift};
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use skein::safety::SafetySettings;
-use skein::sim::{EnvironmentReport, RunSummary};
+use skein::sim::{EnvironmentReport, Measured, RunSummary};
 use skein::Vec3;
 use std::path::{Path, PathBuf};
 
@@ -93,6 +93,12 @@ pub struct Extremes {
     /// The closest pair over the run: distance (m), the pair (1-based) and when (s); `None`
     /// with fewer than two agents.
     pub closest: Option<(f64, [usize; 2], f64)>,
+    /// The smallest pairwise distance at the samples alone (m), when the run was measured
+    /// between samples too: a closest approach below it lies between two samples.
+    pub closest_sampled: Option<f64>,
+    /// Whether the run was measured between samples (its extremes' times fall inside holds and
+    /// are given to 0.1 ms; at the samples, to 0.01 s).
+    pub continuous: bool,
     /// Per obstacle, floor and ceiling (in the order of [`PlotData::clearance`]).
     pub environment: Vec<EnvironmentReport>,
     /// The obstacles, floor and ceiling to draw in fig. 4.
@@ -103,9 +109,12 @@ impl Extremes {
     /// The extremes a run's summary reports, in the scene of `safety`.
     pub fn of(s: &RunSummary, safety: &SafetySettings) -> Self {
         let pairs = s.agents >= 2 && s.min_distance_m.is_finite();
+        let continuous = s.measured == Measured::Continuous;
         Self {
             safety_distance_m: s.safety_distance_m,
             closest: pairs.then_some((s.min_distance_m, s.min_distance_pair, s.min_distance_time_s)),
+            closest_sampled: (pairs && continuous).then_some(s.min_distance_sampled_m),
+            continuous,
             environment: s.environment.clone(),
             shapes: trajectories::shapes(safety),
         }
@@ -330,7 +339,10 @@ const LEGEND_COLUMN_PX: u32 = 270;
 /// closest approach as the summary reports it; the legend in a column to the right. Up to
 /// [`PAIRS_IN_COLOUR`] pairs each has its colour; beyond, the pairs are grey, with the pair of
 /// the closest approach in colour and, in black, the smallest distance over pairs at each
-/// sample (the smallest over each sample's interval).
+/// sample (the smallest over each sample's interval, of each step's closest approach: over its
+/// hold when the run is measured between samples). The pairs' own curves are their distances
+/// at the recorded samples; a closest approach between samples is marked where the summary
+/// puts it, and its note says so.
 fn distances(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool) -> Result<()> {
     let ds = marks.safety_distance_m;
     let n = data.p[0].len();
@@ -386,7 +398,7 @@ fn distances(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool) ->
         let points = data.t.iter().zip(&data.closest).filter(|(_, d)| d.is_finite()).map(|(&t, &d)| (t, d));
         let pts = distinct_pixels(thin, |p| spec.translate(p), points);
         chart.draw_series(LineSeries::new(pts, BLACK.stroke_width(1))).map_err(err)?;
-        legend.push(("smallest over pairs".into(), Swatch::Line(BLACK)));
+        legend.push((marks.over("smallest over pairs"), Swatch::Line(BLACK)));
         if let Some((i, j)) = highlight {
             let pts = distinct_pixels(thin, |p| spec.translate(p), series(i, j));
             chart.draw_series(LineSeries::new(pts, CLOSEST.stroke_width(2))).map_err(err)?;
@@ -402,7 +414,8 @@ fn distances(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool) ->
     }
     if let Some((d, [i, j], at)) = closest {
         let recorded = data.closest.iter().copied().fold(f64::INFINITY, f64::min);
-        let text = format!("closest {d:.4} m: UAVs {i} and {j} at t = {at:.2} s{}", between_samples(recorded, d));
+        let note = between_samples(recorded, d, marks.closest_sampled, distance_at_samples);
+        let text = format!("closest {d:.4} m: UAVs {i} and {j} at t = {} s{note}", marks.time(at));
         let col = if coloured { colour(pairs.iter().position(|&p| p == (i - 1, j - 1)).unwrap_or(0)) } else { CLOSEST };
         annotate(&mut chart, data, vec![Note { at: (at, d), text, col }])?;
     }
@@ -604,13 +617,57 @@ fn annotate(chart: &mut Chart2d<'_, '_>, data: &PlotData, notes: Vec<Note>) -> R
     Ok(())
 }
 
-/// " (between recorded samples)" when the summary's extreme `exact` lies below every recorded
-/// value (a run recording every k-th step), else nothing.
-fn between_samples(recorded: f64, exact: f64) -> &'static str {
-    if recorded > exact + 1e-9 {
-        " (between recorded samples)"
+/// " (between samples; <the samples' extreme>)" when the summary's extreme `exact` lies
+/// inside a hold, below the smallest value at the samples `sampled` (said by `shown`, and left
+/// out when it reads as the extreme itself); else " (between recorded samples)" when it lies
+/// below every recorded value (a run recording every k-th step); else nothing.
+fn between_samples(recorded: f64, exact: f64, sampled: Option<f64>, shown: impl Fn(f64) -> String) -> String {
+    match sampled {
+        Some(s) if s > exact + 1e-9 => match (shown(s), shown(exact)) {
+            (a, b) if a == b => " (between samples)".into(),
+            (a, _) => format!(" (between samples; {a})"),
+        },
+        _ if recorded > exact + 1e-9 => " (between recorded samples)".into(),
+        _ => String::new(),
+    }
+}
+
+/// A distance at the samples, for [`between_samples`].
+fn distance_at_samples(d: f64) -> String {
+    format!("{d:.4} m at the samples")
+}
+
+/// A clearance at the samples, for [`between_samples`] of a breach.
+fn depth_at_samples(c: f64) -> String {
+    if c < 0.0 {
+        format!("{:.4} m inside at the samples", -c)
     } else {
-        ""
+        "outside at every sample".into()
+    }
+}
+
+/// A time of a summary's (s), as the terminal summary gives it: to 0.1 ms when the run was
+/// measured between samples (`continuous`), else to 0.01 s.
+fn time_text(continuous: bool, t: f64) -> String {
+    if continuous {
+        format!("{t:.4}")
+    } else {
+        format!("{t:.2}")
+    }
+}
+
+impl Extremes {
+    fn time(&self, t: f64) -> String {
+        time_text(self.continuous, t)
+    }
+
+    /// A curve's label, saying when its values are minima over each step's hold.
+    fn over(&self, label: &str) -> String {
+        if self.continuous {
+            format!("{label} (between samples too)")
+        } else {
+            label.to_string()
+        }
     }
 }
 
@@ -641,7 +698,8 @@ fn draw_spread(
 
 /// Fig. 3 above [`PLOT_MAX_AGENTS`] agents: the distribution over agents of each agent's
 /// distance to its nearest neighbour at every sample (min–max and p5–p95 bands, the median),
-/// the closest pair's distance at every sample (the smallest over each sample's interval), the
+/// the closest pair's distance at every sample (the smallest over each sample's interval, of
+/// each step's closest approach: over its hold when the run is measured between samples), the
 /// D_s line, the infeasible steps and the run's closest approach.
 fn closest_pair(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool) -> Result<()> {
     let ds = marks.safety_distance_m;
@@ -654,7 +712,7 @@ fn closest_pair(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool)
     let median = RGBColor(23, 60, 120);
     let mut legend = vec![
         (format!("D_s = {ds} m"), Swatch::Dashed(BLACK)),
-        ("closest pair".into(), Swatch::Line(CLOSEST)),
+        (marks.over("closest pair"), Swatch::Line(CLOSEST)),
         ("nearest neighbour: median".into(), Swatch::Line(median)),
         ("nearest neighbour: p5–p95".into(), Swatch::Band(SPREAD_INNER)),
         ("nearest neighbour: min–max".into(), Swatch::Band(SPREAD_OUTER)),
@@ -688,7 +746,8 @@ fn closest_pair(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool)
     let pts = distinct_pixels(thin, |p| spec.translate(p), points);
     chart.draw_series(LineSeries::new(pts, CLOSEST.stroke_width(2))).map_err(err)?;
     if let Some((d, [i, j], at)) = marks.closest {
-        let text = format!("closest {d:.4} m: UAVs {i} and {j} at t = {at:.2} s{}", between_samples(recorded, d));
+        let note = between_samples(recorded, d, marks.closest_sampled, distance_at_samples);
+        let text = format!("closest {d:.4} m: UAVs {i} and {j} at t = {} s{note}", marks.time(at));
         annotate(&mut chart, data, vec![Note { at: (at, d), text, col: CLOSEST }])?;
     }
     let _ = col;
@@ -726,7 +785,8 @@ fn clearance_caption(env: &[EnvironmentReport], agents: usize) -> String {
 }
 
 /// Fig. 7: per obstacle, floor and ceiling, the smallest clearance over the agents at every
-/// sample (the smallest over each sample's interval), with the keep-out boundary, the part
+/// sample (the smallest over each sample's interval, of each step's smallest: over its hold
+/// when the run is measured between samples), with the keep-out boundary, the part
 /// inside shaded, each breach's deepest point (from the summary) and the infeasible steps.
 fn clearance(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool) -> Result<()> {
     let env = &marks.environment;
@@ -742,7 +802,7 @@ fn clearance(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool) ->
         }
     }
     // Room below the deepest point for the notes, and a strip of the inside even without one.
-    let breaches = env.iter().filter(|e| e.breach_samples > 0).count();
+    let breaches = env.iter().filter(|e| e.breach_steps > 0).count();
     let span = (hi - lo).max(1e-3);
     let (lo, hi) = (lo - (0.15 + 0.05 * breaches.saturating_sub(1).min(6) as f64) * span, hi + 0.05 * span);
     let mut legend = vec![
@@ -755,7 +815,7 @@ fn clearance(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool) ->
     for (k, e) in env.iter().enumerate() {
         let name = e.constraint.to_string();
         let label = match e.min_clearance_m {
-            Some(_) if e.breach_samples > 0 => format!("{name}: {:.4} m inside", e.max_depth_m),
+            Some(_) if e.breach_steps > 0 => format!("{name}: {:.4} m inside", e.max_depth_m),
             Some(c) => format!("{name}: min {c:.4} m"),
             None => name,
         };
@@ -795,14 +855,15 @@ fn clearance(svg: &mut String, data: &PlotData, marks: &Extremes, thin: bool) ->
     }
     let mut notes = Vec::new();
     for (k, e) in env.iter().enumerate() {
-        if let (Some(c), true) = (e.min_clearance_m, e.breach_samples > 0) {
+        if let (Some(c), true) = (e.min_clearance_m, e.breach_steps > 0) {
             let recorded = series(k).iter().copied().fold(f64::INFINITY, f64::min);
+            let sampled = e.min_clearance_sampled_m.filter(|_| marks.continuous);
             let text = format!(
-                "breach: {:.4} m inside (UAV {} at t = {:.2} s){}",
+                "breach: {:.4} m inside (UAV {} at t = {} s){}",
                 e.max_depth_m,
                 e.agent,
-                e.time_s,
-                between_samples(recorded, c)
+                marks.time(e.time_s),
+                between_samples(recorded, c, sampled, depth_at_samples)
             );
             notes.push(Note { at: (e.time_s, c), text, col: colour(k) });
         }
@@ -1004,20 +1065,23 @@ mod tests {
     /// The summary's extremes for [`data`]: the obstacle's breach and the floor's clearance.
     fn marks(data: &PlotData) -> Extremes {
         let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
-        let report = |constraint, c: f64, k: usize, breach_samples| EnvironmentReport {
+        let report = |constraint, c: f64, k: usize, breach_steps| EnvironmentReport {
             constraint,
             min_clearance_m: Some(c),
             agent: 3,
             time_s: data.t[k],
+            min_clearance_sampled_m: Some(c),
             max_depth_m: (-c).max(0.0),
-            breach_samples,
+            breach_steps,
             episodes: Vec::new(),
-            episode_count: breach_samples.min(1) as usize,
+            episode_count: breach_steps.min(1) as usize,
         };
         use skein::safety::Constraint as C;
         Extremes {
             safety_distance_m: 2.0,
             closest: Some((min(&data.closest), [1, 2], data.t[1234])),
+            closest_sampled: None,
+            continuous: false,
             environment: vec![
                 report(C::Obstacle { index: 0 }, min(&data.clearance[0]), 1000, 120),
                 report(C::Floor, min(&data.clearance[1]), 0, 0),
@@ -1203,5 +1267,43 @@ mod tests {
         let (t3, t7) = (texts(&fig3), texts(&fig7));
         assert!(t3.contains(&"closest 0.0100 m: UAVs 1 and 2 at t = 24.69 s (between recorded samples)"), "{t3:?}");
         assert!(t7.contains(&"breach: 1.5000 m inside (UAV 3 at t = 20.00 s) (between recorded samples)"), "{t7:?}");
+    }
+
+    /// A run measured between samples: an extreme inside a hold, below the smallest value at the
+    /// samples, is said to lie between samples with the samples' value beside it, its time to
+    /// 0.1 ms, and the curves of step minima say what they are.
+    #[test]
+    fn extremes_between_samples_are_said_so() {
+        let data = data();
+        let mut marks = marks(&data);
+        marks.continuous = true;
+        marks.closest = Some((0.05, [1, 2], 24.6834));
+        marks.closest_sampled = Some(0.0612);
+        marks.environment[0].min_clearance_sampled_m = Some(-0.75);
+        let (mut fig3, mut fig3_all, mut fig7) = (String::new(), String::new(), String::new());
+        closest_pair(&mut fig3, &data, &marks, true).unwrap();
+        distances(&mut fig3_all, &data, &marks, true).unwrap();
+        clearance(&mut fig7, &data, &marks, true).unwrap();
+        let (t3, t3a, t7) = (texts(&fig3), texts(&fig3_all), texts(&fig7));
+        let note = "closest 0.0500 m: UAVs 1 and 2 at t = 24.6834 s (between samples; 0.0612 m at the samples)";
+        assert!(t3.contains(&note) && t3a.contains(&note), "{t3:?} {t3a:?}");
+        assert!(t3.contains(&"closest pair (between samples too)"), "{t3:?}");
+        let breach =
+            "breach: 1.0000 m inside (UAV 3 at t = 20.0000 s) (between samples; 0.7500 m inside at the samples)";
+        assert!(t7.contains(&breach), "{t7:?}");
+        // At the samples' own minimum there is nothing to say; a difference too small to read is
+        // not printed; a breach between samples alone says so.
+        for (sampled, note) in [(0.05, ""), (0.05 + 1e-8, " (between samples)")] {
+            marks.closest_sampled = Some(sampled);
+            let mut again = String::new();
+            closest_pair(&mut again, &data, &marks, true).unwrap();
+            let want = format!("closest 0.0500 m: UAVs 1 and 2 at t = 24.6834 s{note}");
+            assert!(texts(&again).contains(&want.as_str()), "{want}: {:?}", texts(&again));
+        }
+        marks.environment[0].min_clearance_sampled_m = Some(0.25);
+        let mut fig7 = String::new();
+        clearance(&mut fig7, &data, &marks, true).unwrap();
+        let breach = "breach: 1.0000 m inside (UAV 3 at t = 20.0000 s) (between samples; outside at every sample)";
+        assert!(texts(&fig7).contains(&breach), "{:?}", texts(&fig7));
     }
 }

@@ -47,7 +47,8 @@ pub const STREAM_VARY: u64 = 1;
 /// The ChaCha8 stream of a run's `--jitter` draws (agent by agent).
 pub const STREAM_JITTER: u64 = 2;
 
-/// A violation: a sample with a pair closer than D_s minus this (m), as in every run's summary.
+/// A violation: a step with a pair closer than D_s minus this (m) at some time of it, as in
+/// every run's summary (model §7.8).
 pub const VIOLATION_TOLERANCE_M: f64 = 1e-6;
 
 /// The seed rule, as written into summary.json and shard.json.
@@ -106,7 +107,7 @@ pub struct Params {
     pub jitter_m: Option<f64>,
     /// D_s of the base scenario (m).
     pub safety_distance_m: f64,
-    /// A violation is a sample closer than D_s minus this (m).
+    /// A violation is a step with a pair closer than D_s minus this (m).
     pub violation_tolerance_m: f64,
     /// The percentile definition of `figures`.
     pub percentiles: String,
@@ -130,7 +131,7 @@ pub struct Counts {
     pub completed: u64,
     /// Runs that stopped because a state or input was no longer finite.
     pub diverged: u64,
-    /// Runs with any violation (a sample closer than D_s − tolerance).
+    /// Runs with any violation (a step with a pair closer than D_s − tolerance).
     pub with_violation: u64,
     /// Runs with an infeasible (relaxed) QP at some step.
     pub with_infeasible_steps: u64,

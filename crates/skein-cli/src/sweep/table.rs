@@ -92,9 +92,10 @@ pub enum Source {
 /// The per-run figures, in column order: (name with its unit, where it comes from). Every
 /// figure is a column of runs.csv and has min/p1/p50/p99/max in summary.json.
 pub const FIGURES: &[(&str, Source)] = &[
-    // Smallest pairwise distance over every step (m); inf for one agent.
+    // The closest approach over the run (m; over continuous time for a double integrator, as
+    // summary.json's min_distance_m); inf for one agent.
     ("min_distance_m", Source::Run(|s| Cell::Float(s.min_distance_m))),
-    // Samples with some pair closer than D_s − 1e-6 m.
+    // Steps with some pair closer than D_s − 1e-6 m at some time of the step.
     ("violations", Source::Run(|s| count(s.violations))),
     ("violation_episodes", Source::Run(|s| count(s.violation_episode_count))),
     ("infeasible_steps", Source::Run(|s| count(s.qp.infeasible_steps))),

@@ -14,12 +14,18 @@ OUT_DIR holds the same run's summary.json and trajectory.csv; SCENARIO.toml is i
   also be the number of rows of trajectory.csv;
 - log and publish times = t * 1e9 ns (within 1 ns) and each message's timestamp {sec, nsec};
 - for a sample of frames, decoded JSON against trajectory.csv at the same time, exactly:
-  agent positions (/agents spheres and /agents/<i>/pose), references, the closest pair and
-  its distance, the filter's per-agent activity (u != uhat) and its size, the topology and the
-  end points of its segments;
+  agent positions (/agents spheres and /agents/<i>/pose), references, the closest pair at the
+  sample and its distance, the filter's per-agent activity (u != uhat) and its size, the
+  topology and the end points of its segments;
+- for those frames, the step's closest approach over its hold (a run measured between
+  samples) against this script's own: every pair's parabola from the row's p, v and the
+  acceleration the plants integrate (u, or the actuator's output plus the wind), sampled
+  densely and refined by golden-section search, to 1e-9 m; at the last frame, or for a run
+  measured at the samples, the sample's closest pair;
 - the sampled messages validate against the JSON schema stored with their channel (with the
   `jsonschema` package);
-- the smallest /metrics.closest_m is summary.json's min_distance_m when every step is recorded.
+- the smallest /metrics.closest_m is summary.json's min_distance_m, and the smallest
+  closest_sampled_m its min_distance_sampled_m, when every step is recorded.
 
 Exits 1 with a message on the first failed check; prints "check_mcap: ok ..." otherwise.
 """
@@ -42,6 +48,26 @@ def fail(msg):
 def check(cond, msg):
     if not cond:
         fail(msg)
+
+
+def hold_min(dp, dv, da, dt, m=2000):
+    """The smallest ||dp + dv t + da t^2 / 2|| over t in [0, dt] and where: m + 1 samples, then a
+    golden-section search on the two intervals around the best one."""
+
+    def dist(t):
+        return math.sqrt(sum((dp[k] + dv[k] * t + 0.5 * da[k] * t * t) ** 2 for k in range(3)))
+
+    best = min((dist(dt * k / m), k) for k in range(m + 1))
+    lo, hi = dt * max(best[1] - 1, 0) / m, dt * min(best[1] + 1, m) / m
+    phi = (math.sqrt(5.0) - 1.0) / 2.0
+    for _ in range(100):
+        x1, x2 = hi - phi * (hi - lo), lo + phi * (hi - lo)
+        if dist(x1) <= dist(x2):
+            hi = x2
+        else:
+            lo = x1
+    t = 0.5 * (lo + hi)
+    return min((dist(t), t), (best[0], dt * best[1] / m))
 
 
 def main():
@@ -69,6 +95,17 @@ def main():
 
     def vec(row, q, i):
         return [float(row[col[f"{q}{i}_{ax}"]]) for ax in "xyz"]
+
+    continuous = summary["measured"] == "continuous (exact under zero-order hold)"
+    check(continuous or summary["measured"] == "samples", f"measured {summary['measured']}")
+    dt = summary["dt_s"]
+    perturbed_plant = "adel_x1" in col
+
+    def accel(row, i):
+        # What the plant integrates over the hold: the command, or the actuator's output plus the wind.
+        if perturbed_plant:
+            return [float(row[col[f"adel_{ax}{i}"]]) + float(row[col[f"wind_{ax}{i}"]]) for ax in "xyz"]
+        return vec(row, "u", i)
 
     expected = {
         "/agents": "foxglove.SceneUpdate",
@@ -107,7 +144,7 @@ def main():
         sample_every = max(1, frames // 25)
         sample_t = {float(rows[k][0]) for k in range(0, frames, sample_every)} | {float(rows[-1][0])}
         decoded = {}
-        min_closest = math.inf
+        min_closest = min_sampled = math.inf
         for schema, channel, message in reader.iter_messages(log_time_order=False):
             topic = channel.topic
             counts[topic] += 1
@@ -117,6 +154,7 @@ def main():
                 d = json.loads(message.data)
                 if d["closest_m"] is not None:
                     min_closest = min(min_closest, d["closest_m"])
+                    min_sampled = min(min_sampled, d["closest_sampled_m"])
             if topic == "/obstacles":
                 d = json.loads(message.data)
                 validators[schema.id].validate(d)
@@ -195,8 +233,40 @@ def main():
                 for i in range(1, n + 1)
                 for j in range(i + 1, n + 1)
             )
-            check(abs(m["closest_m"] - best[0]) <= 1e-12 * max(1.0, best[0]), f"t = {t}: closest {m['closest_m']} vs {best[0]}")
-            check(m["closest_pair"] == [best[1], best[2]], f"t = {t}: closest pair {m['closest_pair']} vs {best[1:]}")
+            got = m["closest_sampled_m"]
+            check(abs(got - best[0]) <= 1e-12 * max(1.0, best[0]), f"t = {t}: closest at the sample {got} vs {best[0]}")
+            check(m["closest_sampled_pair"] == [best[1], best[2]], f"t = {t}: pair {m['closest_sampled_pair']} vs {best[1:]}")
+            last = t == float(rows[-1][0])
+            if continuous and not last:
+                # Record every step for the hold to be this row's: the summary says so below.
+                sub = lambda q, i, j: [x - y for x, y in zip(q(i), q(j))]
+                hold = min(
+                    hold_min(
+                        sub(lambda k: vec(row, "p", k), i, j),
+                        sub(lambda k: vec(row, "v", k), i, j),
+                        sub(lambda k: accel(row, k), i, j),
+                        dt,
+                    )
+                    + (i, j)
+                    for i in range(1, n + 1)
+                    for j in range(i + 1, n + 1)
+                )
+                check(abs(m["closest_m"] - hold[0]) <= 1e-9, f"t = {t}: closest over the hold {m['closest_m']} vs {hold[0]}")
+                check(m["closest_pair"] == [hold[2], hold[3]], f"t = {t}: hold pair {m['closest_pair']} vs {hold[2:]}")
+                # The time: where the pair is at that distance (τ itself is ill-conditioned where
+                # the distance is flat).
+                tau = m["closest_time_s"] - t
+                check(-1e-9 <= tau <= dt + 1e-9, f"t = {t}: closest at {m['closest_time_s']}, outside the hold")
+                i, j = hold[2], hold[3]
+                dp = [x - y for x, y in zip(vec(row, "p", i), vec(row, "p", j))]
+                dv = [x - y for x, y in zip(vec(row, "v", i), vec(row, "v", j))]
+                da = [x - y for x, y in zip(accel(row, i), accel(row, j))]
+                at = math.sqrt(sum((dp[k] + dv[k] * tau + 0.5 * da[k] * tau * tau) ** 2 for k in range(3)))
+                check(abs(at - hold[0]) <= 1e-9, f"t = {t}: the pair is {at} m apart at closest_time_s, not {hold[0]}")
+            else:
+                check(m["closest_m"] == got and m["closest_pair"] == m["closest_sampled_pair"], f"t = {t}: at the sample")
+                check(m["closest_time_s"] == t, f"t = {t}: closest_time_s {m['closest_time_s']}")
+            check(m["closest_m"] <= got, f"t = {t}: closest over the step {m['closest_m']} above the sample's {got}")
         err = max(math.dist(vec(row, "p", i), vec(row, "r", i)) for i in range(1, n + 1))
         check(abs(m["max_tracking_error_m"] - err) <= 1e-12 * max(1.0, err), f"t = {t}: tracking error")
 
@@ -221,6 +291,10 @@ def main():
 
     if record_every == 1:
         check(min_closest == summary["min_distance_m"], f"min closest_m {min_closest} vs summary {summary['min_distance_m']}")
+        check(
+            min_sampled == summary["min_distance_sampled_m"],
+            f"min closest_sampled_m {min_sampled} vs summary {summary['min_distance_sampled_m']}",
+        )
     else:
         check(min_closest >= summary["min_distance_m"], "recorded closest below the run's minimum")
     total = sum(counts.values())

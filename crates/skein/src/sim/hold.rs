@@ -28,6 +28,13 @@ use crate::Vec3;
 /// too large to square) leaves the answer at τ = 0; `h` that is not positive and finite gives
 /// τ = 0.
 pub fn min_sq_over_hold(a: Vec3, b: Vec3, c: Vec3, h: f64) -> (f64, f64) {
+    min_sq_over_hold_ending(a, b, c, h, (a + (b + c * h) * h).norm_squared())
+}
+
+/// [`min_sq_over_hold`] with the value at τ = `h` given (m²): the next sample's squared
+/// distance as the plants' own step computes it, so that a minimum at the end of a hold is
+/// that sample's value to the bit (the polynomial's rounding differs in the last place).
+pub fn min_sq_over_hold_ending(a: Vec3, b: Vec3, c: Vec3, h: f64, end: f64) -> (f64, f64) {
     let f = |t: f64| (a + (b + c * t) * t).norm_squared();
     let mut best = (a.norm_squared(), 0.0);
     if !(h.is_finite() && h > 0.0) {
@@ -35,7 +42,7 @@ pub fn min_sq_over_hold(a: Vec3, b: Vec3, c: Vec3, h: f64) -> (f64, f64) {
     }
     // Ties keep the earliest τ: candidates come in increasing order and replace only if lower.
     let mut consider = |t: f64| {
-        let v = f(t);
+        let v = if t == h { end } else { f(t) };
         if v < best.0 {
             best = (v, t);
         }
@@ -116,6 +123,12 @@ pub fn pair_over_hold(dp: Vec3, dv: Vec3, da: Vec3, dt: f64) -> (f64, f64) {
 /// The lowest value of z + v·τ + ½·a·τ² over τ ∈ [0, `dt`] (a height in m, its rate in m/s,
 /// the held acceleration in m/s²), and the earliest τ (s) where it is reached.
 pub fn lowest_over_hold(z: f64, v: f64, a: f64, dt: f64) -> (f64, f64) {
+    lowest_over_hold_ending(z, v, a, dt, z + dt * (v + 0.5 * a * dt))
+}
+
+/// [`lowest_over_hold`] with the value at τ = `dt` given: the next sample's, as the plants'
+/// own step computes it.
+pub fn lowest_over_hold_ending(z: f64, v: f64, a: f64, dt: f64, end: f64) -> (f64, f64) {
     let at = |t: f64| z + t * (v + 0.5 * a * t);
     let mut best = (z, 0.0);
     if !(dt.is_finite() && dt > 0.0) {
@@ -128,8 +141,8 @@ pub fn lowest_over_hold(z: f64, v: f64, a: f64, dt: f64) -> (f64, f64) {
             best = (at(t), t);
         }
     }
-    if at(dt) < best.0 {
-        best = (at(dt), dt);
+    if end < best.0 {
+        best = (end, dt);
     }
     best
 }
@@ -153,7 +166,8 @@ mod tests {
                 best = (v, t, k);
             }
         }
-        let (mut lo, mut hi) = (h * best.2.saturating_sub(1) as f64 / m as f64, h * (best.2 + 1).min(m) as f64 / m as f64);
+        let (mut lo, mut hi) =
+            (h * best.2.saturating_sub(1) as f64 / m as f64, h * (best.2 + 1).min(m) as f64 / m as f64);
         let phi = 0.5 * (5f64.sqrt() - 1.0);
         for _ in 0..200 {
             let (x1, x2) = (hi - phi * (hi - lo), lo + phi * (hi - lo));
@@ -214,7 +228,10 @@ mod tests {
                     agrees(dp, t, Vec3::zeros(), dt, "tangent");
                     let (d, tau) = pair_over_hold(dp, t, Vec3::zeros(), dt);
                     // Δp·Δv is zero to rounding, so τ* is zero to rounding.
-                    assert!((d - dp.norm()).abs() <= 1e-15 * dp.norm() && tau <= 1e-9 * dt, "tangent: {d} at τ = {tau}");
+                    assert!(
+                        (d - dp.norm()).abs() <= 1e-15 * dp.norm() && tau <= 1e-9 * dt,
+                        "tangent: {d} at τ = {tau}"
+                    );
                 }
                 4 => {
                     // Through each other at τ = s: Δp = −Δv·s − ½Δa·s².
@@ -264,7 +281,8 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         for case in 0..4000 {
             let dt = [0.01, 0.1, 1.0][case % 3];
-            let (z, v, a) = (rng.random_range(-5.0..5.0), rng.random_range(-30.0..30.0), rng.random_range(-500.0..500.0));
+            let (z, v, a) =
+                (rng.random_range(-5.0..5.0), rng.random_range(-30.0..30.0), rng.random_range(-500.0..500.0));
             let a = if case % 7 == 0 { 0.0 } else { a };
             let (low, tau) = lowest_over_hold(z, v, a, dt);
             let at = |t: f64| z + v * t + 0.5 * a * t * t;

@@ -15,7 +15,10 @@
 //!                      the world's neighbour search), or one joint QP (centralized)
 //!               dropped-out agents: u*_i ← their autopilot's input (model §9)
 //!    actuate    a_i ← actuator(u*_i) (lag, saturation); w_i ← wind          model §9
-//! 3. measure    closest pair, violations, clearances, tracking windows at t (true states)
+//! 3. measure    closest approach, violations, clearances over the hold [t, t + dt] that the
+//!               applied a_i + w_i now fix (exact minima for a double integrator; the sample
+//!               alone for other plants and at the last sample); tracking windows at t (true
+//!               states; model §7.8)
 //! 4. record     observer.frame(t, p, v, u*, û, r, and what the world perturbed)
 //! 5. integrate  plant step of every agent under a_i + w_i (u*_i in an ideal world) for dt
 //!               model §2 (not at the last sample)
@@ -41,7 +44,7 @@ use crate::safety::{
 use crate::switching::{Schedule, SwitchingError, SwitchingSignal};
 use crate::{Vec3, PAR_MIN_AGENTS};
 use metrics::Metrics;
-pub use metrics::{EnvironmentReport, Episode, SampleMetrics, TrackingWindow, ViolationCause};
+pub use metrics::{EnvironmentReport, Episode, Measured, SampleMetrics, TrackingWindow, ViolationCause};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -347,7 +350,15 @@ impl<P: Plant> System<P> {
                 protocol: vec![Vec3::zeros(); n],
                 received: Vec::new(),
                 u: vec![Vec3::zeros(); n],
-                metrics: Metrics::new(&self.sim.windows, safety, cbf, n, self.sim.dt_s, self.world.cfg.affect_safety()),
+                held: Vec::new(),
+                metrics: Metrics::new(
+                    &self.sim.windows,
+                    safety,
+                    cbf,
+                    (n, self.sim.dt_s),
+                    self.world.cfg.affect_safety(),
+                    if self.plant.hold_is_quadratic() { Measured::Continuous } else { Measured::Samples },
+                ),
                 qp: QpStats { solver, ..QpStats::default() },
                 divergence: None,
                 wall_s: 0.0,
@@ -426,7 +437,8 @@ impl<P: Plant> System<P> {
             self.world.override_dropped(&mut st.world, k, &st.v, &mut st.work.u, &mut st.work.u_hat);
         }
         self.world.actuate(&mut st.world, &st.work.u);
-        self.measure(st, t, report);
+        // No hold follows the last sample, nor a step whose input is not finite.
+        self.measure(st, t, report, k < self.steps && bad.is_none());
         let recorded = k.is_multiple_of(self.sim.record_every as u64) || k == self.steps || bad.is_some();
         if recorded && !self.columns.is_empty() {
             st.work.extra.clear();
@@ -623,18 +635,29 @@ impl<P: Plant> System<P> {
         (report, Divergence::find(k, t, &[(Quantity::FilteredInput, &w.u)]))
     }
 
-    /// Stage 3, measure: closest pair, violations, clearances, tracking windows at t, from the
-    /// true states and the world's neighbour structure.
-    fn measure(&self, st: &mut SimState<P>, t: f64, report: FilterStep) {
+    /// Stage 3, measure: closest approach, violations and clearances over the step (its hold
+    /// when `hold`, under what the plants integrate: the actuators' output plus the wind),
+    /// tracking windows at t, from the true states and the world's neighbour structure.
+    fn measure(&self, st: &mut SimState<P>, t: f64, report: FilterStep, hold: bool) {
         let safety = self.safety();
         let w = &mut st.work;
+        let held = if !hold {
+            None
+        } else if self.world.perturbs_plant() {
+            // Exactly what `integrate` hands each plant.
+            w.held.clear();
+            w.held.extend((0..st.p.len()).map(|i| st.world.applied(i)));
+            Some(&w.held[..])
+        } else {
+            Some(&w.u[..])
+        };
         // The decentralized stage found the closest listed pair while reading the lists — of
         // the measured positions, which are not the truth when measurements are noisy.
         let truth = st.world.p.is_empty();
         let closest = if safety.enabled && truth { st.filter.neighbours.closest_listed() } else { None };
         let range = if truth { safety.sensing_range_m } else { None };
         let lists = st.filter.neighbours.lists_mut();
-        w.metrics.measure(t, &st.p, &st.v, &w.ep, closest, lists, range, report);
+        w.metrics.measure(t, &st.p, &st.v, held, &w.ep, closest, lists, range, report);
     }
 
     /// Stage 5, integrate: every plant under its input for dt.
@@ -676,6 +699,7 @@ impl<P: Plant> System<P> {
             None
         };
         let (min_d, min_pair, min_t) = (m.min_d, m.min_pair, m.min_t);
+        let (sampled_d, sampled_pair, sampled_t) = (m.sampled_min_d, m.sampled_min_pair, m.sampled_min_t);
         let (violations, violation_episodes, violation_episode_count, environment, tracking_windows) =
             m.clone().finish(divergence.is_some());
         RunSummary {
@@ -688,9 +712,13 @@ impl<P: Plant> System<P> {
             divergence,
             cbf,
             safety_distance_m: ds,
+            measured: m.mode,
             min_distance_m: min_d,
             min_distance_pair: [min_pair.0 + 1, min_pair.1 + 1],
             min_distance_time_s: min_t,
+            min_distance_sampled_m: sampled_d,
+            min_distance_sampled_pair: [sampled_pair.0 + 1, sampled_pair.1 + 1],
+            min_distance_sampled_time_s: sampled_t,
             violations,
             violation_episodes,
             violation_episode_count,
@@ -783,6 +811,8 @@ struct Work {
     /// One agent's messages as received (weight, error), with lossy links.
     received: Vec<(f64, TrackingError)>,
     u: Vec<Vec3>,
+    /// What the plants integrate over the hold, in a world that perturbs it (m/s²).
+    held: Vec<Vec3>,
     metrics: Metrics,
     qp: QpStats,
     divergence: Option<Divergence>,
@@ -938,15 +968,30 @@ pub struct RunSummary {
     pub cbf: bool,
     /// D_s (m).
     pub safety_distance_m: f64,
-    /// Smallest pairwise distance over all samples (m); +∞ → `null` for one agent.
+    /// How distances and clearances were measured: `"continuous (exact under zero-order
+    /// hold)"` — over every hold [t_n, t_n + dt], exactly, for a plant whose motion over a
+    /// hold is the double integrator's ([`Plant::hold_is_quadratic`]) — or `"samples"` — at
+    /// the samples t_n only, for any other plant (model §7.8).
+    pub measured: Measured,
+    /// The closest approach of any pair over the run (m), as `measured` says: over continuous
+    /// time, the smallest ‖p_i(t) − p_j(t)‖ over every pair and every t of the horizon;
+    /// +∞ → `null` for one agent.
     pub min_distance_m: f64,
     /// The pair attaining it (1-based).
     pub min_distance_pair: [usize; 2],
-    /// When (s).
+    /// When (s): t_n + τ*, inside the hold of step n (τ* ∈ [0, dt]).
     pub min_distance_time_s: f64,
-    /// Samples at which some pair is closer than D_s − 1e-6 m.
+    /// The smallest pairwise distance at the samples alone (m), for comparison: never below
+    /// `min_distance_m`, equal to it when `measured` is `"samples"`; `null` for one agent.
+    pub min_distance_sampled_m: f64,
+    /// The pair attaining it (1-based).
+    pub min_distance_sampled_pair: [usize; 2],
+    /// When (s): a sample time t_n.
+    pub min_distance_sampled_time_s: f64,
+    /// Steps n at which some pair is closer than D_s − 1e-6 m at some time of the step: over
+    /// its hold [t_n, t_n + dt] (continuous), at t_n (samples, and the last step).
     pub violations: u64,
-    /// Episodes of violation (consecutive samples with some pair closer than D_s), the first
+    /// Episodes of violation (consecutive steps in violation), the first
     /// [`metrics::MAX_LISTED_EPISODES`], each with its likely cause.
     pub violation_episodes: Vec<Episode>,
     /// How many episodes of violation there were.
