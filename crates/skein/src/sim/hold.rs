@@ -49,10 +49,25 @@ pub fn min_sq_over_hold_ending(a: Vec3, b: Vec3, c: Vec3, h: f64, end: f64) -> (
     };
     let g = |t: f64| (a + (b + c * t) * t).dot(&(b + c * (2.0 * t)));
     let dg = |t: f64| (b + c * (2.0 * t)).norm_squared() + 2.0 * (a + (b + c * t) * t).dot(&c);
+    let (qa, qb, qc) = (6.0 * c.norm_squared(), 6.0 * b.dot(&c), b.norm_squared() + 2.0 * a.dot(&c));
+    // Most holds: g' = qa·τ² + qb·τ + qc ≥ qc + min(qb, 0)·h ≥ 0 on [0, h], so g rises and f
+    // has one minimum — at the start if g(0) ≥ 0 (the pair is not closing), at the end if
+    // g(h) ≤ 0 (closing all through), else at g's one root.
+    if qc + qb.min(0.0) * h >= 0.0 {
+        let g0 = g(0.0);
+        if g0 >= 0.0 {
+            return best;
+        }
+        let gh = g(h);
+        if gh > 0.0 {
+            consider(root(&g, &dg, 0.0, h));
+        }
+        consider(h);
+        return best;
+    }
     // Cuts: the roots of g'(τ) = 6‖C‖²τ² + 6(B·C)τ + ‖B‖² + 2A·C inside (0, h).
     let mut cuts = [0.0, h, h, h];
     let mut n = 1;
-    let (qa, qb, qc) = (6.0 * c.norm_squared(), 6.0 * b.dot(&c), b.norm_squared() + 2.0 * a.dot(&c));
     if qa > 0.0 {
         let disc = qb * qb - 4.0 * qa * qc;
         if disc >= 0.0 {

@@ -359,6 +359,18 @@ pub struct TrackingWindow {
 #[derive(Clone)]
 pub(super) struct Metrics {
     grid: SpatialGrid,
+    /// With the Verlet lists, per agent i a lower bound on min_{j>i} ‖p_i − p_j‖ when it was
+    /// taken, plus `drift` then (m): less the present `drift`, a bound now. Agents whose bound
+    /// exceeds a hold's search radius are not read. Empty when the last step did not keep them.
+    far: Vec<f64>,
+    /// How much closer than their bounds pairs can have come since: twice the reach of every
+    /// hold since the bounds were taken (m).
+    drift: f64,
+    /// Whether the last step kept the bounds (searched its hold through the lists).
+    far_kept: bool,
+    /// Scratch: the agents whose lists a hold's search reads, and what each gave.
+    rows: Vec<u32>,
+    row_out: Vec<(Option<PairMin>, f64)>,
     /// Scratch for the grid search over sub-intervals of a hold: positions and velocities.
     sub_p: Vec<Vec3>,
     sub_v: Vec<Vec3>,
@@ -462,31 +474,29 @@ impl HoldScan<'_> {
     }
 }
 
-/// The most any agent moves relative to a common frame over a hold of `dt` (s):
-/// max_i ‖v_i − c_v‖·dt + ½‖a_i − c_a‖·dt² (m), c_v and c_a the centres of the velocities' and
-/// accelerations' bounding boxes (a swarm that moves together has a small reach). A pair's
-/// relative displacement over the hold is at most twice it.
+/// A bound on how far any agent moves relative to a common frame over a hold of `dt` (s)
+/// (m): ‖h_v‖·dt + ½‖h_a‖·dt², h_v and h_a the half-diagonals of the bounding boxes of the
+/// velocities and the accelerations, so that ‖v_i − c_v‖ ≤ ‖h_v‖ and ‖a_i − c_a‖ ≤ ‖h_a‖ for
+/// every agent (c the boxes' centres). A swarm that moves together has a small reach; a
+/// pair's relative displacement over the hold is at most twice it. One pass, no root per agent.
 fn swarm_reach(v: &[Vec3], a: &[Vec3], dt: f64) -> f64 {
-    let centre = |x: &[Vec3]| {
-        let (lo, hi) = x
-            .iter()
-            .fold((Vec3::repeat(f64::INFINITY), Vec3::repeat(f64::NEG_INFINITY)), |(lo, hi), q| (lo.inf(q), hi.sup(q)));
-        (lo + hi) * 0.5
-    };
-    let (cv, ca) = (centre(v), centre(a));
-    let reach = |(vi, ai): (&Vec3, &Vec3)| {
-        let r = (vi - cv).norm() * dt + 0.5 * (ai - ca).norm() * dt * dt;
-        // f64::max ignores NaN: count it as unbounded.
-        if r.is_nan() {
-            f64::INFINITY
-        } else {
-            r
+    // Per axis: lower and upper ends of v, then of a (plain compares: a NaN makes the box
+    // empty, and the result not finite).
+    let (mut lo, mut hi) = ([f64::INFINITY; 6], [f64::NEG_INFINITY; 6]);
+    for (vi, ai) in v.iter().zip(a) {
+        let x = [vi.x, vi.y, vi.z, ai.x, ai.y, ai.z];
+        for k in 0..6 {
+            lo[k] = if x[k] < lo[k] { x[k] } else { lo[k] };
+            hi[k] = if x[k] > hi[k] { x[k] } else { hi[k] };
         }
-    };
-    if v.len() >= PAR_MIN_AGENTS {
-        v.par_iter().zip(a).map(reach).reduce(|| 0.0, f64::max)
+    }
+    let half = |k: usize| Vec3::new(hi[k] - lo[k], hi[k + 1] - lo[k + 1], hi[k + 2] - lo[k + 2]).norm() * 0.5;
+    let r = half(0) * dt + 0.5 * half(3) * dt * dt;
+    // Empty or not finite: unbounded.
+    if r.is_finite() {
+        r
     } else {
-        v.iter().zip(a).map(reach).fold(0.0, f64::max)
+        f64::INFINITY
     }
 }
 
@@ -499,6 +509,16 @@ fn inside(t: f64, tau: f64) -> f64 {
         t
     }
 }
+
+/// Agents per rayon task in the searches: a pair test is a few nanoseconds.
+const PAR_CHUNK: usize = 512;
+
+/// Lists read on one thread below this many (the pool's overhead would exceed the work).
+const PAR_MIN_ROWS: usize = 2048;
+
+/// Past this drift (m) the lists' per-agent bounds are taken again, before rounding in their
+/// running sum could matter.
+const MAX_DRIFT_M: f64 = 1e3;
 
 /// Sub-intervals of a hold searched apart at most: past this, cells grow with the reach.
 const MAX_SUB_INTERVALS: usize = 16;
@@ -519,6 +539,11 @@ impl Metrics {
         let sensing_unlimited_speed = safety.sensing_range_m.is_some() && !safety.sensing_speed_limit;
         Self {
             grid: SpatialGrid::new(),
+            far: Vec::new(),
+            drift: 0.0,
+            far_kept: false,
+            rows: Vec::new(),
+            row_out: Vec::new(),
             sub_p: Vec::new(),
             sub_v: Vec::new(),
             last_min: f64::INFINITY,
@@ -589,6 +614,7 @@ impl Metrics {
         filter: FilterStep,
     ) {
         self.any_measured = true;
+        let far_kept = std::mem::replace(&mut self.far_kept, false);
         let ds = self.ds;
         let held = held.filter(|_| self.mode == Measured::Continuous);
         let (mut grid_fresh, mut lists_ready) = (false, false);
@@ -597,8 +623,8 @@ impl Metrics {
         } else {
             let near = match (listed, range) {
                 (Some(found), r) => {
-                    // The filter's stage refreshed the lists at these very positions.
-                    lists_ready = held.is_some() && r.is_some_and(|r| lists.refresh(p, r));
+                    // The filter's stage read the lists, valid at these very positions.
+                    lists_ready = held.is_some() && r.is_some();
                     found
                 }
                 (None, Some(r)) if lists.refresh(p, r) => {
@@ -618,7 +644,7 @@ impl Metrics {
         let closest = match (sampled, held) {
             (Some(seed), Some(a)) => {
                 let lists = lists_ready.then_some(&*lists);
-                Some(self.closest_over_hold(p, v, a, seed, lists, grid_fresh))
+                Some(self.closest_over_hold(p, v, a, seed, (lists, far_kept), grid_fresh))
             }
             (s, _) => s.map(|(d, i, j)| PairMin { f: d, i, j, tau: 0.0 }),
         };
@@ -703,8 +729,10 @@ impl Metrics {
     /// ‖Δp‖ − ‖Δv‖·dt − ½‖Δa‖·dt² reaches m₀ are solved, and only pairs within
     /// ρ = m₀ + 2·[`swarm_reach`] at the sample are looked at: every pair up to
     /// [`EXACT_METRICS_MAX_AGENTS`] agents; above, the Verlet lists (`lists`, valid at `p`) when
-    /// ρ is within their radius, else a spatial grid of cells ρ (the one the sample's search
-    /// left, if `grid_fresh` and large enough). When the reach is large against m₀ the grid
+    /// ρ is within their radius — skipping each agent whose bound on its distance to the agents
+    /// above it, taken when its list was last read and lowered by twice each hold's reach since
+    /// (kept from the last step if `far_kept`), exceeds ρ — else a spatial grid of cells ρ (the
+    /// one the sample's search left, if `grid_fresh` and large enough). When the reach is large against m₀ the grid
     /// search cuts the hold into up to [`MAX_SUB_INTERVALS`] pieces, each searched from its
     /// start with its own smaller reach, so that cells stay near the agents' spacing. O(N) per
     /// step at bounded density and speed.
@@ -714,7 +742,7 @@ impl Metrics {
         v: &[Vec3],
         a: &[Vec3],
         (_, si, sj): (f64, usize, usize),
-        lists: Option<&NeighbourLists>,
+        (lists, far_kept): (Option<&NeighbourLists>, bool),
         grid_fresh: bool,
     ) -> PairMin {
         let (n, dt) = (p.len(), self.dt);
@@ -743,23 +771,54 @@ impl Metrics {
         }
         let found = match lists {
             Some(lists) if radius(reach) <= lists.radius() => {
-                let rho2 = radius(reach).powi(2);
-                let row = |i: usize| {
+                let rho = radius(reach);
+                // The bounds hold only if every hold since they were taken is in the drift.
+                if !far_kept || self.far.len() != n || self.drift > MAX_DRIFT_M {
+                    (self.far, self.drift) = (vec![f64::NEG_INFINITY; n], 0.0);
+                }
+                let (drift, listed) = (self.drift, lists.radius());
+                // Only agents with something above them possibly within ρ have their lists read.
+                let mut rows = std::mem::take(&mut self.rows);
+                rows.clear();
+                rows.extend((0..n).filter(|&i| self.far[i] - drift <= rho).map(|i| i as u32));
+                // Agent i's best pair, and its new bound (agents off its valid list are farther
+                // than the list's radius).
+                let row = |&i: &u32| {
+                    let i = i as usize;
                     let list = lists.candidates(i);
                     // Lists are increasing: the j > i are a suffix.
                     let after = list.partition_point(|&j| j as usize <= i);
-                    list[after..]
-                        .iter()
-                        .map(|&j| j as usize)
-                        .filter(|&j| (p[i] - p[j]).norm_squared() <= rho2)
-                        .filter_map(|j| scan.pair(i, j))
-                        .reduce(PairMin::min)
+                    let (mut nearest2, mut best) = (f64::INFINITY, None);
+                    for j in list[after..].iter().map(|&j| j as usize) {
+                        let d2 = (p[i] - p[j]).norm_squared();
+                        nearest2 = nearest2.min(d2);
+                        if d2 <= rho * rho {
+                            best = PairMin::pick(best, scan.pair(i, j));
+                        }
+                    }
+                    (best, nearest2.sqrt().min(listed) + drift)
                 };
-                if n >= PAR_MIN_AGENTS {
-                    (0..n).into_par_iter().map(row).reduce(|| None, PairMin::pick)
+                let mut found = None;
+                if rows.len() >= PAR_MIN_ROWS {
+                    let mut out = std::mem::take(&mut self.row_out);
+                    rows.par_iter().with_min_len(PAR_CHUNK).map(row).collect_into_vec(&mut out);
+                    for (&i, &(best, far)) in rows.iter().zip(&out) {
+                        self.far[i as usize] = far;
+                        found = PairMin::pick(found, best);
+                    }
+                    self.row_out = out;
                 } else {
-                    (0..n).map(row).fold(None, PairMin::pick)
+                    for i in &rows {
+                        let (best, far) = row(i);
+                        self.far[*i as usize] = far;
+                        found = PairMin::pick(found, best);
+                    }
                 }
+                self.rows = rows;
+                // By the next sample no pair is closer by more than twice the reach.
+                self.drift += 2.0 * reach;
+                self.far_kept = true;
+                found
             }
             _ => {
                 let pieces =
@@ -792,7 +851,7 @@ impl Metrics {
                         best
                     };
                     let here = if n >= PAR_MIN_AGENTS {
-                        (0..n).into_par_iter().map(row).reduce(|| None, PairMin::pick)
+                        (0..n).into_par_iter().with_min_len(PAR_CHUNK).map(row).reduce(|| None, PairMin::pick)
                     } else {
                         (0..n).map(row).fold(None, PairMin::pick)
                     };
@@ -933,6 +992,56 @@ mod tests {
                 m.measure(t, &p, &v, None, &vec![Vec3::zeros(); n], None, &mut lists, range, FilterStep::default());
                 assert_eq!(m.sample.closest, min_pair_distance(&p));
                 assert_eq!(m.sample.closest_time_s, t);
+            }
+        }
+    }
+
+    /// Step after step through the Verlet lists, where agents whose bound on their distance to
+    /// the agents above them is carried from step to step are not read: every step's closest
+    /// approach is still the brute-force one, as the swarm moves, crowds, and a step measured
+    /// at its sample alone (which drops the bounds) comes between.
+    #[test]
+    fn closest_approach_stays_exact_along_a_flight() {
+        let mut rng = ChaCha8Rng::seed_from_u64(41);
+        let safety = SafetySettings::default();
+        for case in 0..6 {
+            let n = [300, 700][case % 2];
+            let dt = [0.01, 0.05][(case / 2) % 2];
+            let [mut p, mut v, _] = swarm(&mut rng, n, 3.0, 2.0, 0.0, Vec3::new(3.0, 0.0, 0.0));
+            let mut m = metrics(&safety, n, dt);
+            let mut lists = NeighbourLists::new();
+            for step in 0..120 {
+                // Pulled together, then pushed, with jolts now and then.
+                let jolt = if step % 37 == 36 { 400.0 } else { 20.0 };
+                let centre = p.iter().sum::<Vec3>() / n as f64;
+                let a: Vec<Vec3> = p
+                    .iter()
+                    .map(|q| {
+                        let pull = if step < 60 { (centre - q) * 0.5 } else { (q - centre) * 0.5 };
+                        let r = Vec3::new(
+                            rng.random_range(-1.0..1.0),
+                            rng.random_range(-1.0..1.0),
+                            rng.random_range(-1.0..1.0),
+                        );
+                        pull + r * jolt
+                    })
+                    .collect();
+                let held = (step % 50 != 25).then_some(&a[..]);
+                let t = step as f64 * dt;
+                m.measure(t, &p, &v, held, &vec![Vec3::zeros(); n], None, &mut lists, Some(5.0), FilterStep::default());
+                let got = m.sample.closest.unwrap();
+                let want = match held {
+                    Some(a) => brute(&p, &v, a, dt),
+                    None => min_pair_distance(&p).map(|(d, i, j)| (d, i, j, 0.0)).unwrap(),
+                };
+                assert_eq!(
+                    (got.0.to_bits(), got.1, got.2),
+                    (want.0.to_bits(), want.1, want.2),
+                    "case {case} step {step}"
+                );
+                for i in 0..n {
+                    crate::plant::DoubleIntegrator::advance(&mut p[i], &mut v[i], a[i], dt);
+                }
             }
         }
     }
