@@ -5,7 +5,7 @@ Takes a scenario (default: the built-in ``paper``), writes it as a dict of its T
 decay rate γ (``safety.gamma``) × the safety distance D_s (``safety.safety_distance_m``), 4 × 2
 = 8 runs — sets them in a copy of the dict, validates it (``skein.Scenario.from_dict``) and runs
 it (``skein.run``) as one dask task. Each task returns a small dict: the point's settings and
-the fields of its summary (closest approach, samples closer than D_s, QP counts, tracking error
+the fields of its summary (closest approach, steps with a pair closer than D_s, QP counts, tracking error
 in each steady-state window, the worker that ran it). The script prints them as a table and,
 with ``--csv FILE``, writes them as CSV.
 

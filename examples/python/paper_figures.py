@@ -74,7 +74,7 @@ def fig3(with_cbf: skein.Run, without: skein.Run, sc: skein.Scenario) -> plt.Fig
                 label="closest approach", clip_on=False)
         # Below the D_s line: empty when the run kept D_s, and clear of the crossing when not.
         ok = s["min_distance_m"] >= ds - 1e-9
-        ax.annotate(closest_text(s) + ("" if ok else f"\n{s['violations']} samples closer than D_s"),
+        ax.annotate(closest_text(s) + ("" if ok else f"\n{s['violations']} steps with a pair closer than D_s"),
                     xy=(s["min_distance_time_s"], s["min_distance_m"]),
                     xytext=(s["min_distance_time_s"] + 2.0, 0.5 * ds if ok else 0.35 * ds),
                     fontsize=9, arrowprops=dict(arrowstyle="-", color="k", lw=0.8), zorder=7)
@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         s = run.summary
         recorded = float(np.min(pair_distances(run.p)[1]))
         print(f"  {name}  {closest_text(s)} (smallest at a sample {recorded:.4f} m); "
-              f"{s['violations']} samples closer than D_s = {s['safety_distance_m']:g} m")
+              f"{s['violations']} steps with a pair closer than D_s = {s['safety_distance_m']:g} m")
     for w in with_cbf.summary["tracking_windows"]:
         print(f"  tracking error with CBF in [{w['start_s']:g}, {w['end_s']:g}) s: max {w['max_error_m']:.4f} m")
 

@@ -111,13 +111,31 @@ def test_run_takes_names_and_paths(tmp_path):
 
 
 def test_filter_keeps_the_paper_safe(paper_run):
-    p = paper_run.p
+    s, p, v, u = paper_run.summary, paper_run.p, paper_run.v, paper_run.u
     d = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1)
     n = p.shape[1]
     d[:, np.arange(n), np.arange(n)] = np.inf
-    # The summary's closest pair is the samples' own (measured independently here).
-    assert d.min() == pytest.approx(paper_run.summary["min_distance_m"], abs=1e-12)
-    assert d.min() >= paper_run.summary["safety_distance_m"] - 1e-6
+    # The summary's minimum at the samples is the samples' own (measured independently here).
+    assert d.min() == pytest.approx(s["min_distance_sampled_m"], abs=1e-12)
+    # Its closest approach is over continuous time: the held motion p + v t + u t^2 / 2 of
+    # every step, sampled densely here, comes no closer, and does come that close.
+    assert s["measured"] == "continuous (exact under zero-order hold)"
+    dt = s["dt_s"]
+    tau = np.linspace(0.0, dt, 101)[None, :, None]
+    lowest = np.inf
+    for i in range(n):
+        for j in range(i + 1, n):
+            dp, dv, du = (x[:-1, i] - x[:-1, j] for x in (p, v, u))
+            held = dp[:, None, :] + dv[:, None, :] * tau + 0.5 * du[:, None, :] * tau**2
+            lowest = min(lowest, float(np.linalg.norm(held, axis=-1).min()))
+    assert s["min_distance_m"] <= lowest + 1e-12
+    i, j = (k - 1 for k in s["min_distance_pair"])
+    k = int(np.floor(s["min_distance_time_s"] / dt + 1e-9))
+    t = s["min_distance_time_s"] - k * dt
+    at = p[k, i] - p[k, j] + (v[k, i] - v[k, j]) * t + 0.5 * (u[k, i] - u[k, j]) * t**2
+    assert float(np.linalg.norm(at)) == pytest.approx(s["min_distance_m"], abs=1e-9)
+    assert s["min_distance_m"] <= s["min_distance_sampled_m"]
+    assert s["min_distance_m"] >= s["safety_distance_m"] - 1e-6
 
 
 def test_divergence_raises_with_the_run(paper):

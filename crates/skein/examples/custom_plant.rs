@@ -3,13 +3,18 @@
 //! assumes the double integrator of model §2; the run shows what a lag the model ignores does
 //! to the safety distance — measured, not assumed.
 //!
+//! Between samples this vehicle does not move on the double integrator's parabola (its
+//! acceleration relaxes towards the command within the hold), so it keeps
+//! `Plant::hold_is_quadratic`'s default, false: its runs are measured at the samples, and
+//! their summaries say `measured: samples`.
+//!
 //! ```sh
 //! cargo run -p skein --example custom_plant
 //! ```
 
 use skein::plant::{DoubleIntegrator, Plant};
 use skein::scenario::Scenario;
-use skein::sim::{NoObserver, RunSummary};
+use skein::sim::{Measured, NoObserver, RunSummary};
 use skein::Vec3;
 
 /// A point mass whose acceleration follows the command through a first-order lag of time
@@ -60,8 +65,9 @@ impl Plant for LaggedPointMass {
 
 fn show(what: &str, s: &RunSummary) {
     let window = s.tracking_windows.last().and_then(|w| w.max_error_m).unwrap_or(f64::NAN);
+    let measured = if s.measured == Measured::Continuous { "continuous" } else { "samples" };
     println!(
-        "  {what:<22} {:>9.4} m {:>11} {:>14.4} m {:>10}",
+        "  {what:<22} {:>9.4} m {:>11} {:>14.4} m {:>10} {measured:>11}",
         s.min_distance_m, s.violations, window, s.qp.active_steps
     );
 }
@@ -85,11 +91,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     assert!(gap < 1e-6, "closed-form step is off by {gap:e}");
 
     let scenario = Scenario::builtin("paper")?;
-    println!("{}: min distance, violations, max error in the last window, filter-active steps", scenario.name);
+    println!(
+        "{}: min distance, violations, max error in the last window, filter-active steps, how measured",
+        scenario.name
+    );
     show("double integrator", &scenario.build()?.run(&mut NoObserver));
     for tau_s in [0.05, 0.2] {
         let system = scenario.build_with_plant(LaggedPointMass { tau_s })?;
-        show(&format!("lag τ = {tau_s} s"), &system.run(&mut NoObserver));
+        let s = system.run(&mut NoObserver);
+        // Its motion between samples is not the parabola the metrics solve: samples only.
+        assert_eq!(s.measured, Measured::Samples);
+        show(&format!("lag τ = {tau_s} s"), &s);
     }
     // The same seam serves the paper's own model: identical to `build()`.
     let same = scenario.build_with_plant(DoubleIntegrator)?.run(&mut NoObserver);

@@ -46,7 +46,8 @@ impl Observer for Watch {
         self.active_frames += u64::from(any);
     }
 
-    // Called at every step, recorded or not, so no closest approach is missed.
+    // Called at every step, recorded or not, so no closest approach is missed: each step's
+    // closest approach is over its hold, between samples too.
     fn metrics(&mut self, _step: u64, t: f64, metrics: &SampleMetrics) {
         let Some((d, _, _)) = metrics.closest else { return };
         // The last sample, at the horizon itself, belongs to the last bucket.

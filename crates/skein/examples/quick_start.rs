@@ -22,12 +22,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "{}: {} agents, {} s at dt = {} s, D_s = {} m",
         summary.scenario, summary.agents, summary.duration_s, summary.dt_s, summary.safety_distance_m
     );
+    // Over continuous time: the exact minimum over every hold between two samples.
     let [i, j] = summary.min_distance_pair;
     println!(
-        "  min distance    {:.4} m between UAVs {i} and {j} at t = {:.2} s (the paper reports 2.03 m)",
+        "  min distance    {:.4} m between UAVs {i} and {j} at t = {:.4} s (the paper reports 2.03 m)",
         summary.min_distance_m, summary.min_distance_time_s
     );
-    println!("  violations      {} samples closer than D_s", summary.violations);
+    println!("  violations      {} steps with a pair closer than D_s", summary.violations);
+    println!("  at the samples  {:.4} m", summary.min_distance_sampled_m);
     for w in &summary.tracking_windows {
         // A window with no samples in the horizon has no error to report.
         let err = w.max_error_m.map_or("no samples".to_string(), |e| format!("max {e:.4} m"));
