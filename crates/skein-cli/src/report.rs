@@ -293,3 +293,31 @@ fn episodes_text(count: usize, listed: &[skein::sim::Episode]) -> String {
     let more = if count > listed.len() { format!(", first {} listed", listed.len()) } else { String::new() };
     format!(" in {count} episode{} ({}{more})", if count == 1 { "" } else { "s" }, list.join(", "))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The printed summary says how the run was measured, and counts what it measured: steps
+    /// (their holds) between samples, samples for a plant measured at the samples only.
+    #[test]
+    fn the_summary_says_how_distances_were_measured() {
+        let sc = Scenario::builtin("head-on").unwrap().with_duration(3.0);
+        let mut s = sc.build().unwrap().run(&mut skein::sim::NoObserver);
+        s.violations = 3;
+        let text = summary_text(&s, &sc, None, None);
+        let at = format!("at t = {:.4} s", s.min_distance_time_s);
+        assert!(text.contains(&format!("  min distance    {:.4} m between UAVs", s.min_distance_m)), "{text}");
+        assert!(text.contains(&at), "{text}");
+        assert!(text.contains("  violations      3 steps with a pair closer than D_s\n"), "{text}");
+        let sampled = format!("at the samples alone the minimum is {:.4} m", s.min_distance_sampled_m);
+        assert!(
+            text.contains(&format!("  measured        between samples too, exact under zero-order hold; {sampled}"))
+        );
+        s.measured = Measured::Samples;
+        let text = summary_text(&s, &sc, None, None);
+        assert!(text.contains(&format!("at t = {:.2} s", s.min_distance_time_s)), "{text}");
+        assert!(text.contains("  violations      3 samples closer than D_s\n"), "{text}");
+        assert!(text.contains("  measured        at the samples only"), "{text}");
+    }
+}
