@@ -513,8 +513,10 @@ fn inside(t: f64, tau: f64) -> f64 {
 /// Agents per rayon task in the searches: a pair test is a few nanoseconds.
 const PAR_CHUNK: usize = 512;
 
-/// Lists read on one thread below this many (the pool's overhead would exceed the work).
-const PAR_MIN_ROWS: usize = 2048;
+/// Lists read on one thread below this many (the pool's overhead would exceed the work), and
+/// lists per rayon task above: reading one is some 150 ns in a crowd.
+const PAR_MIN_ROWS: usize = 128;
+const PAR_ROWS_CHUNK: usize = 64;
 
 /// Past this drift (m) the lists' per-agent bounds are taken again, before rounding in their
 /// running sum could matter.
@@ -801,7 +803,7 @@ impl Metrics {
                 let mut found = None;
                 if rows.len() >= PAR_MIN_ROWS {
                     let mut out = std::mem::take(&mut self.row_out);
-                    rows.par_iter().with_min_len(PAR_CHUNK).map(row).collect_into_vec(&mut out);
+                    rows.par_iter().with_min_len(PAR_ROWS_CHUNK).map(row).collect_into_vec(&mut out);
                     for (&i, &(best, far)) in rows.iter().zip(&out) {
                         self.far[i as usize] = far;
                         found = PairMin::pick(found, best);
