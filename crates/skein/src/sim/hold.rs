@@ -14,7 +14,8 @@
 //! positive. [`min_sq_over_hold`] cuts [0, dt] at the roots of g' (closed form) into pieces on
 //! which g is monotone, so that each piece holds at most one root; a root is found by Newton's
 //! method kept inside its bracket (bisection whenever a step would leave it), and f is
-//! evaluated at both ends, at the cuts and at those roots. f is flat at its minimum, so an
+//! evaluated at both ends, at the cuts and at those roots. Most holds need no cut: a cheap
+//! bound shows g' ≥ 0 all over [0, dt], and g's one sign change, if any, is the minimum. f is flat at its minimum, so an
 //! error δ in τ moves the value by about f''·δ²/2: the value is exact to rounding.
 //!
 //! The same routine gives an agent's distance to a fixed point (an obstacle's centre), and
