@@ -102,7 +102,12 @@ pub fn summary_text(s: &RunSummary, sc: &Scenario, dir: Option<&Path>, figures: 
             when(s, s.min_distance_time_s)
         );
     }
-    let with_pair = if continuous(s) { "steps with a pair" } else { "samples" };
+    let with_pair = match (continuous(s), s.violations == 1) {
+        (true, true) => "step with a pair",
+        (true, false) => "steps with a pair",
+        (false, true) => "sample",
+        (false, false) => "samples",
+    };
     let _ = writeln!(
         o,
         "  violations      {} {with_pair} closer than D_s{}",
@@ -319,5 +324,9 @@ mod tests {
         assert!(text.contains(&format!("at t = {:.2} s", s.min_distance_time_s)), "{text}");
         assert!(text.contains("  violations      3 samples closer than D_s\n"), "{text}");
         assert!(text.contains("  measured        at the samples only"), "{text}");
+        s.violations = 1;
+        assert!(summary_text(&s, &sc, None, None).contains("  violations      1 sample closer than D_s\n"));
+        s.measured = Measured::Continuous;
+        assert!(summary_text(&s, &sc, None, None).contains("  violations      1 step with a pair closer than D_s\n"));
     }
 }

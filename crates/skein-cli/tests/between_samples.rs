@@ -137,7 +137,10 @@ fn a_dip_between_samples_is_in_the_summary_and_in_trajectory_csv() {
     let t = time_text(&s, num(&s["min_distance_time_s"]));
     for line in [
         format!("  min distance    {got:.4} m between UAVs 1 and 2 at t = {t} s (BELOW D_s)"),
-        format!("  violations      {steps} steps with a pair closer than D_s in 1 episode (filter off ×1)"),
+        format!(
+            "  violations      {steps} step{} with a pair closer than D_s in 1 episode (filter off ×1)",
+            if steps == 1 { "" } else { "s" }
+        ),
         format!(
             "  measured        between samples too, exact under zero-order hold; at the samples alone the minimum is \
              {sampled:.4} m"
