@@ -600,16 +600,22 @@ fn check(seed: u64, sc: &Scenario) -> Option<Outcome> {
     let without = off.build().expect("the same scenario without the filter").run(&mut NoObserver);
     let mut wrong = Vec::new();
     let ds = with.safety_distance_m;
-    let breaches: u64 = with.environment.iter().map(|e| e.breach_samples).sum();
+    let breaches: u64 = with.environment.iter().map(|e| e.breach_steps).sum();
     if watch.frames != system.steps() + 1 && with.status == RunStatus::Completed {
         wrong.push(format!("{} frames recorded of {} steps", watch.frames, system.steps() + 1));
     }
-    // The held motion reaches every sampled distance: the watch's minimum is at most the
-    // summary's (at the samples).
-    if watch.min_pair.0 > with.min_distance_m + 1e-12 {
+    // Two independent computations of the closest approach over the holds: the summary's
+    // (`measured` continuous) and this test's own; and the samples' minimum is never below.
+    if with.status == RunStatus::Completed && (watch.min_pair.0 - with.min_distance_m).abs() > 1e-9 * (1.0 + ds) {
         wrong.push(format!(
-            "the watch's closest approach {} exceeds the summary's {}",
+            "the watch's closest approach {} differs from the summary's {}",
             watch.min_pair.0, with.min_distance_m
+        ));
+    }
+    if with.min_distance_sampled_m < with.min_distance_m {
+        wrong.push(format!(
+            "the samples' minimum {} is below the continuous one {}",
+            with.min_distance_sampled_m, with.min_distance_m
         ));
     }
     // The backup barrier: never infeasible while every pair and obstacle is outside its
@@ -640,7 +646,7 @@ fn check(seed: u64, sc: &Scenario) -> Option<Outcome> {
     if let Some(class) = guaranteed(sc) {
         if with.violations > 0 || breaches > 0 || with.qp.infeasible_steps > 0 || with.qp.failed_steps > 0 {
             wrong.push(format!(
-                "guaranteed ({class}) but {} violations (min {:.6} m), {breaches} breach samples, {} infeasible and {} failed steps",
+                "guaranteed ({class}) but {} violations (min {:.6} m), {breaches} breach steps, {} infeasible and {} failed steps",
                 with.violations, with.min_distance_m, with.qp.infeasible_steps, with.qp.failed_steps
             ));
         }
@@ -905,10 +911,10 @@ fn braking_against_backup() {
         let (viol, runs_v) = stat(&|r| r.violations as f64, pick);
         let (inf, runs_i) = stat(&|r| r.qp.infeasible_steps as f64, pick);
         let worst = rows.iter().map(|(a, b)| depth(if pick == 0 { a } else { b })).fold(0.0, f64::max);
-        let breach = stat(&|r| r.environment.iter().map(|e| e.breach_samples).sum::<u64>() as f64, pick);
+        let breach = stat(&|r| r.environment.iter().map(|e| e.breach_steps).sum::<u64>() as f64, pick);
         eprintln!(
-            "{name:8} {} scenarios: {viol} violation samples in {runs_v} runs, {inf} infeasible steps in {runs_i} runs, \
-             worst depth {worst:.4} m, {} breach samples in {} runs",
+            "{name:8} {} scenarios: {viol} violation steps in {runs_v} runs, {inf} infeasible steps in {runs_i} runs, \
+             worst depth {worst:.4} m, {} breach steps in {} runs",
             rows.len(),
             breach.0,
             breach.1
