@@ -112,7 +112,8 @@ impl EnvItem {
 
     /// ψ₁ = ḣ + γh of the second-order barrier of this constraint for an agent at `p` (m)
     /// moving at `v` (m/s): h = ‖p − c‖² − r² for a sphere, the signed height for a floor or
-    /// ceiling. The barrier keeps h ≥ 0 from a state with ψ₁ ≥ 0 while its rows hold.
+    /// ceiling, with γ the hold rate γ_h (model §7.1). The barrier keeps h ≥ 0 from a state with
+    /// ψ₁ ≥ 0 while its rows hold.
     pub fn psi1(&self, p: Vec3, v: Vec3, gamma: f64) -> f64 {
         match self.shape {
             EnvShape::Sphere { centre, radius } => {
@@ -400,6 +401,7 @@ pub(super) struct Metrics {
     any_measured: bool,
     /// Per environment constraint and agent (k·N + i): since when ψ₁ < 0, if it is.
     env_lost: Vec<Option<f64>>,
+    /// The hold rate γ_h of ψ₁ = ḣ + γ_h·h (1/s).
     gamma: f64,
     dt: f64,
 }
@@ -578,7 +580,8 @@ impl Metrics {
             relaxed: Relaxations { agent: vec![f64::NEG_INFINITY; n], any: f64::NEG_INFINITY },
             any_measured: false,
             env_lost: vec![None; env_len * n],
-            gamma: safety.gamma,
+            // The safe set the filter keeps is that of the hold rate (model §7.1).
+            gamma: safety.hold_rate(dt),
             dt,
         }
     }
