@@ -122,6 +122,57 @@ fn floor_and_obstacle_rows_keep_agent_out() {
     assert!(dmin >= 1.0 - 1e-9, "{dmin}");
 }
 
+/// The sensing-speed cap at coarse steps (model §7.5): two agents each no faster than the cap
+/// at two samples, apart by more than R at the first, are at the second — wherever the pair
+/// crossed into the range inside the hold — in the safe set ψ₁ = ḣ + γ_h·h ≥ 0 if sensed, and
+/// beyond D_s throughout the hold. Searched with the most aggressive held inputs: the speed ball
+/// at the end of the hold pushed along random directions, for every dt up to 0.1 s.
+#[test]
+fn the_sensing_speed_cap_covers_a_pair_first_sensed_inside_a_hold() {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(31);
+    let mut checked = 0;
+    for case in 0..40000 {
+        let dt = [0.01, 0.05, 0.1][case % 3];
+        let (ds, gamma) = (rng.random_range(0.5..3.0), rng.random_range(0.3..30.0));
+        let range = ds * rng.random_range(1.05..6.0);
+        let s =
+            SafetySettings { gamma, safety_distance_m: ds, sensing_range_m: Some(range), ..SafetySettings::default() };
+        let Some(cap) = s.sensing_speed_cap(dt) else { continue };
+        let gh = s.hold_rate(dt);
+        let r3 = |rng: &mut rand_chacha::ChaCha8Rng| {
+            Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0))
+        };
+        let ball = |x: Vec3| x.try_normalize(1e-12).unwrap_or(Vec3::x());
+        // At the first sample: just outside the range, both at (up to) the cap, closing.
+        let dir = ball(r3(&mut rng));
+        let pj = Vec3::zeros();
+        let pi = pj + dir * range * (1.0 + 1e-9);
+        let vi = ball(-dir + r3(&mut rng) * 0.3) * cap * rng.random_range(0.9..1.0);
+        let vj = ball(dir + r3(&mut rng) * 0.3) * cap * rng.random_range(0.9..1.0);
+        // Any velocities at the next sample within the cap: the end of the hold v + u·dt.
+        let (wi, wj) = (ball(-dir + r3(&mut rng) * 0.5) * cap, ball(dir + r3(&mut rng) * 0.5) * cap);
+        let (ui, uj) = ((wi - vi) / dt, (wj - vj) / dt);
+        let (dp, dv, da) = (pi - pj, vi - vj, ui - uj);
+        let mut closest = f64::INFINITY;
+        for k in 0..=400 {
+            let t = dt * k as f64 / 400.0;
+            closest = closest.min((dp + dv * t + da * (0.5 * t * t)).norm());
+        }
+        assert!(closest > ds, "case {case}: {closest} within D_s = {ds} inside the hold (dt {dt})");
+        let (p1, v1) = (dp + dv * dt + da * (0.5 * dt * dt), wi - wj);
+        if p1.norm() <= range {
+            checked += 1;
+            let psi = 2.0 * p1.dot(&v1) + gh * (p1.norm_squared() - ds * ds);
+            assert!(
+                psi >= -1e-9 * (1.0 + gh * range * range),
+                "case {case}: first sensed outside the safe set, ψ₁ = {psi} (dt {dt}, cap {cap})"
+            );
+        }
+    }
+    assert!(checked > 10000, "only {checked} pairs entered the range");
+}
+
 #[test]
 fn settings_are_validated() {
     let bad = SafetySettings { gamma: -1.0, ..SafetySettings::default() };
