@@ -49,31 +49,6 @@ fn csv(dir: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
     (header, rows)
 }
 
-/// The smallest ‖dp + dv·τ + ½·da·τ²‖ over τ ∈ [0, h] by dense sampling (20 001 points, then a
-/// golden-section search around the best), and where.
-fn dense(dp: [f64; 3], dv: [f64; 3], da: [f64; 3], h: f64) -> (f64, f64) {
-    let d = |t: f64| (0..3).map(|k| (dp[k] + dv[k] * t + 0.5 * da[k] * t * t).powi(2)).sum::<f64>().sqrt();
-    let m = 20_000usize;
-    let best =
-        (0..=m).map(|k| (d(h * k as f64 / m as f64), k)).fold((f64::INFINITY, 0), |a, b| if b.0 < a.0 { b } else { a });
-    let (mut lo, mut hi) = (h * best.1.saturating_sub(1) as f64 / m as f64, h * (best.1 + 1).min(m) as f64 / m as f64);
-    let phi = 0.5 * (5f64.sqrt() - 1.0);
-    for _ in 0..200 {
-        let (x1, x2) = (hi - phi * (hi - lo), lo + phi * (hi - lo));
-        if d(x1) <= d(x2) {
-            hi = x2;
-        } else {
-            lo = x1;
-        }
-    }
-    let t = 0.5 * (lo + hi);
-    if d(t) < best.0 {
-        (d(t), t)
-    } else {
-        (best.0, h * best.1 as f64 / m as f64)
-    }
-}
-
 /// Per step, the pair's smallest distance over its hold recomputed from trajectory.csv (the
 /// last row: the row itself), and the rows' own smallest distance. `command`: take the
 /// commanded input u as the held acceleration even in a perturbed world (wrongly).

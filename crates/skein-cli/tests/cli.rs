@@ -64,24 +64,41 @@ fn paper_run_is_safe_and_tracks() {
     };
     let dist =
         |a: [f64; 3], b: [f64; 3]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-    let (mut best, mut best_pair, mut best_t) = (f64::INFINITY, [0, 0], 0.0);
+    let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let norm = |a: [f64; 3]| (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+    let dt = f(&s, "dt_s");
+    // At the samples, and over each hold: p + v·τ + ½·u·τ² between two rows, by dense sampling
+    // wherever the hold could reach below the best found so far (d(τ) ≥ d(0) − |Δv|·dt − ½|Δu|·dt²).
+    let (mut sampled, mut best, mut best_pair, mut best_t) = (f64::INFINITY, f64::INFINITY, [0, 0], 0.0);
     let mut active = 0;
-    for row in &rows {
+    for (k, row) in rows.iter().enumerate() {
         for i in 1..=5 {
             for j in i + 1..=5 {
-                let d = dist(vec3(row, "p", i), vec3(row, "p", j));
+                let dp = sub(vec3(row, "p", i), vec3(row, "p", j));
+                sampled = sampled.min(norm(dp));
+                let (dv, du) = (sub(vec3(row, "v", i), vec3(row, "v", j)), sub(vec3(row, "u", i), vec3(row, "u", j)));
+                let (d, t) = if k + 1 == rows.len() {
+                    (norm(dp), 0.0)
+                } else if norm(dp) - norm(dv) * dt - 0.5 * norm(du) * dt * dt > best {
+                    continue;
+                } else {
+                    dense(dp, dv, du, dt)
+                };
                 if d < best {
-                    (best, best_pair, best_t) = (d, [i, j], row[0]);
+                    (best, best_pair, best_t) = (d, [i, j], row[0] + t);
                 }
             }
         }
         // The filter changed some input at this step (the summary's 1e-9 m/s²).
         active += (1..=5).any(|i| dist(vec3(row, "u", i), vec3(row, "uhat", i)) > 1e-9) as u64;
     }
-    assert!((f(&s, "min_distance_m") - best).abs() <= 1e-12, "{} vs {best}", f(&s, "min_distance_m"));
+    assert!((f(&s, "min_distance_sampled_m") - sampled).abs() <= 1e-12, "{s} vs {sampled}");
+    // The closest approach over continuous time, to the dense search's 1e-9 m.
+    assert!((f(&s, "min_distance_m") - best).abs() <= 1e-9, "{} vs {best}", f(&s, "min_distance_m"));
+    assert!(f(&s, "min_distance_m") <= sampled);
     let pair: Vec<u64> = s["min_distance_pair"].as_array().unwrap().iter().map(|i| i.as_u64().unwrap()).collect();
     assert_eq!(pair, best_pair.map(|i| i as u64));
-    assert_eq!(f(&s, "min_distance_time_s"), best_t);
+    assert!((f(&s, "min_distance_time_s") - best_t).abs() <= 1e-6, "{} vs {best_t}", f(&s, "min_distance_time_s"));
     let last = rows.last().unwrap();
     let final_error = (1..=5).map(|i| dist(vec3(last, "p", i), vec3(last, "r", i))).fold(0.0, f64::max);
     assert!((f(&s, "final_tracking_error_m") - final_error).abs() <= 1e-12, "{s}");
