@@ -235,7 +235,7 @@ fn guaranteed_configurations_hold_on_the_issue_23_reproducers() {
         assert_eq!(s["qp"]["infeasible_steps"], 0, "{name}");
         assert_eq!(s["qp"]["failed_steps"], 0, "{name}");
         for e in s["environment"].as_array().unwrap() {
-            assert_eq!(e["breach_samples"], 0, "{name}: {e}");
+            assert_eq!(e["breach_steps"], 0, "{name}: {e}");
         }
         let ds = f(&s["safety_distance_m"]);
         assert!(f(&s["min_distance_m"]) >= ds - 1e-6, "{name}: {}", s["min_distance_m"]);

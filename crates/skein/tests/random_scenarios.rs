@@ -900,17 +900,17 @@ fn braking_against_backup() {
         backup.safety.cbf = CbfKind::Backup;
         let (Ok(a), Ok(b)) = (sc.build(), backup.build()) else { continue };
         let (ra, rb) = (a.run(&mut NoObserver), b.run(&mut NoObserver));
-        rows.push((ra, rb));
+        rows.push(((seed, ra), (seed, rb)));
     }
     let stat = |f: &dyn Fn(&RunSummary) -> f64, pick: usize| -> (f64, usize) {
-        let v: Vec<f64> = rows.iter().map(|(a, b)| f(if pick == 0 { a } else { b })).collect();
+        let v: Vec<f64> = rows.iter().map(|r| f(&pick_of(r, pick).1)).collect();
         (v.iter().sum::<f64>(), v.iter().filter(|x| **x > 0.0).count())
     };
     let depth = |r: &RunSummary| (r.safety_distance_m - r.min_distance_m).max(0.0);
     for (name, pick) in [("braking", 0), ("backup", 1)] {
         let (viol, runs_v) = stat(&|r| r.violations as f64, pick);
         let (inf, runs_i) = stat(&|r| r.qp.infeasible_steps as f64, pick);
-        let worst = rows.iter().map(|(a, b)| depth(if pick == 0 { a } else { b })).fold(0.0, f64::max);
+        let worst = rows.iter().map(|r| depth(&pick_of(r, pick).1)).fold(0.0, f64::max);
         let breach = stat(&|r| r.environment.iter().map(|e| e.breach_steps).sum::<u64>() as f64, pick);
         eprintln!(
             "{name:8} {} scenarios: {viol} violation steps in {runs_v} runs, {inf} infeasible steps in {runs_i} runs, \
@@ -919,5 +919,20 @@ fn braking_against_backup() {
             breach.0,
             breach.1
         );
+        // Which causes the violation steps carry, and the deepest run's seed.
+        let mut causes = std::collections::BTreeMap::<String, (u64, f64)>::new();
+        for r in &rows {
+            let run = &pick_of(r, pick).1;
+            for e in &run.violation_episodes {
+                let c = causes.entry(format!("{:?}", e.cause)).or_default();
+                (c.0, c.1) = (c.0 + e.steps, c.1.max(run.safety_distance_m - e.worst_m));
+            }
+        }
+        let deepest = rows.iter().max_by(|x, y| depth(&pick_of(x, pick).1).total_cmp(&depth(&pick_of(y, pick).1)));
+        eprintln!("{name:8} violation steps by cause (steps, deepest m): {causes:?}; deepest run: seed {:?}", deepest.map(|r| r.0.0));
     }
+}
+
+fn pick_of<'a>(row: &'a ((u64, RunSummary), (u64, RunSummary)), pick: usize) -> &'a (u64, RunSummary) {
+    if pick == 0 { &row.0 } else { &row.1 }
 }
