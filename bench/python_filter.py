@@ -9,8 +9,9 @@ What is compared. The paper scenario is run once with `skein.run`; its recorded 
   timed around the call with `time.perf_counter_ns`, so the time includes everything a Python
   user pays: argument checks, the arrays in and out, the `FilterInfo` and the QP itself.
 - peer: what a Robotarium-style user writes for the same filter, as bench/peers/
-  paper_robotarium.py does each step: numpy builds the second-order CBF rows of every pair at
-  τ = 0 and τ = dt (skein's two rows per pair, `SecondOrderCbf::row_at`), and
+  paper_robotarium.py does each step: numpy builds the second-order CBF rows of every pair —
+  the paper's row at the sample and the hold rows that keep ψ₁ ≥ 0 through the hold
+  (docs/model.md §7.1, written out in crates/skein-py/tests/cbf_rows.py) — and
   `cvxopt.solvers.qp` solves min ‖u − û‖² subject to them. Building the rows and solving are
   both timed (a user pays both at every call); each part is also reported alone.
 
@@ -46,11 +47,19 @@ import platform
 import sys
 import time
 
+from pathlib import Path
+
 import cvxopt
 import numpy as np
 from cvxopt import solvers
 
 import skein
+
+try:  # beside this script: `skein bench` writes it there
+    from cbf_rows import pair_rows
+except ImportError:  # run from the repository
+    sys.path.append(str(Path(__file__).resolve().parents[1] / "crates" / "skein-py" / "tests"))
+    from cbf_rows import pair_rows
 
 TOLERANCE = 1e-5  # m/s²: the largest |Δu| between the two answers that still means "same QP"
 # cvxopt stopping tolerances: the headline peer's, and cvxopt's own defaults.
@@ -66,29 +75,10 @@ class NumpyCbfQp:
         self.pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
         self.P = cvxopt.matrix(np.eye(3 * n))  # ‖u − û‖² = ½ uᵀ(2I)u − 2ûᵀu + const: same argmin
 
-    def pair_row(self, dp, dv, tau):
-        """The second-order CBF row of one pair at time tau into the hold, as
-        a · (u_i − u_j) ≤ b (skein's `SecondOrderCbf::row_at`)."""
-        g, t = self.gamma, tau
-        h = dp @ dp - self.distance**2
-        dpv, dvv = dp @ dv, dv @ dv
-        grad = 2 * dp + t * (6 * dv + 4 * g * dp) + t**2 * (6 * g * dv + g * g * dp) + t**3 * g * g * dv
-        bound = 2 * dvv + 4 * g * dpv + g * g * h + t * (4 * g * dvv + 2 * g * g * dpv) + t**2 * g * g * dvv
-        return -grad, bound
-
     def build(self, p, v):
         """The rows G u ≤ h over u = (u_1x, u_1y, u_1z, u_2x, …)."""
-        G, h = [], []
-        for i, j in self.pairs:
-            dp, dv = p[i] - p[j], v[i] - v[j]
-            for tau in (0.0, self.dt):
-                a, b = self.pair_row(dp, dv, tau)
-                row = np.zeros(3 * self.n)
-                row[3 * i : 3 * i + 3] = a
-                row[3 * j : 3 * j + 3] = -a
-                G.append(row)
-                h.append(b)
-        return cvxopt.matrix(np.array(G)), cvxopt.matrix(np.array(h))
+        G, h = pair_rows(p, v, self.gamma, self.distance, self.dt)
+        return cvxopt.matrix(G), cvxopt.matrix(h)
 
     def solve(self, G, h, u_nominal):
         sol = solvers.qp(self.P, cvxopt.matrix(-u_nominal.reshape(-1)), G, h, options=self.options)

@@ -10,13 +10,14 @@ reproduces the same model as skein (SPEC §1-§7):
   pentagon of radius 3 about c(t + 5), UAV i at angle 2*pi*i/5; smooth 5 s quintic blend;
 - topologies G1 (tree from 1), G2 (ring), G3 (reverse ring), cycled every 3 s;
 - protocol eq. 3 with k1 = 1, k2 = 2, k3 = 0.5, k4 = 1;
-- second-order CBF, gamma = 2, D_s = 2 m, unlimited range, with skein's two rows per pair
-  (the paper's row at the sample and the end-of-hold row, `safety::cbf`);
+- second-order CBF, gamma = 2, D_s = 2 m, unlimited range, with skein's rows per pair (the
+  paper's row at the sample and the hold rows, docs/model.md §7.1, from cbf_rows.py);
 - one centralized QP  min ||u - u_hat||^2  s.t. all pair rows, solved by cvxopt every step;
 - skein's deadlock rule with its default settings (`safety::deadlock`).
 
 It prints one JSON object: minimum distance, violations, tracking errors and timings.
-Only numpy and cvxopt are needed.
+Only numpy and cvxopt are needed, and cbf_rows.py (crates/skein-py/tests) beside the script or
+in the repository.
 """
 
 import json
@@ -24,8 +25,16 @@ import math
 import sys
 import time
 
+from pathlib import Path
+
 import numpy as np
 from cvxopt import matrix, solvers
+
+try:  # beside this script: `skein bench` writes it there
+    from cbf_rows import one_pair
+except ImportError:  # run from the repository
+    sys.path.append(str(Path(__file__).resolve().parents[2] / "crates" / "skein-py" / "tests"))
+    from cbf_rows import one_pair
 
 solvers.options["show_progress"] = False
 
@@ -91,16 +100,6 @@ def references(k):
     return (r0[0] + dp * b, r0[1] + dv * b + dp * db, r0[2] + (r1[2] - r0[2]) * b + dv * (2 * db) + dp * ddb)
 
 
-def cbf_row(dp, dv, tau):
-    """skein's SecondOrderCbf::row_at: coeff . (u_i - u_j) <= bound."""
-    g = GAMMA
-    pv, vv = dp @ dv, dv @ dv
-    h = dp @ dp - DS * DS
-    k = 2 * vv + 4 * g * pv + g * g * h + tau * (4 * g * vv + 2 * g * g * pv) + tau * tau * g * g * vv
-    c = dp * 2 + (dv * 6 + dp * (4 * g)) * tau + (dv * (6 * g) + dp * (g * g)) * tau**2 + dv * (g * g * tau**3)
-    return -c, k
-
-
 def main():
     t_start = time.perf_counter()
     p, v = P0.copy(), np.zeros((N, 3))
@@ -157,11 +156,10 @@ def main():
             for j in range(i + 1, N):
                 dp, dv = p[i] - p[j], v[i] - v[j]
                 tw = -dp / np.linalg.norm(dp)
-                for tau in (0.0, DT):
-                    c, bound = cbf_row(dp, dv, tau)
+                for c, bound in one_pair(dp, dv, GAMMA, DS, DT):
                     row = np.zeros(3 * N)
-                    row[3 * i : 3 * i + 3] = c
-                    row[3 * j : 3 * j + 3] = -c
+                    row[3 * i : 3 * i + 3] = -c
+                    row[3 * j : 3 * j + 3] = c
                     rows.append(row)
                     rhs.append(bound)
                     owners.append((i, j, tw))

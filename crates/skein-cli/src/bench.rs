@@ -51,6 +51,8 @@ use std::time::Instant;
 const PYTHON_PEER: &str = include_str!("../../../bench/peers/paper_robotarium.py");
 /// The Python-module filter against its numpy + cvxopt peer, embedded likewise.
 const PYTHON_FILTER: &str = include_str!("../../../bench/python_filter.py");
+/// The rows both peers build (docs/model.md §7.1 in numpy), written beside them.
+const CBF_ROWS: &str = include_str!("../../skein-py/tests/cbf_rows.py");
 
 /// One measured case.
 #[derive(Debug, Clone, Serialize)]
@@ -309,6 +311,7 @@ fn run_cases(opts: &Options, wanted: &dyn Fn(&str) -> bool, tmp: &Path) -> Resul
                 progress("peer/python-paper (tens of seconds)");
                 let script = tmp.join("paper_robotarium.py");
                 atomic::write(&script, PYTHON_PEER)?;
+                atomic::write(&tmp.join("cbf_rows.py"), CBF_ROWS)?;
                 let t0 = Instant::now();
                 let out = Command::new("python3").arg(&script).output().context("cannot run python3")?;
                 let wall = t0.elapsed().as_secs_f64();
@@ -614,6 +617,7 @@ fn python_can_import(python: &str, modules: &[&str]) -> std::result::Result<(), 
 fn python_filter_case(python: &str, tmp: &Path, quick: bool) -> Result<Case> {
     let script = tmp.join("python_filter.py");
     atomic::write(&script, PYTHON_FILTER)?;
+    atomic::write(&tmp.join("cbf_rows.py"), CBF_ROWS)?;
     let mut cmd = Command::new(python);
     cmd.arg(&script);
     if quick {
