@@ -929,10 +929,17 @@ fn braking_against_backup() {
             }
         }
         let deepest = rows.iter().max_by(|x, y| depth(&pick_of(x, pick).1).total_cmp(&depth(&pick_of(y, pick).1)));
-        eprintln!("{name:8} violation steps by cause (steps, deepest m): {causes:?}; deepest run: seed {:?}", deepest.map(|r| r.0.0));
+        eprintln!(
+            "{name:8} violation steps by cause (steps, deepest m): {causes:?}; deepest run: seed {:?}",
+            deepest.map(|r| r.0 .0)
+        );
     }
 }
 
-fn pick_of<'a>(row: &'a ((u64, RunSummary), (u64, RunSummary)), pick: usize) -> &'a (u64, RunSummary) {
-    if pick == 0 { &row.0 } else { &row.1 }
+fn pick_of(row: &((u64, RunSummary), (u64, RunSummary)), pick: usize) -> &(u64, RunSummary) {
+    if pick == 0 {
+        &row.0
+    } else {
+        &row.1
+    }
 }

@@ -296,7 +296,7 @@ impl SecondOrderTerms {
     ///
     /// with η = γ_h. (Bernstein coefficient k of τʲ on [0, T] is C(k, j)/C(3, j)·Tʲ.) Outside
     /// the safe set, where ψ₁(0) < 0, the filter lifts each bound by −ψ₁(0): m(τ) ≥ ψ₁(0),
-    /// no worse rather than an immediate recovery ([`second_order_pair`]).
+    /// no worse rather than an immediate recovery (`second_order_pair`).
     pub fn hold(gh: f64, dt: f64, k: u8) -> Self {
         let (t, x) = (dt, gh * dt);
         let (alpha, beta, eps) = match k {
