@@ -188,7 +188,7 @@ impl AgentController {
     /// A controller with gains `gains`, safety settings `safety` (validated) and step `dt` (s).
     pub fn new(gains: Gains, safety: SafetySettings, dt: f64) -> Result<Self, SafetyError> {
         let filter = SafetyFilter::new(safety)?;
-        let speed_limit = filter.settings().speed_limit(dt);
+        let speed_limit = filter.speed_limit(dt);
         Ok(Self { gains, filter, dt, speed_limit })
     }
 

@@ -16,7 +16,7 @@ impl SafetyFilter {
         let n = p.len();
         let s = &self.settings;
         let range = s.sensing_range_m.unwrap_or(f64::INFINITY);
-        let speed_limit = s.speed_limit(dt);
+        let speed_limit = self.speed_limit(dt);
         st.rows.clear();
         st.owners.clear();
         st.other.clear();
@@ -135,7 +135,9 @@ impl SafetyFilter {
         }
         report.active = out.iter().zip(u_hat).any(|(a, b)| (a - b).norm() > 1e-9);
         // Most binding constraint per agent, for deadlock resolution.
-        let mut best = vec![0.0f64; n];
+        let best = &mut st.blocker_mult;
+        best.clear();
+        best.resize(n, 0.0);
         st.blockers.iter_mut().for_each(|b| *b = None);
         for (k, owner) in st.owners.iter().enumerate() {
             let m = st.sol.row_mult.get(k).copied().unwrap_or(0.0);

@@ -71,6 +71,8 @@ pub struct Neighbourhood {
     closest: Option<Option<(f64, usize, usize)>>,
     /// Each agent's û of the last step, when the caller does not keep it.
     nominal: Vec<Vec3>,
+    /// One scratch per chunk of agents, kept across steps so that a step allocates nothing.
+    scratch: Vec<StageScratch>,
     /// How neighbours are found (default: [`NeighbourSearch::Auto`]).
     pub search: NeighbourSearch,
     /// Unlimited sensing range: agent-steps at which the far-field check failed and the agent's
@@ -157,6 +159,42 @@ pub struct AgentScratch {
 /// One agent's slots in the decentralized stage: its filter, its output, its nearest listed
 /// distance² and whether it fell back to every agent.
 type StageItem<'a, A> = (((&'a mut A, &'a mut Vec3), &'a mut Vec3), (&'a mut f64, &'a mut bool));
+
+/// At least `k` of capacity in `v`, without reallocating when it already has that much.
+fn reserve_total<T>(v: &mut Vec<T>, k: usize) {
+    if v.capacity() < k {
+        v.reserve(k - v.len());
+    }
+}
+
+impl StageScratch {
+    /// Room for an agent that senses up to `agents` others, so that a crowd's steps do not
+    /// grow the buffers one new largest neighbourhood at a time.
+    fn reserve(&mut self, agents: usize) {
+        let rows = 4 * agents + 16;
+        reserve_total(&mut self.neighbours, agents);
+        reserve_total(&mut self.sensed, agents);
+        reserve_total(&mut self.kept, agents);
+        let a = &mut self.agent;
+        reserve_total(&mut a.rows, rows);
+        reserve_total(&mut a.row_j, rows);
+        reserve_total(&mut a.owners, rows);
+        reserve_total(&mut a.projector.mult, rows);
+        reserve_total(&mut a.projector.active, 16);
+    }
+}
+
+/// How many agents at least `d` (m) apart fit within `r` (m) of one agent: balls of radius
+/// d/2 in the ball of radius r + d/2, a bound on what an agent senses while the swarm keeps
+/// D_s. Infinite or huge radii give `cap`.
+fn packing_bound(r: f64, d: f64, cap: usize) -> usize {
+    let k = (2.0 * r / d + 1.0).powi(3);
+    if k.is_finite() && k < cap as f64 {
+        k.ceil() as usize
+    } else {
+        cap
+    }
+}
 
 /// Agent i's deadlock stage: (i, its state, what it senses, its protocol input) → û_i (m/s²).
 pub(crate) type NominalStage<'a, A> = dyn Fn(usize, &mut A, &[Sensed], Vec3) -> Vec3 + Sync + 'a;
@@ -263,14 +301,15 @@ impl SafetyFilter {
         };
         // A finite range: Verlet lists (exact, reused across steps). Unlimited: the grid at the
         // far-field radius, rebuilt every step.
-        let Neighbourhood { grid, lists, nearest2, fell_back, nominal: spare, .. } = hood;
+        let Neighbourhood { grid, lists, nearest2, fell_back, nominal: spare, scratch, .. } = hood;
+        lists.separation_m = s.safety_distance_m;
         let lists = if use_grid && !check_far && lists.refresh(p, radius) { Some(&*lists) } else { None };
         let grid = if use_grid && lists.is_none() && grid.build(p, radius) { Some(&*grid) } else { None };
         nearest2.resize(n, f64::INFINITY);
         fell_back.resize(n, false);
         spare.resize(n, Vec3::zeros());
         let range = s.sensing_range_m.unwrap_or(f64::INFINITY);
-        let speed_limit = s.speed_limit(dt);
+        let speed_limit = self.speed_limit(dt);
         debug_assert!(!(check_far && stages.is_some()), "agents' own stages need a finite sensing range");
         let (stages, nominal) = match stages {
             Some((st, nominal)) => (Some(st), nominal),
@@ -345,13 +384,28 @@ impl SafetyFilter {
                 (st.applied)(agent, *o, ui);
             }
         };
+        // Chunks of agents, each with its own scratch kept from step to step.
+        let chunk = super::chunk_len(n);
+        if scratch.len() < n.div_ceil(chunk) {
+            scratch.resize_with(n.div_ceil(chunk), StageScratch::default);
+        }
+        // The candidates reach the radius plus the Verlet skin.
+        let expect =
+            packing_bound(radius * (1.0 + lists.map_or(0.0, |l| l.skin_fraction)), s.safety_distance_m, n.min(4096));
+        scratch.iter_mut().for_each(|w| w.reserve(expect));
         agents
-            .par_iter_mut()
-            .zip(out.par_iter_mut())
-            .zip(nominal.par_iter_mut())
-            .zip(nearest2.par_iter_mut().zip(fell_back.par_iter_mut()))
+            .par_chunks_mut(chunk)
+            .zip(out.par_chunks_mut(chunk))
+            .zip(nominal.par_chunks_mut(chunk))
+            .zip(nearest2.par_chunks_mut(chunk).zip(fell_back.par_chunks_mut(chunk)))
+            .zip(scratch.par_iter_mut())
             .enumerate()
-            .for_each_init(StageScratch::default, each);
+            .for_each(|(c, ((((agents, out), nominal), (near2, fell)), w))| {
+                let items = agents.iter_mut().zip(out).zip(nominal).zip(near2.iter_mut().zip(fell.iter_mut()));
+                for (k, item) in items.enumerate() {
+                    each(w, (c * chunk + k, item));
+                }
+            });
         hood.closest = lists.is_some().then(|| closest_listed(&hood.lists, p, &hood.nearest2));
         let mut report = FilterStep::default();
         for (a, fell) in agents.iter_mut().zip(&hood.fell_back) {

@@ -24,6 +24,10 @@ impl SafetyFilter {
         unmet: &mut f64,
     ) {
         let s = &self.settings;
+        // Nothing to add (sphere-swap, the paper): skip the backup input and the row scan.
+        if s.obstacles.is_empty() && s.altitude_min_m.is_none() && s.altitude_max_m.is_none() && speed_limit.is_none() {
+            return;
+        }
         let start = rows.len();
         // Rows before these may have no owners (decentralized pair rows): owners[k − offset].
         let offset = rows.len() - owners.len();

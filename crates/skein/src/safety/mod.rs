@@ -137,6 +137,8 @@ pub struct FilterState {
     capture: Option<Vec<FilterQp>>,
     /// Per agent: its most binding constraint in the last step, if the filter held it.
     pub blockers: Vec<Option<Blocker>>,
+    /// Centralized: per agent, the largest multiplier among its rows (the blocker's).
+    blocker_mult: Vec<f64>,
     /// Decentralized: how agents find whom they sense, and what that cost.
     pub neighbours: Neighbourhood,
     /// Centralized: whether the last step's joint QP was relaxed or failed.
@@ -159,6 +161,7 @@ impl FilterState {
             agents: Vec::new(),
             capture: None,
             blockers: vec![None; n],
+            blocker_mult: vec![0.0; n],
             neighbours: Neighbourhood::default(),
             joint_relaxed: false,
             passive: Vec::new(),
@@ -217,12 +220,27 @@ impl FilterState {
     }
 }
 
+/// Agents per chunk at least in the parallel passes: one agent's step is about a microsecond in
+/// a crowd, a rayon task some hundreds of nanoseconds of scheduling.
+const MIN_AGENTS_PER_CHUNK: usize = 16;
+
+/// Chunks per worker thread: enough for rayon to even out crowded and empty chunks.
+const CHUNKS_PER_THREAD: usize = 8;
+
+/// Agents per chunk of a parallel pass over `n` agents on this pool. Each chunk keeps its own
+/// scratch from step to step, so that a steady-state step allocates nothing.
+pub(crate) fn chunk_len(n: usize) -> usize {
+    n.div_ceil(CHUNKS_PER_THREAD * rayon::current_num_threads()).max(MIN_AGENTS_PER_CHUNK)
+}
+
 /// The safety filter: settings plus the barrier they select. Immutable during a run.
 pub struct SafetyFilter {
     settings: SafetySettings,
     barrier: Box<dyn Barrier>,
     /// Decentralized agents use the three-variable kernel ([`project3`]) first.
     kernel: bool,
+    /// The speed limit at the first step length asked for: (dt, limit).
+    speed_limit_at: std::sync::OnceLock<(f64, Option<f64>)>,
 }
 
 impl SafetyFilter {
@@ -231,12 +249,24 @@ impl SafetyFilter {
         settings.validate()?;
         let barrier = settings.barrier();
         let kernel = settings.solver.kernel();
-        Ok(Self { settings, barrier, kernel })
+        Ok(Self { settings, barrier, kernel, speed_limit_at: std::sync::OnceLock::new() })
     }
 
     /// The settings.
     pub fn settings(&self) -> &SafetySettings {
         &self.settings
+    }
+
+    /// The speed limit the filter enforces at step `dt` (s), in m/s
+    /// ([`SafetySettings::speed_limit`]). Kept for the first `dt` asked for: the sensing-speed
+    /// cap is a bisection over a barrier built for it, which no step should repeat.
+    pub fn speed_limit(&self, dt: f64) -> Option<f64> {
+        let &(at, limit) = self.speed_limit_at.get_or_init(|| (dt, self.settings.speed_limit(dt)));
+        if at.to_bits() == dt.to_bits() {
+            limit
+        } else {
+            self.settings.speed_limit(dt)
+        }
     }
 
     /// The barrier value h for agents at relative state `rel` (for reports and tests).

@@ -55,16 +55,31 @@ impl Within {
     }
 }
 
+/// One chunk's lists, their ends and its grid-search buffer, in a rebuild.
+type ChunkBuffers<'a> = ((&'a mut Vec<u32>, &'a mut Vec<u32>), &'a mut Vec<usize>);
+
 /// Verlet lists at one radius (see the module docs). Allocations are reused.
 #[derive(Debug, Clone)]
 pub struct NeighbourLists {
     /// Skin s as a fraction of the radius.
     pub skin_fraction: f64,
+    /// The distance the agents keep (m; 0 if none): bounds how many a grid block can hold, so
+    /// that a rebuild reserves its search buffers once rather than growing them in a crowd.
+    pub separation_m: f64,
     radius: f64,
     skin: f64,
     valid: bool,
     anchor: Vec<Vec3>,
-    lists: Vec<Vec<u32>>,
+    /// The lists, by chunks of `chunk` agents: each chunk's lists one after another (`flat`),
+    /// and where each agent's list ends in it (`ends`). Kept across rebuilds, so that a rebuild
+    /// allocates only when a chunk's lists are longer than ever before.
+    flat: Vec<Vec<u32>>,
+    ends: Vec<Vec<u32>>,
+    chunk: usize,
+    /// Agents listed at the last rebuild.
+    agents: usize,
+    /// One grid-search buffer per chunk.
+    tmp: Vec<Vec<usize>>,
     grid: SpatialGrid,
     /// Rebuilds so far.
     pub rebuilds: u64,
@@ -74,11 +89,16 @@ impl Default for NeighbourLists {
     fn default() -> Self {
         Self {
             skin_fraction: DEFAULT_SKIN_FRACTION,
+            separation_m: 0.0,
             radius: f64::NAN,
             skin: 0.0,
             valid: false,
             anchor: Vec::new(),
-            lists: Vec::new(),
+            flat: Vec::new(),
+            ends: Vec::new(),
+            chunk: 1,
+            agents: 0,
+            tmp: Vec::new(),
             grid: SpatialGrid::new(),
             rebuilds: 0,
         }
@@ -132,20 +152,53 @@ impl NeighbourLists {
             return false;
         }
         let n = p.len();
-        self.lists.resize_with(n, Vec::new);
-        self.lists.truncate(n);
-        let grid = &self.grid;
-        let fill = |(i, list): (usize, &mut Vec<u32>), tmp: &mut Vec<usize>| {
-            grid.neighbours_within(p, i, reach, tmp);
-            list.clear();
-            list.extend(tmp.iter().map(|&j| j as u32));
-        };
-        if n >= PAR_MIN_AGENTS {
-            self.lists.par_iter_mut().enumerate().for_each_init(Vec::new, |tmp, item| fill(item, tmp));
-        } else {
-            let mut tmp = Vec::new();
-            self.lists.iter_mut().enumerate().for_each(|item| fill(item, &mut tmp));
+        let chunk = if n >= PAR_MIN_AGENTS { super::chunk_len(n) } else { n.max(1) };
+        let chunks = n.div_ceil(chunk);
+        for v in [&mut self.flat, &mut self.ends] {
+            if v.len() < chunks {
+                v.resize_with(chunks, Vec::new);
+            }
         }
+        if self.tmp.len() < chunks {
+            self.tmp.resize_with(chunks, Vec::new);
+        }
+        self.chunk = chunk;
+        // A 3×3×3 block of cells of side `reach` holds at most this many agents `separation_m`
+        // apart (balls of half that radius in the block grown by it).
+        if self.separation_m > 0.0 {
+            let k = (3.0 * reach / self.separation_m + 1.0).powi(3);
+            let k = if k.is_finite() { (k.ceil() as usize).min(n) } else { n };
+            self.tmp[..chunks].iter_mut().for_each(|t| {
+                if t.capacity() < k {
+                    t.reserve(k - t.len())
+                }
+            });
+        }
+        let grid = &self.grid;
+        let fill = |(c, ((flat, ends), tmp)): (usize, ChunkBuffers<'_>)| {
+            flat.clear();
+            ends.clear();
+            let searched = tmp.capacity();
+            for i in c * chunk..((c + 1) * chunk).min(n) {
+                grid.neighbours_within(p, i, reach, tmp);
+                flat.extend(tmp.iter().map(|&j| j as u32));
+                ends.push(flat.len() as u32);
+            }
+            // Headroom for the next rebuild: a crowd's lists and cells grow a little at a time.
+            if flat.capacity() < flat.len() + flat.len() / 4 {
+                flat.reserve(flat.len() / 2);
+            }
+            if tmp.capacity() > searched {
+                tmp.reserve(tmp.capacity() * 3 / 2 - tmp.len());
+            }
+        };
+        let (flat, ends, tmp) = (&mut self.flat[..chunks], &mut self.ends[..chunks], &mut self.tmp[..chunks]);
+        if n >= PAR_MIN_AGENTS {
+            flat.par_iter_mut().zip(ends.par_iter_mut()).zip(tmp.par_iter_mut()).enumerate().for_each(fill);
+        } else {
+            flat.iter_mut().zip(ends.iter_mut()).zip(tmp.iter_mut()).enumerate().for_each(fill);
+        }
+        self.agents = n;
         self.anchor.clear();
         self.anchor.extend_from_slice(p);
         self.radius = radius;
@@ -163,7 +216,7 @@ impl NeighbourLists {
         out.clear();
         let pi = p[i];
         let within = Within::new(self.radius);
-        out.extend(self.lists[i].iter().map(|&j| j as usize).filter(|&j| within.test(pi - p[j])));
+        out.extend(self.candidates(i).iter().map(|&j| j as usize).filter(|&j| within.test(pi - p[j])));
     }
 
     /// Agent i's candidates: a superset of its neighbours within the radius (every agent within
@@ -171,7 +224,10 @@ impl NeighbourLists {
     /// [`Within`] at the radius — exactly what [`Self::neighbours`] returns.
     pub fn candidates(&self, i: usize) -> &[u32] {
         debug_assert!(self.valid);
-        &self.lists[i]
+        let (c, k) = (i / self.chunk, i % self.chunk);
+        let ends = &self.ends[c];
+        let start = if k == 0 { 0 } else { ends[k - 1] as usize };
+        &self.flat[c][start..ends[k] as usize]
     }
 
     /// The radius R of the last refresh (m).
@@ -184,7 +240,8 @@ impl NeighbourLists {
     /// towards the smallest (i, j) included. `None` when no pair is within the radius.
     pub fn closest_pair(&self, p: &[Vec3]) -> Option<(f64, usize, usize)> {
         debug_assert!(self.valid);
-        let best_of = |i: usize, list: &Vec<u32>| {
+        let best_of = |i: usize| {
+            let list = self.candidates(i);
             let mut best: Option<(f64, u32, u32)> = None;
             let pi = p[i];
             // Lists are increasing: the j > i are a suffix.
@@ -204,9 +261,9 @@ impl NeighbourLists {
             (None, y) => y,
         };
         let best = if p.len() >= PAR_MIN_AGENTS {
-            self.lists.par_iter().enumerate().map(|(i, l)| best_of(i, l)).reduce(|| None, pick)
+            (0..self.agents).into_par_iter().with_min_len(64).map(best_of).reduce(|| None, pick)
         } else {
-            self.lists.iter().enumerate().map(|(i, l)| best_of(i, l)).fold(None, pick)
+            (0..self.agents).map(best_of).fold(None, pick)
         };
         let (d2, i, j) = best?;
         let d = d2.sqrt();
