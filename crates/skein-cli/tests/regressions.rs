@@ -239,6 +239,13 @@ fn guaranteed_configurations_hold_on_the_issue_23_reproducers() {
         }
         let ds = f(&s["safety_distance_m"]);
         assert!(f(&s["min_distance_m"]) >= ds - 1e-6, "{name}: {}", s["min_distance_m"]);
+        if name == "guar_standing_start_sensing" {
+            // Agent 1's reference lies straight behind agent 2 and the deadlock rule is off: it
+            // ends 2 km short, pinned at D_s, and the end record says why.
+            let reason = s["end"]["reason"].as_str().unwrap();
+            assert!(f(&s["final_tracking_error_m"]) > 1000.0, "{name}: {}", s["end"]);
+            assert!(reason.contains("held by other agents with the deadlock rule off"), "{name}: {reason}");
+        }
         // The speed limit the filter enforces, from the scenario that ran, at every recorded
         // step of trajectory.csv.
         let sc: toml::Value =

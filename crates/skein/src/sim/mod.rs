@@ -688,6 +688,14 @@ impl<P: Plant> System<P> {
         let end = if divergence.is_none() && m.measured() {
             let filter = cbf.then_some(&st.agents[..]);
             let mut end = EndState::assess(&w.ep, &w.ev, &w.u_hat, &w.u, filter, ds);
+            // An agent held back by another with no rule to go around it stays stuck.
+            let blocked = end.agents.iter().filter(|a| matches!(a.held_by, Some(Constraint::Agent { .. }))).count();
+            if blocked > 0 && !safety.deadlock.enabled {
+                end.reason.push_str(&format!(
+                    "; {blocked} of them are held by other agents with the deadlock rule off (`safety.deadlock`): \
+                     a jam the protocol and the filter do not undo by themselves"
+                ));
+            }
             if end.off_reference > 0 && self.world.cfg.any() {
                 end.reason.push_str(
                     "; the world is perturbed (see `perturbations`): wind, noise, actuator limits, lost messages or \
