@@ -160,39 +160,20 @@ pub struct AgentScratch {
 /// distance² and whether it fell back to every agent.
 type StageItem<'a, A> = (((&'a mut A, &'a mut Vec3), &'a mut Vec3), (&'a mut f64, &'a mut bool));
 
-/// At least `k` of capacity in `v`, without reallocating when it already has that much.
-fn reserve_total<T>(v: &mut Vec<T>, k: usize) {
-    if v.capacity() < k {
-        v.reserve(k - v.len());
-    }
-}
-
 impl StageScratch {
     /// Room for an agent that senses up to `agents` others, so that a crowd's steps do not
     /// grow the buffers one new largest neighbourhood at a time.
     fn reserve(&mut self, agents: usize) {
         let rows = 4 * agents + 16;
-        reserve_total(&mut self.neighbours, agents);
-        reserve_total(&mut self.sensed, agents);
-        reserve_total(&mut self.kept, agents);
+        super::reserve_total(&mut self.neighbours, agents);
+        super::reserve_total(&mut self.sensed, agents);
+        super::reserve_total(&mut self.kept, agents);
         let a = &mut self.agent;
-        reserve_total(&mut a.rows, rows);
-        reserve_total(&mut a.row_j, rows);
-        reserve_total(&mut a.owners, rows);
-        reserve_total(&mut a.projector.mult, rows);
-        reserve_total(&mut a.projector.active, 16);
-    }
-}
-
-/// How many agents at least `d` (m) apart fit within `r` (m) of one agent: balls of radius
-/// d/2 in the ball of radius r + d/2, a bound on what an agent senses while the swarm keeps
-/// D_s. Infinite or huge radii give `cap`.
-fn packing_bound(r: f64, d: f64, cap: usize) -> usize {
-    let k = (2.0 * r / d + 1.0).powi(3);
-    if k.is_finite() && k < cap as f64 {
-        k.ceil() as usize
-    } else {
-        cap
+        super::reserve_total(&mut a.rows, rows);
+        super::reserve_total(&mut a.row_j, rows);
+        super::reserve_total(&mut a.owners, rows);
+        super::reserve_total(&mut a.projector.mult, rows);
+        super::reserve_total(&mut a.projector.active, 16);
     }
 }
 
@@ -390,8 +371,11 @@ impl SafetyFilter {
             scratch.resize_with(n.div_ceil(chunk), StageScratch::default);
         }
         // The candidates reach the radius plus the Verlet skin.
-        let expect =
-            packing_bound(radius * (1.0 + lists.map_or(0.0, |l| l.skin_fraction)), s.safety_distance_m, n.min(4096));
+        let expect = super::packing_bound(
+            radius * (1.0 + lists.map_or(0.0, |l| l.skin_fraction)),
+            s.safety_distance_m,
+            n.min(4096),
+        );
         scratch.iter_mut().for_each(|w| w.reserve(expect));
         agents
             .par_chunks_mut(chunk)

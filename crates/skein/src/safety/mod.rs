@@ -233,6 +233,25 @@ pub(crate) fn chunk_len(n: usize) -> usize {
     n.div_ceil(CHUNKS_PER_THREAD * rayon::current_num_threads()).max(MIN_AGENTS_PER_CHUNK)
 }
 
+/// At least `k` of capacity in `v`, without reallocating when it already has that much.
+pub(crate) fn reserve_total<T>(v: &mut Vec<T>, k: usize) {
+    if v.capacity() < k {
+        v.reserve(k - v.len());
+    }
+}
+
+/// How many agents at least `d` (m) apart fit within `r` (m) of one agent: balls of radius
+/// d/2 in the ball of radius r + d/2, a bound on what an agent senses while the swarm keeps
+/// D_s. Infinite or huge radii give `cap`.
+pub(crate) fn packing_bound(r: f64, d: f64, cap: usize) -> usize {
+    let k = (2.0 * r / d + 1.0).powi(3);
+    if k.is_finite() && k < cap as f64 {
+        k.ceil() as usize
+    } else {
+        cap
+    }
+}
+
 /// The safety filter: settings plus the barrier they select. Immutable during a run.
 pub struct SafetyFilter {
     settings: SafetySettings,

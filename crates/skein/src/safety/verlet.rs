@@ -163,16 +163,11 @@ impl NeighbourLists {
             self.tmp.resize_with(chunks, Vec::new);
         }
         self.chunk = chunk;
-        // A 3×3×3 block of cells of side `reach` holds at most this many agents `separation_m`
-        // apart (balls of half that radius in the block grown by it).
+        // A 3×3×3 block of cells of side `reach` holds at most as many agents `separation_m`
+        // apart as a ball of radius 1.5·reach around one of them.
         if self.separation_m > 0.0 {
-            let k = (3.0 * reach / self.separation_m + 1.0).powi(3);
-            let k = if k.is_finite() { (k.ceil() as usize).min(n) } else { n };
-            self.tmp[..chunks].iter_mut().for_each(|t| {
-                if t.capacity() < k {
-                    t.reserve(k - t.len())
-                }
-            });
+            let k = super::packing_bound(1.5 * reach, self.separation_m, n);
+            self.tmp[..chunks].iter_mut().for_each(|t| super::reserve_total(t, k));
         }
         let grid = &self.grid;
         let fill = |(c, ((flat, ends), tmp)): (usize, ChunkBuffers<'_>)| {
